@@ -1,0 +1,24 @@
+# The two commands of the README: `make train` and `make test`. Both set up what they need.
+CARGO ?= cargo
+
+.PHONY: setup build train test lint bench
+
+# Project-local virtual environment with torch==2.11.0 (only when missing) and cargo-nextest.
+setup:
+	@./scripts/setup-torch.sh
+
+build: setup
+	$(CARGO) build --release -p rally
+
+# Trains on the default stage with the embedded local cluster (learner + actor + games).
+train: build
+	./target/release/rally train $(ARGS)
+
+# The whole test suite (debug build of the rally binary first: the end-to-end tests run it).
+test: setup
+	$(CARGO) build -p rally
+	$(CARGO) nextest run --workspace --no-fail-fast
+
+lint:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
