@@ -1,2 +1,6 @@
 //! The rally game that stands in for WRC6: stages, vehicle physics, a 3D renderer, telemetry
 //! and an expert driver, stepped in lock-step at a fixed 30 Hz game clock.
+
+pub mod controls;
+pub mod math;
+pub mod world;
