@@ -1,2 +1,38 @@
 //! The learning core shared by learner and actors: networks, control classes, rewards, the A3C
 //! loss, RMSProp, weight/gradient codecs and checkpoints, on libtorch through tch.
+//!
+//! - [`actions`]: the paper's 32 control classes (from `rally-sim`) and [`Action`].
+//! - [`reward`]: the paper's four rewards, with their units and scaling.
+//! - [`model`]: the two state encoders (the paper's and Mnih et al.'s), the discrete and continuous
+//!   policy heads, the value head, [`ActorCritic::act`] for stepping a game.
+//! - [`a3c`]: the A3C loss over one rollout and its clipped gradients.
+//! - [`optim`]: RMSProp with shared statistics and a linearly annealed learning rate.
+//! - [`codec`]: weights and gradients to and from the bus messages (f32 or bf16).
+//! - [`checkpoint`]: safetensors checkpoints that PyTorch loads.
+//!
+//! A model is one [`tch::nn::VarStore`]: keep one per thread and move bytes (the codecs) between
+//! threads, not tensors. Set `tch::set_num_threads(1)` in each worker thread.
+//! See `docs/agent.md` for the choices behind the numbers.
+
+pub mod a3c;
+pub mod actions;
+pub mod checkpoint;
+pub mod codec;
+pub mod error;
+pub mod model;
+pub mod optim;
+pub mod reward;
+
+pub use a3c::{compute_gradients, A3cConfig, Gradients, LossStats, Rollout, RolloutStep};
+pub use actions::{Action, Controls, CONTROL_CLASSES, NUM_CLASSES};
+pub use checkpoint::Counters;
+pub use codec::{CodecError, GradientsMeta};
+pub use error::AgentError;
+pub use model::{
+    ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, Observation, Sampling,
+};
+pub use optim::{RmsProp, RmsPropConfig};
+pub use reward::RewardKind;
+
+/// The bus dtype (re-exported so that users need not name `rally_proto`).
+pub use rally_proto::bus::Dtype;

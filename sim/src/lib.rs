@@ -4,3 +4,6 @@
 pub mod controls;
 pub mod math;
 pub mod world;
+pub mod stage;
+
+pub use stage::{RoadPoint, Stage, StageError};

@@ -1,0 +1,331 @@
+//! The blocking client actors use: one TCP connection to one game session, lock-step.
+//!
+//! Actor workers are plain OS threads that own a model, so the client is blocking (std::net)
+//! with TCP_NODELAY and read/write timeouts. After any error the connection is unusable; call
+//! [`GameClient::connect_with_backoff`] again and start with a Reset: a new connection is a
+//! new game session, nothing of the old run survives.
+
+use crate::error::ClientError;
+use crate::frame::{self, MAX_SERVER_FRAME_LEN};
+use rally_proto::game::{
+    self, client_message, server_message, step, ClientMessage, EndReason, ErrorCode, ImageFormat,
+    ResetKind, RespawnStrategy, Telemetry, Welcome, PROTOCOL_VERSION,
+};
+use rally_sim::controls::Controls;
+use std::io::{BufReader, BufWriter};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
+use std::time::{Duration, Instant};
+
+/// What the client asks for in its Hello.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SessionOptions {
+    /// A built-in stage name, a stage file path (if the server allows files), or empty for the
+    /// server's default stage.
+    pub stage: String,
+    pub image_width: u32,
+    pub image_height: u32,
+    /// What [`ResetTo::Default`] does.
+    pub respawn: RespawnStrategy,
+    /// Seeds the game session: the same seed and the same controls give the same observations.
+    pub seed: u64,
+    /// Shown in the server's logs.
+    pub client_name: String,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        Self {
+            stage: String::new(),
+            image_width: 84,
+            image_height: 84,
+            respawn: RespawnStrategy::Start,
+            seed: 0,
+            client_name: String::new(),
+        }
+    }
+}
+
+impl SessionOptions {
+    fn hello(&self) -> game::Hello {
+        game::Hello {
+            protocol_version: PROTOCOL_VERSION,
+            stage: self.stage.clone(),
+            image_width: self.image_width,
+            image_height: self.image_height,
+            respawn: self.respawn as i32,
+            seed: self.seed,
+            client_name: self.client_name.clone(),
+        }
+    }
+}
+
+/// Where a Reset puts the car.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResetTo {
+    /// The Hello's respawn strategy.
+    Default,
+    Start,
+    RandomCheckpoint,
+    /// Checkpoint index, 0 being the start.
+    Checkpoint(u32),
+}
+
+/// One frame of the game as the actor sees it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// Frames since the reset (0 for the Reset's answer).
+    pub frame: u64,
+    /// RGB8, row-major, top row first: width * height * 3 bytes.
+    pub image: Vec<u8>,
+    pub telemetry: Telemetry,
+    /// The run has ended; the next request must be a Reset.
+    pub done: bool,
+    pub end_reason: EndReason,
+}
+
+/// How [`GameClient::connect_with_backoff`] waits between attempts.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Backoff {
+    pub initial_delay: Duration,
+    pub max_delay: Duration,
+    /// Each wait is this many times the previous one, up to `max_delay`.
+    pub multiplier: f64,
+    /// Stop trying after this long; `None` tries forever.
+    pub give_up_after: Option<Duration>,
+}
+
+impl Default for Backoff {
+    fn default() -> Self {
+        Self {
+            initial_delay: Duration::from_millis(50),
+            max_delay: Duration::from_secs(2),
+            multiplier: 2.0,
+            give_up_after: Some(Duration::from_secs(60)),
+        }
+    }
+}
+
+/// A connection to one game session. Requests are lock-step: each waits for its answer.
+pub struct GameClient {
+    reader: BufReader<TcpStream>,
+    writer: BufWriter<TcpStream>,
+    timeout: Duration,
+    image_len: usize,
+    /// Set by any error: the stream may hold half a message, so it is never used again.
+    broken: bool,
+}
+
+impl GameClient {
+    /// Connects, sends the Hello and waits for the Welcome. `timeout` bounds the connect and
+    /// every later read and write.
+    pub fn connect(
+        addr: impl ToSocketAddrs,
+        options: &SessionOptions,
+        timeout: Duration,
+    ) -> Result<(Self, Welcome), ClientError> {
+        let stream = connect_any(addr, timeout)?;
+        stream.set_nodelay(true).map_err(ClientError::Io)?;
+        stream
+            .set_read_timeout(Some(timeout))
+            .map_err(ClientError::Io)?;
+        stream
+            .set_write_timeout(Some(timeout))
+            .map_err(ClientError::Io)?;
+        let writer = BufWriter::new(stream.try_clone().map_err(ClientError::Io)?);
+        let mut client = Self {
+            reader: BufReader::with_capacity(64 * 1024, stream),
+            writer,
+            timeout,
+            image_len: 0,
+            broken: false,
+        };
+        let answer = client.request(client_message::Body::Hello(options.hello()))?;
+        let welcome = match answer {
+            server_message::Body::Welcome(welcome) => welcome,
+            other => return Err(client.fail(unexpected("Welcome", &other))),
+        };
+        if welcome.protocol_version != PROTOCOL_VERSION {
+            return Err(client.fail(ClientError::Malformed(format!(
+                "server speaks protocol version {}, this client {PROTOCOL_VERSION}",
+                welcome.protocol_version
+            ))));
+        }
+        if welcome.image_format() != ImageFormat::Rgb8 {
+            return Err(client.fail(ClientError::Malformed(format!(
+                "unsupported image format {}",
+                welcome.image_format
+            ))));
+        }
+        client.image_len = welcome.image_width as usize * welcome.image_height as usize * 3;
+        Ok((client, welcome))
+    }
+
+    /// [`connect`](Self::connect), retried with exponential backoff while the failure is
+    /// retryable (server down, restarting, busy). Gives up on permanent refusals at once.
+    pub fn connect_with_backoff(
+        addr: impl ToSocketAddrs + Clone,
+        options: &SessionOptions,
+        timeout: Duration,
+        backoff: &Backoff,
+    ) -> Result<(Self, Welcome), ClientError> {
+        let started = Instant::now();
+        let mut delay = backoff.initial_delay;
+        let mut attempt = 1u32;
+        loop {
+            match Self::connect(addr.clone(), options, timeout) {
+                Ok(connected) => return Ok(connected),
+                Err(err) if err.is_retryable() => {
+                    let out_of_time = backoff
+                        .give_up_after
+                        .is_some_and(|limit| started.elapsed() + delay > limit);
+                    if out_of_time {
+                        return Err(err);
+                    }
+                    tracing::debug!(attempt, ?delay, "game server not reachable yet: {err}");
+                    std::thread::sleep(delay);
+                    delay = delay.mul_f64(backoff.multiplier).min(backoff.max_delay);
+                    attempt += 1;
+                }
+                Err(err) => return Err(err),
+            }
+        }
+    }
+
+    /// Starts a new run and returns its first observation.
+    pub fn reset(&mut self, to: ResetTo) -> Result<Observation, ClientError> {
+        let (kind, checkpoint) = match to {
+            ResetTo::Default => (ResetKind::Default, 0),
+            ResetTo::Start => (ResetKind::Start, 0),
+            ResetTo::RandomCheckpoint => (ResetKind::RandomCheckpoint, 0),
+            ResetTo::Checkpoint(index) => (ResetKind::Checkpoint, index),
+        };
+        self.observe(client_message::Body::Reset(game::Reset {
+            kind: kind as i32,
+            checkpoint,
+        }))
+    }
+
+    /// Advances one frame with one of the 32 control classes.
+    pub fn step_class(&mut self, class: u32) -> Result<Observation, ClientError> {
+        self.observe(client_message::Body::Step(game::Step {
+            control: Some(step::Control::ActionClass(class)),
+        }))
+    }
+
+    /// Advances one frame with continuous controls.
+    pub fn step(&mut self, controls: Controls) -> Result<Observation, ClientError> {
+        self.observe(client_message::Body::Step(game::Step {
+            control: Some(step::Control::Controls(game::Controls {
+                steering: controls.steering,
+                gas: controls.gas,
+                brake: controls.brake,
+                hand_brake: controls.hand_brake,
+            })),
+        }))
+    }
+
+    /// Says goodbye; the server ends the session without answering.
+    pub fn close(mut self) -> Result<(), ClientError> {
+        if self.broken {
+            return Ok(());
+        }
+        self.send(client_message::Body::Close(game::Close {}))
+    }
+
+    fn observe(&mut self, body: client_message::Body) -> Result<Observation, ClientError> {
+        let observation = match self.request(body)? {
+            server_message::Body::Observation(observation) => observation,
+            other => return Err(self.fail(unexpected("Observation", &other))),
+        };
+        if observation.image.len() != self.image_len {
+            return Err(self.fail(ClientError::Malformed(format!(
+                "image of {} bytes, expected {}",
+                observation.image.len(),
+                self.image_len
+            ))));
+        }
+        let Some(telemetry) = observation.telemetry else {
+            return Err(self.fail(ClientError::Malformed(
+                "observation without telemetry".into(),
+            )));
+        };
+        let end_reason = EndReason::try_from(observation.end_reason).unwrap_or(EndReason::None);
+        Ok(Observation {
+            frame: observation.frame,
+            image: observation.image,
+            telemetry,
+            done: observation.done,
+            end_reason,
+        })
+    }
+
+    /// Sends one message and reads its answer; an `Error` answer becomes `Err`.
+    fn request(
+        &mut self,
+        body: client_message::Body,
+    ) -> Result<server_message::Body, ClientError> {
+        self.send(body)?;
+        let answer: game::ServerMessage =
+            frame::read_frame(&mut self.reader, MAX_SERVER_FRAME_LEN)
+                .map_err(|err| self.fail(ClientError::from_frame_error(err, self.timeout)))?;
+        match answer.body {
+            Some(server_message::Body::Error(error)) => Err(self.fail(ClientError::Protocol {
+                code: ErrorCode::try_from(error.code).unwrap_or(ErrorCode::Unspecified),
+                message: error.message,
+            })),
+            Some(body) => Ok(body),
+            None => Err(self.fail(ClientError::Malformed(
+                "server message with no body".into(),
+            ))),
+        }
+    }
+
+    fn send(&mut self, body: client_message::Body) -> Result<(), ClientError> {
+        if self.broken {
+            return Err(ClientError::Broken);
+        }
+        let message = ClientMessage { body: Some(body) };
+        frame::write_frame(&mut self.writer, &message).map_err(|err| {
+            let err = if crate::error::is_timeout(&err) {
+                ClientError::Timeout(self.timeout)
+            } else {
+                ClientError::Io(err)
+            };
+            self.fail(err)
+        })
+    }
+
+    fn fail(&mut self, err: ClientError) -> ClientError {
+        self.broken = true;
+        err
+    }
+}
+
+fn unexpected(wanted: &str, got: &server_message::Body) -> ClientError {
+    let got = match got {
+        server_message::Body::Welcome(_) => "Welcome",
+        server_message::Body::Observation(_) => "Observation",
+        server_message::Body::Error(_) => "Error",
+    };
+    ClientError::Malformed(format!("expected {wanted}, got {got}"))
+}
+
+/// Tries each address `addr` resolves to, like `TcpStream::connect`, but with a timeout.
+fn connect_any(addr: impl ToSocketAddrs, timeout: Duration) -> Result<TcpStream, ClientError> {
+    let addrs: Vec<SocketAddr> = addr.to_socket_addrs().map_err(ClientError::Io)?.collect();
+    let mut last_error = None;
+    for addr in &addrs {
+        match TcpStream::connect_timeout(addr, timeout) {
+            Ok(stream) => return Ok(stream),
+            Err(err) => last_error = Some(err),
+        }
+    }
+    Err(match last_error {
+        Some(err) if crate::error::is_timeout(&err) => ClientError::Timeout(timeout),
+        Some(err) => ClientError::Io(err),
+        None => ClientError::Io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "the address resolved to nothing",
+        )),
+    })
+}
