@@ -147,6 +147,11 @@ impl Keys {
         format!("{}/grads/{actor}/{worker}", self.prefix)
     }
 
+    /// `<actor>/<worker>` of a gradients key of this run.
+    pub fn worker_of_grads_key<'k>(&self, key: &'k str) -> Option<&'k str> {
+        key.strip_prefix(&self.prefix)?.strip_prefix("/grads/")
+    }
+
     /// Every worker's gradients (the learner's subscription).
     pub fn all_grads(&self) -> String {
         format!("{}/grads/**", self.prefix)
@@ -272,6 +277,8 @@ pub struct Status {
     pub mean_staleness: f64,
     /// Names of the actors whose liveliness tokens are present.
     pub actors_alive: Vec<String>,
+    /// Gradients applied by this learner process, by `<actor>/<worker>`.
+    pub applied_by_worker: BTreeMap<String, u64>,
     /// Gradients dropped, by reason (`stale`, `malformed`, `non_finite`, `wrong_model`, ...).
     pub dropped: BTreeMap<String, u64>,
     /// Driving figures over the most recent finished runs.

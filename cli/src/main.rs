@@ -22,6 +22,18 @@ struct Cli {
 enum Command {
     /// Checks the installation: libtorch version, CUDA, threads.
     Doctor(commands::doctor::Args),
+    /// Trains on one machine: a learner, an actor with N workers and N game servers.
+    Train(commands::train::Args),
+    /// Runs the learner service alone (shared network, RMSProp, weights on the bus).
+    Learner(commands::learner::Args),
+    /// Runs an actor service alone (workers driving games, gradients on the bus).
+    Actor(commands::actor::Args),
+    /// Lists the stages or draws a top-down map of one.
+    Track(commands::track::Args),
+    /// Drives one run of a stage (the expert driver), optionally recorded as a GIF.
+    Drive(commands::drive::Args),
+    /// Prints the learner's live status from the bus.
+    Monitor(commands::monitor::Args),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +41,12 @@ fn main() -> ExitCode {
     logging::init();
     let result = match cli.command {
         Command::Doctor(args) => commands::doctor::run(args),
+        Command::Track(args) => commands::track::run(args),
+        Command::Drive(args) => commands::drive::run(args),
+        Command::Train(args) => commands::train::run(args),
+        Command::Learner(args) => commands::learner::run(args),
+        Command::Actor(args) => commands::actor::run(args),
+        Command::Monitor(args) => commands::monitor::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

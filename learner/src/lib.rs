@@ -1,2 +1,69 @@
 //! The learner service: holds the shared network and RMSProp state, applies gradients from
 //! all actors as they arrive, publishes versioned weights and status, checkpoints.
+//!
+//! [`run`] is the whole service; it blocks its thread, which owns the network (tch tensors are
+//! not `Sync`). Everything else reaches it as bytes from zenoh. See docs/bus.md for the keys.
+
+mod metrics;
+mod service;
+pub mod tensorboard;
+pub mod trainer;
+pub mod validate;
+
+pub use service::{run, LearnerReport};
+pub use trainer::{checkpoint_path, latest_checkpoint};
+pub use validate::DropReason;
+
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The learner's own settings (the network and optimizer have theirs in the agent crate).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Gradients computed on weights more than this many versions old are dropped.
+    pub max_staleness: u64,
+    /// Weights are published at most this often (ms), when the version changed.
+    pub weights_interval_ms: u64,
+    /// Status (and metrics rows) every this many ms.
+    pub status_interval_ms: u64,
+    /// A checkpoint every this many minutes (0: only on shutdown).
+    pub checkpoint_minutes: f64,
+    /// How many checkpoints to keep in the run folder.
+    pub keep_checkpoints: usize,
+    /// Gradient messages waiting for the model thread before zenoh pushes back.
+    pub gradient_queue: usize,
+    /// Finished runs over which the status's driving figures are averaged.
+    pub stats_window: usize,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            max_staleness: 32,
+            weights_interval_ms: 100,
+            status_interval_ms: 1000,
+            checkpoint_minutes: 5.0,
+            keep_checkpoints: 3,
+            gradient_queue: 8,
+            stats_window: 50,
+        }
+    }
+}
+
+/// What stops a learner.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Bus(#[from] rally_bus::BusError),
+    #[error("network: {0}")]
+    Agent(rally_agent::AgentError),
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint { path: PathBuf, reason: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}

@@ -4,6 +4,14 @@
 pub mod controls;
 pub mod math;
 pub mod world;
+pub mod render;
 pub mod stage;
+pub mod physics;
+pub mod game;
+pub mod expert;
 
+pub use expert::Expert;
+pub use game::{
+    EndReason, Frame, Game, GameConfig, ResetPosition, SimError, Telemetry, FRAME_RATE_HZ,
+};
 pub use stage::{RoadPoint, Stage, StageError};

@@ -1,0 +1,256 @@
+//! The A3C loss over one rollout (Mnih et al. 2016, algorithm S3) and its clipped gradients.
+//!
+//! For a rollout of T <= t_max steps with rewards r_t, values V_t = V(s_t) and actions a_t:
+//!
+//! ```text
+//! R_T = 0 if the last step ended the episode, else V(s_T) (the bootstrap observation, no grad)
+//! R_t = r_t + gamma * R_{t+1}                        (n-step returns, t = T-1 .. 0)
+//! A_t = R_t - V_t                                    (advantage, detached)
+//! policy_loss = sum_t -log pi(a_t | s_t) * A_t
+//! entropy     = sum_t H(pi(. | s_t))
+//! value_loss  = sum_t 0.5 * (R_t - V_t)^2
+//! total       = policy_loss - entropy_beta * entropy + value_loss_coef * value_loss
+//! ```
+//!
+//! Sums over steps, not means (as in Mnih et al.'s accumulated gradients): every env step weighs
+//! the same whatever the rollout's length. The gradient of `total` is then clipped to a global
+//! L2 norm of `max_grad_norm` (PyTorch's `clip_grad_norm_`: scaled by
+//! `max_norm / (norm + 1e-6)` when that is below 1).
+
+use tch::{Kind, Tensor};
+
+use crate::actions::Action;
+use crate::error::AgentError;
+use crate::model::{ActorCritic, LstmState, Observation};
+
+/// A3C hyper-parameters; defaults after Mnih et al. 2016 and common practice.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct A3cConfig {
+    pub gamma: f64,
+    /// Steps per rollout (the actors' business; here only for the config file).
+    pub t_max: usize,
+    pub entropy_beta: f64,
+    pub value_loss_coef: f64,
+    /// Global L2 norm the gradients are clipped to.
+    pub max_grad_norm: f64,
+}
+
+impl Default for A3cConfig {
+    fn default() -> Self {
+        Self { gamma: 0.99, t_max: 5, entropy_beta: 0.01, value_loss_coef: 0.5, max_grad_norm: 40.0 }
+    }
+}
+
+/// One step of a rollout: what the policy saw, what it did, what it got.
+#[derive(Clone, Debug)]
+pub struct RolloutStep {
+    pub observation: Observation,
+    pub action: Action,
+    pub reward: f32,
+}
+
+/// Up to t_max consecutive steps of one episode.
+#[derive(Clone, Debug)]
+pub struct Rollout {
+    /// The LSTM state before the first step's observation.
+    pub initial_state: LstmState,
+    pub steps: Vec<RolloutStep>,
+    /// The observation after the last step, to bootstrap the returns from; `None` when the last
+    /// step ended the episode.
+    pub bootstrap: Option<Observation>,
+}
+
+/// The loss terms of one rollout (sums over its steps, before clipping), for monitoring.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossStats {
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    pub total: f32,
+    /// Global L2 norm of the gradients before clipping.
+    pub grad_norm: f32,
+    pub steps: u32,
+}
+
+/// Named gradient tensors sorted by name (the model's parameter order), detached copies on the
+/// model's device.
+#[derive(Debug)]
+pub struct Gradients {
+    names: Vec<String>,
+    tensors: Vec<Tensor>,
+}
+
+impl Clone for Gradients {
+    fn clone(&self) -> Self {
+        Self { names: self.names.clone(), tensors: self.tensors.iter().map(|t| t.copy()).collect() }
+    }
+}
+
+impl Gradients {
+    /// From (name, tensor) pairs; sorts them by name and refuses duplicates.
+    pub fn new(mut named: Vec<(String, Tensor)>) -> Result<Self, AgentError> {
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        if let Some(w) = named.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(AgentError::Mismatch(format!("gradient {} given twice", w[0].0)));
+        }
+        let (names, tensors) = named.into_iter().unzip();
+        Ok(Self { names, tensors })
+    }
+
+    /// Zeros shaped like every parameter of `model`.
+    pub fn zeros_like(model: &ActorCritic) -> Self {
+        let (names, tensors) =
+            model.parameters().iter().map(|(n, p)| (n.clone(), p.detach().zeros_like())).unzip();
+        Self { names, tensors }
+    }
+
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    pub fn tensors(&self) -> &[Tensor] {
+        &self.tensors
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &Tensor)> {
+        self.names.iter().map(String::as_str).zip(&self.tensors)
+    }
+
+    pub fn get(&self, name: &str) -> Option<&Tensor> {
+        self.names.binary_search_by(|n| n.as_str().cmp(name)).ok().map(|i| &self.tensors[i])
+    }
+
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+
+    /// Number of scalar values.
+    pub fn numel(&self) -> usize {
+        self.tensors.iter().map(Tensor::numel).sum()
+    }
+
+    /// Global L2 norm.
+    pub fn global_norm(&self) -> f64 {
+        let sq: f64 = self
+            .tensors
+            .iter()
+            .map(|t| t.square().sum(Kind::Double).double_value(&[]))
+            .sum();
+        sq.sqrt()
+    }
+
+    /// Scales every gradient in place by `factor`.
+    pub fn scale_(&mut self, factor: f64) {
+        for t in &mut self.tensors {
+            let _ = t.g_mul_scalar_(factor);
+        }
+    }
+
+    /// Clips to a global L2 norm of `max_norm` like PyTorch's `clip_grad_norm_`; returns the norm
+    /// before clipping.
+    pub fn clip_global_norm_(&mut self, max_norm: f64) -> f64 {
+        let norm = self.global_norm();
+        let coef = max_norm / (norm + 1e-6);
+        if coef < 1.0 {
+            self.scale_(coef);
+        }
+        norm
+    }
+
+    /// Adds `other` (same names and shapes), e.g. to sum several rollouts before one publish.
+    pub fn add_(&mut self, other: &Gradients) -> Result<(), AgentError> {
+        if self.names != other.names {
+            return Err(AgentError::Mismatch("gradients of different parameters".into()));
+        }
+        for (a, b) in self.tensors.iter_mut().zip(&other.tensors) {
+            if a.size() != b.size() {
+                return Err(AgentError::Mismatch("gradient shapes differ".into()));
+            }
+            let _ = a.g_add_(b);
+        }
+        Ok(())
+    }
+
+    /// True when every value is finite.
+    pub fn all_finite(&self) -> bool {
+        self.tensors.iter().all(|t| t.isfinite().all().int64_value(&[]) != 0)
+    }
+}
+
+/// Computes the A3C loss of `rollout` on `model`, backpropagates it, and returns the global-norm
+/// clipped gradients (copies; the model's own gradients are left zeroed), the loss terms, and the
+/// LSTM state after the last step (detached) to start the episode's next rollout with.
+pub fn compute_gradients(
+    model: &mut ActorCritic,
+    rollout: &Rollout,
+    config: &A3cConfig,
+) -> Result<(Gradients, LossStats, LstmState), AgentError> {
+    let n = rollout.steps.len();
+    if n == 0 {
+        return Err(AgentError::Input("empty rollout".into()));
+    }
+    let device = model.device();
+    let observations: Vec<&Observation> = rollout.steps.iter().map(|s| &s.observation).collect();
+    let actions: Vec<Action> = rollout.steps.iter().map(|s| s.action).collect();
+
+    // Forward through the rollout, then bootstrap from the state it ends in.
+    model.zero_grad();
+    let out = model.unroll(&observations, &rollout.initial_state)?;
+    let bootstrap = match &rollout.bootstrap {
+        None => 0.0,
+        Some(obs) => tch::no_grad(|| model.unroll(&[obs], &out.state))?.values.double_value(&[0]),
+    };
+
+    // n-step returns, computed backwards in f64.
+    let mut returns = vec![0f32; n];
+    let mut r = bootstrap;
+    for t in (0..n).rev() {
+        r = rollout.steps[t].reward as f64 + config.gamma * r;
+        returns[t] = r as f32;
+    }
+    let returns = Tensor::from_slice(&returns).to_device(device);
+
+    let (log_probs, entropies) = model.log_prob_entropy(&out.policy, &actions);
+    let advantages = (&returns - &out.values).detach();
+    let policy_loss = -(log_probs * advantages).sum(Kind::Float);
+    let entropy = entropies.sum(Kind::Float);
+    let value_loss = ((&returns - &out.values).square() * 0.5).sum(Kind::Float);
+    let total = &policy_loss - &entropy * config.entropy_beta + &value_loss * config.value_loss_coef;
+
+    let total_value = total.double_value(&[]);
+    if !total_value.is_finite() {
+        return Err(AgentError::NonFinite { what: "loss", value: total_value });
+    }
+    total.f_backward()?;
+
+    let mut grads = Gradients {
+        names: model.parameters().iter().map(|(n, _)| n.clone()).collect(),
+        tensors: model
+            .parameters()
+            .iter()
+            .map(|(_, p)| {
+                let g = p.grad();
+                if g.defined() { g.copy() } else { p.detach().zeros_like() }
+            })
+            .collect(),
+    };
+    model.zero_grad();
+    let grad_norm = grads.clip_global_norm_(config.max_grad_norm);
+    if !grad_norm.is_finite() {
+        return Err(AgentError::NonFinite { what: "gradient norm", value: grad_norm });
+    }
+    let stats = LossStats {
+        policy_loss: policy_loss.double_value(&[]) as f32,
+        value_loss: value_loss.double_value(&[]) as f32,
+        entropy: entropy.double_value(&[]) as f32,
+        total: total_value as f32,
+        grad_norm: grad_norm as f32,
+        steps: n as u32,
+    };
+    Ok((grads, stats, out.state.detached()))
+}

@@ -1,0 +1,78 @@
+//! `rally learner`: the learner service alone (for a cluster across machines).
+
+use super::run_config::{shutdown_on_signals, CommonArgs};
+use anyhow::{Context, Result};
+use clap::Args as ClapArgs;
+use std::path::PathBuf;
+
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Run folder: checkpoints, metrics, TensorBoard events (resumes from its latest checkpoint).
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: PathBuf,
+    /// Drop gradients computed on weights more than this many versions old.
+    #[arg(long)]
+    pub max_staleness: Option<u64>,
+    /// Minutes between checkpoints (0: only at shutdown).
+    #[arg(long)]
+    pub checkpoint_minutes: Option<f64>,
+    /// Environment steps of the whole run: the learning rate falls linearly to 0 over them.
+    #[arg(long)]
+    pub steps: Option<u64>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut config = args.common.resolve()?;
+    if let Some(staleness) = args.max_staleness {
+        config.learner.max_staleness = staleness;
+    }
+    if let Some(minutes) = args.checkpoint_minutes {
+        config.learner.checkpoint_minutes = minutes;
+    }
+    if let Some(steps) = args.steps {
+        config.train.steps = Some(steps);
+    }
+    config.optimizer.anneal_env_steps = config.train.steps.unwrap_or(0);
+    config.validate()?;
+    let keys = config.keys()?;
+    std::fs::create_dir_all(&args.run_dir)
+        .with_context(|| format!("cannot create the run folder {}", args.run_dir.display()))?;
+    let config_path = args.run_dir.join("config.toml");
+    if !config_path.exists() {
+        config.save(&config_path)?;
+    }
+
+    let shutdown = shutdown_on_signals()?;
+    let session = config.bus.open().context("cannot join the bus")?;
+    tracing::info!(
+        run = keys.prefix(),
+        listen = ?config.bus.listen,
+        connect = ?config.bus.connect,
+        "learner on the bus; run folder {}",
+        args.run_dir.display()
+    );
+    let report = rally_learner::run(
+        &session,
+        &keys,
+        &config.model,
+        &config.optimizer,
+        &config.learner,
+        &args.run_dir,
+        &shutdown,
+    )?;
+    println!(
+        "learner stopped at version {} ({} updates applied, {} received, dropped {:?}); checkpoint {}",
+        report.version,
+        report.updates_applied,
+        report.gradients_received,
+        report.dropped,
+        report
+            .checkpoint
+            .as_deref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default()
+    );
+    Ok(())
+}

@@ -1,0 +1,81 @@
+//! `rally monitor`: prints the learner's live status (version, rates, actors, driving figures).
+
+use super::run_config::CommonArgs;
+use anyhow::{bail, Context, Result};
+use clap::Args as ClapArgs;
+use rally_bus::zenoh::Wait;
+use rally_bus::Status;
+use std::time::{Duration, Instant};
+
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Print the status payloads as they come (JSON, one per line).
+    #[arg(long)]
+    pub json: bool,
+    /// Exit after the first status.
+    #[arg(long)]
+    pub once: bool,
+    /// Give up when no status arrives for this many seconds (0: wait forever).
+    #[arg(long, default_value_t = 0.0)]
+    pub timeout_s: f64,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let config = args.common.resolve()?;
+    let keys = config.keys()?;
+    let session = config.bus.open().context("cannot join the bus")?;
+    let subscriber = session
+        .declare_subscriber(keys.status())
+        .wait()
+        .map_err(|err| anyhow::anyhow!("cannot subscribe to {}: {err}", keys.status()))?;
+    eprintln!("watching {} (Ctrl-C to stop)", keys.status());
+    let timeout = (args.timeout_s > 0.0).then(|| Duration::from_secs_f64(args.timeout_s));
+    let mut last_seen = Instant::now();
+    loop {
+        let sample = subscriber
+            .recv_timeout(Duration::from_millis(250))
+            .map_err(|err| anyhow::anyhow!("status subscription closed: {err}"))?;
+        let Some(sample) = sample else {
+            if timeout.is_some_and(|t| last_seen.elapsed() > t) {
+                bail!("no status on {} for {:.0} s", keys.status(), args.timeout_s);
+            }
+            continue;
+        };
+        last_seen = Instant::now();
+        let bytes = sample.payload().to_bytes();
+        if args.json {
+            println!("{}", String::from_utf8_lossy(&bytes));
+        } else {
+            match Status::from_json(&bytes) {
+                Some(status) => println!("{}", render(&status)),
+                None => eprintln!("not a status payload: {}", String::from_utf8_lossy(&bytes)),
+            }
+        }
+        if args.once {
+            return Ok(());
+        }
+    }
+}
+
+fn render(s: &Status) -> String {
+    let r = &s.recent;
+    format!(
+        "v{} {} | {:.1} upd/s {:.0} steps/s | {} env steps | staleness {:.1} | actors {} [{}] | dropped {} | runs {} (last {}: {:.0} m, {:.1} km/h, {:.1} hits/km)",
+        s.version,
+        s.model,
+        s.updates_per_s,
+        s.env_steps_per_s,
+        s.env_steps,
+        s.mean_staleness,
+        s.actors_alive.len(),
+        s.actors_alive.join(","),
+        s.dropped_total(),
+        r.runs_total,
+        r.runs,
+        r.mean_distance_m,
+        r.mean_speed_kmh,
+        r.hits_per_km
+    )
+}

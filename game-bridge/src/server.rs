@@ -1,0 +1,215 @@
+//! The game server: accepts TCP connections and gives each its own game session, so one
+//! misbehaving client never affects another; stops cleanly when told to.
+
+use crate::connection::Connection;
+use crate::error::ProtocolError;
+use crate::session::{Session, SessionLimits, StageCatalog};
+use rally_proto::game::ErrorCode;
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::net::TcpListener;
+use tokio::sync::Semaphore;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// The default address: loopback, so a game server is never reachable from other machines
+/// unless its operator asks for it.
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:7001";
+
+/// How a server runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServerConfig {
+    pub listen: SocketAddr,
+    /// Stage for clients whose Hello leaves the stage empty; loaded at start.
+    pub default_stage: String,
+    /// Whether a Hello may name a stage file on the server's disk.
+    pub allow_stage_files: bool,
+    /// Connections served at once; one more is refused with SERVER_BUSY.
+    pub max_connections: usize,
+    /// A client that sends no complete message for this long is closed with TIMEOUT.
+    pub idle_timeout: Duration,
+    pub limits: SessionLimits,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            listen: DEFAULT_LISTEN.parse().expect("a valid literal address"),
+            default_stage: rally_sim::Stage::TRAINING[0].to_string(),
+            allow_stage_files: false,
+            max_connections: 4,
+            idle_timeout: Duration::from_secs(60),
+            limits: SessionLimits::default(),
+        }
+    }
+}
+
+/// Why a server could not start or keep running.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    #[error("the default stage cannot be loaded: {0}")]
+    Stage(#[from] rally_sim::StageError),
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot start the server's runtime: {0}")]
+    Runtime(std::io::Error),
+    #[error("the server thread panicked")]
+    Panicked,
+}
+
+/// A bound server, ready to [`run`](Server::run).
+pub struct Server {
+    listener: TcpListener,
+    catalog: Arc<StageCatalog>,
+    config: ServerConfig,
+}
+
+impl Server {
+    /// Loads the default stage and binds the listening socket.
+    pub async fn bind(config: ServerConfig) -> Result<Self, ServerError> {
+        let catalog = Arc::new(StageCatalog::new(
+            &config.default_stage,
+            config.allow_stage_files,
+        )?);
+        let listener = TcpListener::bind(config.listen)
+            .await
+            .map_err(|source| ServerError::Bind {
+                addr: config.listen,
+                source,
+            })?;
+        Ok(Self {
+            listener,
+            catalog,
+            config,
+        })
+    }
+
+    /// The address actually bound (useful with port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.listener
+            .local_addr()
+            .unwrap_or(self.config.listen)
+    }
+
+    /// Serves until `shutdown` completes, then tells every client SHUTTING_DOWN and waits for
+    /// their connections to close.
+    pub async fn run(self, shutdown: impl Future<Output = ()>) {
+        let addr = self.local_addr();
+        tracing::info!(
+            %addr,
+            stage = %self.catalog.default_stage().name(),
+            max_connections = self.config.max_connections,
+            "game server listening"
+        );
+        let stopping = CancellationToken::new();
+        let connections = TaskTracker::new();
+        let slots = Arc::new(Semaphore::new(self.config.max_connections));
+        tokio::pin!(shutdown);
+        loop {
+            let accepted = tokio::select! {
+                _ = &mut shutdown => break,
+                accepted = self.listener.accept() => accepted,
+            };
+            let (stream, peer) = match accepted {
+                Ok(accepted) => accepted,
+                Err(err) => {
+                    // Usually out of file descriptors: wait for connections to close.
+                    tracing::warn!("accept failed: {err}");
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                    continue;
+                }
+            };
+            let connection = Connection::new(stream, peer, self.config.idle_timeout);
+            let Ok(slot) = Arc::clone(&slots).try_acquire_owned() else {
+                tracing::warn!(%peer, "refused: already serving {} connections", self.config.max_connections);
+                let busy = ProtocolError::new(
+                    ErrorCode::ServerBusy,
+                    format!(
+                        "this server already serves {} connections; try again later",
+                        self.config.max_connections
+                    ),
+                );
+                connections.spawn(async move { connection.refuse(&busy).await });
+                continue;
+            };
+            tracing::info!(%peer, "client connected");
+            let session = Session::new(Arc::clone(&self.catalog), self.config.limits.clone());
+            let stopping = stopping.clone();
+            connections.spawn(async move {
+                connection.serve(session, stopping).await;
+                drop(slot);
+            });
+        }
+        tracing::info!(%addr, "game server stopping");
+        drop(self.listener);
+        stopping.cancel();
+        connections.close();
+        connections.wait().await;
+        tracing::info!(%addr, "game server stopped");
+    }
+}
+
+/// A server running on its own thread and runtime: for tests, benchmarks and for embedding
+/// game servers in another program. Dropping it stops the server.
+pub struct ServerHandle {
+    addr: SocketAddr,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ServerHandle {
+    /// Binds and starts serving before returning, so clients may connect at once.
+    pub fn spawn(config: ServerConfig) -> Result<Self, ServerError> {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(ServerError::Runtime)?;
+        let server = runtime.block_on(Server::bind(config))?;
+        let addr = server.local_addr();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let thread = std::thread::Builder::new()
+            .name(format!("game-server-{}", addr.port()))
+            .spawn(move || {
+                runtime.block_on(server.run(async {
+                    // A dropped sender also means stop.
+                    let _ = stopped.await;
+                }));
+            })
+            .map_err(ServerError::Runtime)?;
+        Ok(Self {
+            addr,
+            stop: Some(stop),
+            thread: Some(thread),
+        })
+    }
+
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Stops the server and waits until every connection is closed.
+    pub fn shutdown(mut self) -> Result<(), ServerError> {
+        self.stop_and_join()
+    }
+
+    fn stop_and_join(&mut self) -> Result<(), ServerError> {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        match self.thread.take() {
+            Some(thread) => thread.join().map_err(|_| ServerError::Panicked),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for ServerHandle {
+    fn drop(&mut self) {
+        let _ = self.stop_and_join();
+    }
+}

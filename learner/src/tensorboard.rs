@@ -1,0 +1,143 @@
+//! A minimal TensorBoard event-file writer: scalar summaries in TFRecord framing.
+//!
+//! TensorBoard reads `events.out.tfevents.*` files: a sequence of records, each
+//! `u64 length (LE) | u32 masked crc32c(length) | Event bytes | u32 masked crc32c(bytes)`,
+//! where Event is the protobuf `tensorflow.Event`. Only the fields needed for scalars are
+//! declared here (field numbers from tensorflow/core/util/event.proto and summary.proto).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use prost::Message;
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct Event {
+    #[prost(double, tag = "1")]
+    wall_time: f64,
+    #[prost(int64, tag = "2")]
+    step: i64,
+    #[prost(string, optional, tag = "3")]
+    file_version: Option<String>,
+    #[prost(message, optional, tag = "5")]
+    summary: Option<Summary>,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct Summary {
+    #[prost(message, repeated, tag = "1")]
+    value: Vec<SummaryValue>,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct SummaryValue {
+    #[prost(string, tag = "1")]
+    tag: String,
+    #[prost(float, optional, tag = "2")]
+    simple_value: Option<f32>,
+}
+
+/// Appends scalar summaries to one event file.
+pub struct EventWriter {
+    path: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl EventWriter {
+    /// Creates `dir/events.out.tfevents.<seconds>.rally` and writes the file-version record.
+    pub fn create(dir: &Path) -> std::io::Result<EventWriter> {
+        std::fs::create_dir_all(dir)?;
+        let seconds = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let path = dir.join(format!("events.out.tfevents.{seconds}.rally"));
+        let out = BufWriter::new(File::create(&path)?);
+        let mut writer = EventWriter { path, out };
+        writer.write_event(&Event {
+            wall_time: wall_time(),
+            step: 0,
+            file_version: Some("brain.Event:2".into()),
+            summary: None,
+        })?;
+        writer.out.flush()?;
+        Ok(writer)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes one event holding `scalars` at `step`, and flushes so TensorBoard sees it live.
+    pub fn scalars(&mut self, step: u64, scalars: &[(&str, f64)]) -> std::io::Result<()> {
+        let value = scalars
+            .iter()
+            .map(|(tag, v)| SummaryValue {
+                tag: (*tag).to_string(),
+                simple_value: Some(*v as f32),
+            })
+            .collect();
+        self.write_event(&Event {
+            wall_time: wall_time(),
+            step: i64::try_from(step).unwrap_or(i64::MAX),
+            file_version: None,
+            summary: Some(Summary { value }),
+        })?;
+        self.out.flush()
+    }
+
+    fn write_event(&mut self, event: &Event) -> std::io::Result<()> {
+        let data = event.encode_to_vec();
+        let len = (data.len() as u64).to_le_bytes();
+        self.out.write_all(&len)?;
+        self.out.write_all(&masked_crc(&len).to_le_bytes())?;
+        self.out.write_all(&data)?;
+        self.out.write_all(&masked_crc(&data).to_le_bytes())
+    }
+}
+
+fn wall_time() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// TFRecord's CRC: crc32c, rotated right by 15 bits, plus a constant.
+fn masked_crc(bytes: &[u8]) -> u32 {
+    let crc = crc32c::crc32c(bytes);
+    crc.rotate_right(15).wrapping_add(0xa282_ead8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn records_are_framed_and_checksummed() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut writer = EventWriter::create(dir.path()).unwrap();
+        writer.scalars(42, &[("train/speed_kmh", 31.5)]).unwrap();
+        let bytes = std::fs::read(writer.path()).unwrap();
+
+        let mut events = Vec::new();
+        let mut rest = bytes.as_slice();
+        while !rest.is_empty() {
+            let len = u64::from_le_bytes(rest[..8].try_into().unwrap()) as usize;
+            let len_crc = u32::from_le_bytes(rest[8..12].try_into().unwrap());
+            assert_eq!(len_crc, masked_crc(&rest[..8]));
+            let data = &rest[12..12 + len];
+            let data_crc = u32::from_le_bytes(rest[12 + len..16 + len].try_into().unwrap());
+            assert_eq!(data_crc, masked_crc(data));
+            events.push(Event::decode(data).unwrap());
+            rest = &rest[16 + len..];
+        }
+        assert_eq!(events.len(), 2);
+        assert_eq!(events[0].file_version.as_deref(), Some("brain.Event:2"));
+        let value = &events[1].summary.as_ref().unwrap().value[0];
+        assert_eq!(events[1].step, 42);
+        assert_eq!(value.tag, "train/speed_kmh");
+        assert_eq!(value.simple_value, Some(31.5));
+    }
+}

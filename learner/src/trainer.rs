@@ -1,0 +1,165 @@
+//! The shared network with its RMSProp statistics and counters: everything the agent crate
+//! does for the learner, behind one type owned by the learner's model thread.
+
+use rally_agent::checkpoint::{self, Counters};
+use rally_agent::codec;
+use rally_agent::{ActorCritic, AgentError, Dtype, ModelConfig, RmsProp, RmsPropConfig};
+use rally_bus::{Gradients, Weights};
+use std::path::{Path, PathBuf};
+
+/// The learner's network, optimizer and counters.
+pub struct Trainer {
+    model: ActorCritic,
+    optimizer: RmsProp,
+    counters: Counters,
+    model_id: String,
+}
+
+impl Trainer {
+    /// A fresh network (version 0).
+    pub fn new(model_cfg: &ModelConfig, optim_cfg: &RmsPropConfig) -> Result<Trainer, AgentError> {
+        let model = ActorCritic::try_new(model_cfg, tch::Device::Cpu)?;
+        let optimizer = RmsProp::new(&model, optim_cfg.clone());
+        Ok(Trainer {
+            model_id: model_cfg.id(),
+            model,
+            optimizer,
+            counters: Counters::default(),
+        })
+    }
+
+    /// The network, optimizer state and counters saved in `path`.
+    pub fn resume(
+        model_cfg: &ModelConfig,
+        optim_cfg: &RmsPropConfig,
+        path: &Path,
+    ) -> Result<Trainer, AgentError> {
+        let mut trainer = Trainer::new(model_cfg, optim_cfg)?;
+        trainer.counters = checkpoint::load(path, &mut trainer.model, Some(&mut trainer.optimizer))?;
+        Ok(trainer)
+    }
+
+    pub fn model_id(&self) -> &str {
+        &self.model_id
+    }
+
+    pub fn version(&self) -> u64 {
+        self.counters.version
+    }
+
+    pub fn env_steps(&self) -> u64 {
+        self.counters.env_steps
+    }
+
+    /// Decodes and applies one gradient message, bumping the version. Validation of the
+    /// message's model and values is the caller's; a shape mismatch is reported here.
+    pub fn apply(&mut self, grads: &Gradients) -> Result<(), ApplyError> {
+        let decoded = codec::decode_gradients(&self.model, grads).map_err(ApplyError::Mismatch)?;
+        self.counters.env_steps += u64::from(grads.env_steps);
+        self.optimizer
+            .apply(&mut self.model, &decoded, self.counters.env_steps)
+            .map_err(ApplyError::Optimizer)?;
+        self.counters.version += 1;
+        self.counters.updates += 1;
+        Ok(())
+    }
+
+    /// The current parameters as a bus message (f32: actors need them exactly).
+    pub fn weights(&self) -> Weights {
+        codec::encode_weights(
+            &self.model,
+            self.counters.version,
+            self.counters.env_steps,
+            Dtype::F32,
+        )
+    }
+
+    /// Saves parameters, optimizer state and counters.
+    pub fn save(&self, path: &Path) -> Result<(), AgentError> {
+        checkpoint::save(path, &self.model, Some(&self.optimizer), self.counters)
+    }
+}
+
+/// Why an update was not applied.
+#[derive(Debug, thiserror::Error)]
+pub enum ApplyError {
+    #[error("{0}")]
+    Mismatch(codec::CodecError),
+    #[error("{0}")]
+    Optimizer(AgentError),
+}
+
+/// The checkpoint folder of a run folder.
+pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints")
+}
+
+/// The file name of the checkpoint at `version`; zero-padded so names sort like versions.
+pub fn checkpoint_path(run_dir: &Path, version: u64) -> PathBuf {
+    checkpoint_dir(run_dir).join(format!("ckpt-{version:012}.safetensors"))
+}
+
+/// The checkpoint with the highest version in the run folder, if any.
+pub fn latest_checkpoint(run_dir: &Path) -> Option<(u64, PathBuf)> {
+    let entries = std::fs::read_dir(checkpoint_dir(run_dir)).ok()?;
+    entries
+        .filter_map(|entry| {
+            let path = entry.ok()?.path();
+            let name = path.file_name()?.to_str()?;
+            let version = name
+                .strip_prefix("ckpt-")?
+                .strip_suffix(".safetensors")?
+                .parse::<u64>()
+                .ok()?;
+            Some((version, path))
+        })
+        .max_by_key(|(version, _)| *version)
+}
+
+/// Removes all but the `keep` newest checkpoints.
+pub fn prune_checkpoints(run_dir: &Path, keep: usize) -> std::io::Result<()> {
+    let mut versions: Vec<(u64, PathBuf)> = std::fs::read_dir(checkpoint_dir(run_dir))?
+        .filter_map(|entry| {
+            let path = entry.ok()?.path();
+            let name = path.file_name()?.to_str()?.to_string();
+            let version = name
+                .strip_prefix("ckpt-")?
+                .strip_suffix(".safetensors")?
+                .parse()
+                .ok()?;
+            Some((version, path))
+        })
+        .collect();
+    versions.sort();
+    let excess = versions.len().saturating_sub(keep);
+    for (_, path) in versions.into_iter().take(excess) {
+        std::fs::remove_file(path)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latest_checkpoint_is_the_highest_version_and_pruning_keeps_the_newest() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(checkpoint_dir(dir.path())).unwrap();
+        for version in [5, 120, 40] {
+            std::fs::write(checkpoint_path(dir.path(), version), b"x").unwrap();
+        }
+        std::fs::write(checkpoint_dir(dir.path()).join("notes.txt"), b"x").unwrap();
+        assert_eq!(latest_checkpoint(dir.path()).unwrap().0, 120);
+        prune_checkpoints(dir.path(), 2).unwrap();
+        assert!(!checkpoint_path(dir.path(), 5).exists());
+        assert!(checkpoint_path(dir.path(), 40).exists());
+        assert_eq!(latest_checkpoint(dir.path()).unwrap().0, 120);
+    }
+
+    #[test]
+    fn an_empty_run_folder_has_no_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(latest_checkpoint(dir.path()).is_none());
+    }
+}

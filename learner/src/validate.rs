@@ -1,0 +1,170 @@
+//! Why a gradient message is refused, counted and logged without stopping the learner.
+
+use rally_bus::{Dtype, Gradients};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// The reasons a gradient message is dropped instead of applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum DropReason {
+    /// Bytes that do not decode as a `Gradients` protobuf.
+    Malformed,
+    /// Computed for another network (`Gradients.model` differs).
+    WrongModel,
+    /// Tensors whose names, shapes, dtypes or sizes do not match the network.
+    Mismatch,
+    /// A NaN or infinite value in a tensor or a loss term.
+    NonFinite,
+    /// `version - base_version` above `max_staleness`.
+    Stale,
+    /// `base_version` ahead of the learner (from a learner that was further along).
+    FutureVersion,
+    /// The optimizer refused the update.
+    ApplyFailed,
+}
+
+impl DropReason {
+    /// The name in the status JSON and the logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            DropReason::Malformed => "malformed",
+            DropReason::WrongModel => "wrong_model",
+            DropReason::Mismatch => "mismatch",
+            DropReason::NonFinite => "non_finite",
+            DropReason::Stale => "stale",
+            DropReason::FutureVersion => "future_version",
+            DropReason::ApplyFailed => "apply_failed",
+        }
+    }
+}
+
+/// Refuses a message carrying any non-finite value, before it reaches the optimizer: one NaN
+/// applied would poison the shared weights for every actor.
+pub fn check_finite(grads: &Gradients) -> Result<(), String> {
+    for (what, value) in [
+        ("policy_loss", grads.policy_loss),
+        ("value_loss", grads.value_loss),
+        ("entropy", grads.entropy),
+    ] {
+        if !value.is_finite() {
+            return Err(format!("{what} is {value}"));
+        }
+    }
+    for tensor in &grads.tensors {
+        let finite = match tensor.dtype() {
+            Dtype::F32 => tensor
+                .data
+                .chunks_exact(4)
+                .all(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) & 0x7f80_0000 != 0x7f80_0000),
+            Dtype::Bf16 => tensor
+                .data
+                .chunks_exact(2)
+                .all(|b| u16::from_le_bytes([b[0], b[1]]) & 0x7f80 != 0x7f80),
+            // Left to the codec, which refuses unknown dtypes as a mismatch.
+            Dtype::Unspecified => true,
+        };
+        if !finite {
+            return Err(format!("tensor {} holds NaN or infinity", tensor.name));
+        }
+    }
+    Ok(())
+}
+
+/// Counts drops by reason and logs each reason at most once per interval (with the count
+/// since the last line), so a flood of bad messages cannot flood the log.
+pub struct DropLog {
+    counts: BTreeMap<DropReason, u64>,
+    unlogged: BTreeMap<DropReason, (u64, Option<Instant>)>,
+    interval: Duration,
+}
+
+impl DropLog {
+    pub fn new(interval: Duration) -> DropLog {
+        DropLog {
+            counts: BTreeMap::new(),
+            unlogged: BTreeMap::new(),
+            interval,
+        }
+    }
+
+    /// Records one drop from `source` (the message's key) with its detail.
+    pub fn record(&mut self, reason: DropReason, source: &str, detail: &str) {
+        *self.counts.entry(reason).or_default() += 1;
+        let (pending, last) = self.unlogged.entry(reason).or_insert((0, None));
+        *pending += 1;
+        let due = last.is_none_or(|at| at.elapsed() >= self.interval);
+        if due {
+            tracing::warn!(
+                reason = reason.name(),
+                count = *pending,
+                "dropped gradient from {source}: {detail}"
+            );
+            *pending = 0;
+            *last = Some(Instant::now());
+        }
+    }
+
+    /// Drops so far, by reason name.
+    pub fn counts(&self) -> BTreeMap<String, u64> {
+        self.counts
+            .iter()
+            .map(|(reason, count)| (reason.name().to_string(), *count))
+            .collect()
+    }
+
+    pub fn count(&self, reason: DropReason) -> u64 {
+        self.counts.get(&reason).copied().unwrap_or(0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rally_bus::Tensor;
+
+    fn grads_with(dtype: Dtype, data: Vec<u8>) -> Gradients {
+        Gradients {
+            tensors: vec![Tensor {
+                name: "w".into(),
+                shape: vec![2],
+                dtype: dtype as i32,
+                data,
+            }],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn finite_values_pass() {
+        let f32s: Vec<u8> = [1.5f32, -0.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        assert!(check_finite(&grads_with(Dtype::F32, f32s)).is_ok());
+        // bf16 1.0 = 0x3f80, -2.0 = 0xc000.
+        let bf16s = [0x80, 0x3f, 0x00, 0xc0].to_vec();
+        assert!(check_finite(&grads_with(Dtype::Bf16, bf16s)).is_ok());
+    }
+
+    #[test]
+    fn nan_and_infinity_are_refused_in_both_dtypes() {
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let f32s: Vec<u8> = [0.5f32, bad].iter().flat_map(|v| v.to_le_bytes()).collect();
+            assert!(check_finite(&grads_with(Dtype::F32, f32s)).is_err(), "{bad}");
+            let bf16 = ((bad.to_bits() >> 16) as u16).to_le_bytes();
+            let bf16s = [0x80, 0x3f, bf16[0], bf16[1]].to_vec();
+            assert!(check_finite(&grads_with(Dtype::Bf16, bf16s)).is_err(), "{bad}");
+        }
+        let mut loss = grads_with(Dtype::F32, vec![0; 8]);
+        loss.entropy = f32::NAN;
+        assert!(check_finite(&loss).is_err());
+    }
+
+    #[test]
+    fn drops_are_counted_by_reason() {
+        let mut log = DropLog::new(Duration::from_secs(60));
+        log.record(DropReason::Stale, "k", "x");
+        log.record(DropReason::Stale, "k", "x");
+        log.record(DropReason::NonFinite, "k", "x");
+        assert_eq!(log.count(DropReason::Stale), 2);
+        assert_eq!(log.counts().get("non_finite"), Some(&1));
+        assert_eq!(log.count(DropReason::Malformed), 0);
+    }
+}

@@ -1,0 +1,224 @@
+//! The whole loop with real processes: two `rally game` servers, a `rally learner` and a
+//! `rally actor` with two workers, over TCP and zenoh on loopback; the test watches the bus
+//! through its own zenoh session.
+
+use prost::Message;
+use rally_proto::bus::{Dtype, Gradients, RunStats, Tensor, Weights};
+use rally_tests::{free_port, wait_for, zenoh_session, Service};
+use serde_json::Value;
+use std::path::Path;
+use std::time::Duration;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::Wait;
+
+/// Small images and the small encoder keep the networks fast.
+const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
+const PATIENCE: Duration = Duration::from_secs(60);
+
+struct Cluster {
+    endpoint: String,
+    games: Vec<String>,
+    _game_servers: Vec<Service>,
+}
+
+fn start_games(log_dir: &Path, count: usize) -> Cluster {
+    let mut games = Vec::new();
+    let mut servers = Vec::new();
+    for index in 0..count {
+        let addr = format!("127.0.0.1:{}", free_port());
+        servers.push(Service::start(
+            &format!("game-{index}"),
+            log_dir,
+            &["game", "--listen", &addr, "--track", "coast"],
+        ));
+        games.push(addr);
+    }
+    Cluster {
+        endpoint: format!("tcp/127.0.0.1:{}", free_port()),
+        games,
+        _game_servers: servers,
+    }
+}
+
+fn start_learner(cluster: &Cluster, log_dir: &Path, name: &str, run: &str, run_dir: &Path) -> Service {
+    let mut args = vec![
+        "learner",
+        "--run",
+        run,
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+        "--listen",
+        &cluster.endpoint,
+        "--checkpoint-minutes",
+        "0.02",
+    ];
+    args.extend(MODEL);
+    Service::start(name, log_dir, &args)
+}
+
+fn start_actor(cluster: &Cluster, log_dir: &Path, run: &str, workers: usize) -> Service {
+    let workers = workers.to_string();
+    let mut args = vec![
+        "actor", "--run", run, "--connect", &cluster.endpoint, "--name", "e2e", "--workers", &workers,
+        "--track", "coast", "--seed", "7",
+    ];
+    for game in &cluster.games {
+        args.extend(["--game", game.as_str()]);
+    }
+    args.extend(MODEL);
+    Service::start("actor", log_dir, &args)
+}
+
+fn subscribe(session: &zenoh::Session, key: &str) -> Subscriber<FifoChannelHandler<Sample>> {
+    session.declare_subscriber(key).wait().expect("a subscription")
+}
+
+fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
+    let sample = sub.recv_timeout(Duration::from_millis(200)).ok().flatten()?;
+    serde_json::from_slice(&sample.payload().to_bytes()).ok()
+}
+
+fn count(status: &Value, section: &str, key: &str) -> u64 {
+    status[section][key].as_u64().unwrap_or(0)
+}
+
+/// The learner's current weights, asked for with a query (as a late-joining actor does).
+fn query_weights(session: &zenoh::Session, run: &str) -> Option<Weights> {
+    let replies = session
+        .get(format!("rally/{run}/weights"))
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .ok()?;
+    let reply = replies.recv().ok()?;
+    let sample = reply.result().ok()?;
+    Weights::decode(sample.payload().to_bytes().as_ref()).ok()
+}
+
+#[test]
+fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path();
+    let run_dir = dir.path().join("run");
+    let cluster = start_games(logs, 2);
+    let mut learner = start_learner(&cluster, logs, "learner", "loop", &run_dir);
+    let mut actor = start_actor(&cluster, logs, "loop", 2);
+
+    let session = zenoh_session(&cluster.endpoint);
+    let status = subscribe(&session, "rally/loop/status");
+    let stats = subscribe(&session, "rally/loop/stats/**");
+
+    let trained = wait_for("gradients of both workers applied", PATIENCE, || {
+        next_status(&status).filter(|s| {
+            count(s, "applied_by_worker", "e2e/0") >= 2
+                && count(s, "applied_by_worker", "e2e/1") >= 2
+        })
+    });
+    assert!(trained["version"].as_u64().unwrap() >= 4, "{trained}");
+    assert!(trained["actors_alive"].as_array().unwrap().iter().any(|a| a == "e2e"), "{trained}");
+
+    let run = wait_for("the stats of a finished run", PATIENCE, || {
+        let sample = stats.recv_timeout(Duration::from_millis(200)).ok().flatten()?;
+        RunStats::decode(sample.payload().to_bytes().as_ref()).ok()
+    });
+    assert_eq!(run.actor, "e2e");
+    assert!(run.worker < 2);
+    assert!(run.steps > 0, "{run:?}");
+    assert!(!run.end_reason.is_empty(), "{run:?}");
+
+    wait_for("a periodic checkpoint", PATIENCE, || {
+        std::fs::read_dir(run_dir.join("checkpoints")).ok()?.next()
+    });
+
+    // Stop the actor first so that nothing changes the weights after the learner's last word.
+    actor.stop(Duration::from_secs(20));
+    let weights = subscribe(&session, "rally/loop/weights");
+    learner.stop(Duration::from_secs(20));
+    let mut last_published = None;
+    while let Ok(Some(sample)) = weights.recv_timeout(Duration::from_millis(500)) {
+        last_published = Weights::decode(sample.payload().to_bytes().as_ref()).ok();
+    }
+    let before = match last_published {
+        Some(weights) => weights,
+        None => panic!("the learner published no weights at shutdown"),
+    };
+
+    let _resumed = start_learner(&cluster, logs, "learner-resumed", "loop", &run_dir);
+    let after = wait_for("the resumed learner's weights", PATIENCE, || query_weights(&session, "loop"));
+    assert_eq!(after.version, before.version);
+    assert_eq!(after.env_steps, before.env_steps);
+    assert_eq!(after.model, before.model);
+    assert_eq!(after.tensors, before.tensors, "parameters differ after resuming");
+}
+
+#[test]
+fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path();
+    let cluster = start_games(logs, 1);
+    let _learner = start_learner(&cluster, logs, "learner", "bad", &dir.path().join("run"));
+    let _actor = start_actor(&cluster, logs, "bad", 1);
+
+    let session = zenoh_session(&cluster.endpoint);
+    let status = subscribe(&session, "rally/bad/status");
+    let weights = wait_for("the learner's weights", PATIENCE, || query_weights(&session, "bad"));
+
+    let poisoned = Gradients {
+        base_version: weights.version,
+        actor: "evil".into(),
+        worker: 0,
+        model: weights.model.clone(),
+        env_steps: 5,
+        rollouts: 1,
+        tensors: weights
+            .tensors
+            .iter()
+            .map(|t| {
+                let numel: i64 = t.shape.iter().product();
+                Tensor {
+                    name: t.name.clone(),
+                    shape: t.shape.clone(),
+                    dtype: Dtype::F32 as i32,
+                    data: f32::NAN.to_le_bytes().repeat(numel as usize),
+                }
+            })
+            .collect(),
+        ..Default::default()
+    };
+    let wrong_model = Gradients {
+        model: "not/this-network".into(),
+        ..poisoned.clone()
+    };
+    let put = |key: &str, bytes: Vec<u8>| {
+        session
+            .put(key, bytes)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .expect("a put");
+    };
+    put("rally/bad/grads/evil/0", b"\xff\xff\xff\xff not a protobuf".to_vec());
+    put("rally/bad/grads/evil/0", poisoned.encode_to_vec());
+    put("rally/bad/grads/evil/0", wrong_model.encode_to_vec());
+
+    let counted = wait_for("the drops counted in the status", PATIENCE, || {
+        next_status(&status).filter(|s| {
+            count(s, "dropped", "malformed") >= 1
+                && count(s, "dropped", "non_finite") >= 1
+                && count(s, "dropped", "wrong_model") >= 1
+        })
+    });
+    let version = counted["version"].as_u64().unwrap();
+    assert_eq!(count(&counted, "applied_by_worker", "evil/0"), 0, "{counted}");
+    wait_for("training to go on after the bad gradients", PATIENCE, || {
+        next_status(&status).filter(|s| s["version"].as_u64().unwrap_or(0) > version)
+    });
+    let after = wait_for("weights after the drops", PATIENCE, || query_weights(&session, "bad"));
+    let finite = after.tensors.iter().all(|t| {
+        t.data
+            .chunks_exact(4)
+            .all(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
+    });
+    assert!(finite, "NaN reached the shared weights");
+}
