@@ -610,14 +610,15 @@ impl ActorCritic {
                 let normal_logp = z.square() * -0.5 - &log_std - half_ln_2pi;
                 let b = target.narrow(1, 2, 2);
                 // log sigmoid(l) = -softplus(-l); log(1 - sigmoid(l)) = -softplus(l).
-                let bern_logp =
-                    -(&b * (-&logits).softplus() + (1.0 - &b) * logits.softplus());
+                let not_b: Tensor = 1.0 - &b;
+                let bern_nll: Tensor = &b * (-&logits).softplus() + not_b * logits.softplus();
+                let bern_logp = -bern_nll;
                 let logp = normal_logp.sum_dim_intlist(1, false, Kind::Float)
                     + bern_logp.sum_dim_intlist(1, false, Kind::Float);
                 let normal_entropy = (&log_std + (0.5 + half_ln_2pi)).sum(Kind::Float);
                 let p = logits.sigmoid();
-                let bern_entropy =
-                    &p * (-&logits).softplus() + (1.0 - &p) * logits.softplus();
+                let not_p: Tensor = 1.0 - &p;
+                let bern_entropy: Tensor = &p * (-&logits).softplus() + not_p * logits.softplus();
                 let entropy = bern_entropy.sum_dim_intlist(1, false, Kind::Float) + normal_entropy;
                 (logp, entropy)
             }

@@ -149,7 +149,7 @@ mod tests {
         let mut o = RmsProp::new(&m, RmsPropConfig { lr: 0.01, ..Default::default() });
         let name = "value.bias";
         let p0 = m.parameter(name).unwrap().double_value(&[0]);
-        let mut grads = Gradients::zeros_like(&m);
+        let grads = Gradients::zeros_like(&m);
         let _ = grads.get(name).unwrap().shallow_clone().fill_(2.0);
         o.apply(&mut m, &grads, 0).unwrap();
         o.apply(&mut m, &grads, 0).unwrap();

@@ -34,6 +34,8 @@ enum Command {
     Drive(commands::drive::Args),
     /// Prints the learner's live status from the bus.
     Monitor(commands::monitor::Args),
+    /// Serves one rally game over TCP for actors (the game bridge).
+    Game(commands::game::Args),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
         Command::Learner(args) => commands::learner::run(args),
         Command::Actor(args) => commands::actor::run(args),
         Command::Monitor(args) => commands::monitor::run(args),
+        Command::Game(args) => commands::game::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

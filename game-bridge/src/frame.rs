@@ -191,6 +191,21 @@ mod tests {
     }
 
     #[test]
+    fn the_example_frame_in_the_protocol_doc_is_exact() {
+        let message = ClientMessage {
+            body: Some(Body::Hello(Hello {
+                protocol_version: 1,
+                seed: 7,
+                ..Default::default()
+            })),
+        };
+        assert_eq!(
+            encode_frame(&message),
+            [0x00, 0x00, 0x00, 0x06, 0x0a, 0x04, 0x08, 0x01, 0x30, 0x07]
+        );
+    }
+
+    #[test]
     fn oversized_prefix_is_refused_before_reading_the_body() {
         // "GET " read as a big-endian length.
         let wire = b"GET / HTTP/1.1\r\n";

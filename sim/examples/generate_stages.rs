@@ -275,9 +275,14 @@ impl Writer<'_> {
         } else if self.patch_allowed && self.rng.random_bool(r.patch_chance) {
             self.surface = r.patch_surface;
         }
-        let limit = if hairpin { r.max_grade.min(6.0) } else { r.max_grade };
-        let grade = (self.grade + self.rng.random_range(-3.0..3.0) + 0.15 * (r.grade_bias - self.grade))
-            .clamp(-limit, limit);
+        let limit = if hairpin {
+            r.max_grade.min(6.0)
+        } else {
+            r.max_grade
+        };
+        let grade =
+            (self.grade + self.rng.random_range(-3.0..3.0) + 0.15 * (r.grade_bias - self.grade))
+                .clamp(-limit, limit);
         self.grade = Self::round(grade);
         let width = Self::round(self.rng.random_range(r.width.0..r.width.1));
         let (left, right) = (r.sides)(&mut self.rng, corner);
@@ -292,7 +297,10 @@ impl Writer<'_> {
     fn straight(&mut self, length: f64) {
         let length = Self::round(length);
         let (grade, common) = self.common(false, false);
-        let _ = writeln!(self.out, "[[section]]\nkind = \"straight\"\nlength = {length}");
+        let _ = writeln!(
+            self.out,
+            "[[section]]\nkind = \"straight\"\nlength = {length}"
+        );
         self.out.push_str(&grade);
         if length > 60.0 && self.rng.random_bool(0.3) {
             // Crests and dips, gentle enough for the grade limit.
@@ -331,7 +339,10 @@ impl Writer<'_> {
         }
         self.out.push_str(&grade);
         self.out.push_str(&common);
-        let _ = writeln!(self.out, "\n[[section]]\nkind = \"transition\"\nlength = {transition}\n{common}");
+        let _ = writeln!(
+            self.out,
+            "\n[[section]]\nkind = \"transition\"\nlength = {transition}\n{common}"
+        );
         let turned = (arc_angle + transition_turn) * angle.signum();
         self.heading += turned;
         self.length += 2.0 * transition + arc_angle.to_radians() * radius;
@@ -339,7 +350,9 @@ impl Writer<'_> {
 
     fn hairpin_block(&mut self) {
         let r = self.recipe;
-        let count = self.rng.random_range(r.hairpins_per_block.0..=r.hairpins_per_block.1);
+        let count = self
+            .rng
+            .random_range(r.hairpins_per_block.0..=r.hairpins_per_block.1);
         // Turn across the direction of progress first, then zig-zag up the slope.
         let mut side = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let across = self.base + 85.0 * side;
@@ -372,7 +385,8 @@ impl Writer<'_> {
             }
             self.base = (self.base + self.rng.random_range(-15.0..15.0)).clamp(-50.0, 50.0);
             let radius = self.rng.random_range(r.radius.0..r.radius.1);
-            let mut angle = self.rng.random_range(20.0..110.0) * if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let mut angle = self.rng.random_range(20.0..110.0)
+                * if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
             // Keep heading within 70 degrees of the direction of progress.
             if (self.heading + angle - self.base).abs() > 70.0 {
                 angle = -angle;
@@ -414,7 +428,10 @@ fn generate(recipe: &Recipe, seed: u64) -> String {
     let _ = writeln!(text, "name = \"{}\"", recipe.name);
     let _ = writeln!(text, "theme = \"{}\"", recipe.theme);
     let _ = writeln!(text, "description = \"{}\"\n", recipe.description);
-    let _ = writeln!(text, "[start]\nx = 0.0\ny = 0.0\nz = 100.0\nheading_deg = 90.0\n");
+    let _ = writeln!(
+        text,
+        "[start]\nx = 0.0\ny = 0.0\nz = 100.0\nheading_deg = 90.0\n"
+    );
     let _ = writeln!(
         text,
         "[defaults]\nwidth = {}\nsurface = \"{}\"\nbank = {}\n",
@@ -425,14 +442,20 @@ fn generate(recipe: &Recipe, seed: u64) -> String {
 }
 
 fn main() {
-    let dir = std::env::args().nth(1).unwrap_or_else(|| "sim/stages".into());
+    let dir = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "sim/stages".into());
     for recipe in &RECIPES {
         let mut seed = recipe.seed;
         loop {
             let text = generate(recipe, seed);
             match Stage::from_toml_str(&text, recipe.name) {
                 Ok(stage) if (stage.length_m() - recipe.length_m).abs() > 20.0 => {
-                    eprintln!("{} seed {seed}: {:.0} m long, drawing again", recipe.name, stage.length_m());
+                    eprintln!(
+                        "{} seed {seed}: {:.0} m long, drawing again",
+                        recipe.name,
+                        stage.length_m()
+                    );
                     seed += 1000;
                 }
                 Ok(stage) => {

@@ -20,7 +20,7 @@ fn main() {
         time_s: 2.0,
         ..Lighting::default()
     };
-    let mut save = |name: &str, rgb: &[u8]| {
+    let save = |name: &str, rgb: &[u8]| {
         let path = dir.join(format!("render_{name}.png"));
         image::save_buffer(&path, rgb, width, height, image::ExtendedColorType::Rgb8)
             .expect("write the PNG");

@@ -53,7 +53,11 @@ impl Expert {
         let d = target - position;
         // Pursuit from the direction of travel, which differs from the heading in a slide; the
         // slip angle added back is the counter-steer that keeps a slide in check.
-        let slip = if speed > 3.0 { t.slip_angle_rad as f64 } else { 0.0 };
+        let slip = if speed > 3.0 {
+            t.slip_angle_rad as f64
+        } else {
+            0.0
+        };
         let alpha = crate::stage::wrap_angle(d.y.atan2(d.x) - heading - slip);
         let distance = d.length().max(1.0);
         let curvature = 2.0 * alpha.sin() / distance;
@@ -67,8 +71,8 @@ impl Expert {
         // Speed plan: the slowest of "corner speed plus what braking gains over the distance to
         // it" over the road ahead.
         let mut mu_braking = grip(t.surface).mu;
-        let horizon = (speed * speed / (2.0 * self.braking_grip * mu_braking * GRAVITY) + 40.0)
-            .min(300.0);
+        let horizon =
+            (speed * speed / (2.0 * self.braking_grip * mu_braking * GRAVITY) + 40.0).min(300.0);
         // Less grip, less control authority: slower on slippery straights too.
         let mut allowed = self.max_speed_mps * grip(t.surface).mu.sqrt();
         let mut d_ahead = 0.0;

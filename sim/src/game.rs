@@ -147,7 +147,9 @@ pub enum SimError {
     InvalidControl(#[from] ControlError),
     #[error("checkpoint {index} is out of range: the stage has {count} checkpoints (0..{count})")]
     CheckpointOutOfRange { index: usize, count: usize },
-    #[error("image size {width}x{height} is out of range: each side must be 1 to {MAX_IMAGE_SIDE}")]
+    #[error(
+        "image size {width}x{height} is out of range: each side must be 1 to {MAX_IMAGE_SIDE}"
+    )]
     InvalidImageSize { width: u32, height: u32 },
 }
 
@@ -397,7 +399,11 @@ impl Game {
             }
         }
 
-        let previous = self.run.as_ref().map(|r| r.contacts.clone()).unwrap_or_default();
+        let previous = self
+            .run
+            .as_ref()
+            .map(|r| r.contacts.clone())
+            .unwrap_or_default();
         for (contact, toward, penetration) in pushes {
             let known = previous.contains(&contact);
             if penetration <= 0.0 {
@@ -512,7 +518,8 @@ impl Game {
             .as_ref()
             .map_or((0, None), |run| (run.frame, run.end));
         let image = if self.render_enabled {
-            let mut image = vec![0u8; self.config.image_width as usize * self.config.image_height as usize * 3];
+            let mut image =
+                vec![0u8; self.config.image_width as usize * self.config.image_height as usize * 3];
             let camera = self.camera();
             let lighting = Lighting {
                 time_s: self.animation_phase_s + telemetry.time_s,

@@ -277,9 +277,9 @@ pub fn step(car: &mut CarState, params: &CarParams, inputs: &Inputs, ground: &Gr
     }
     car.engine_rpm = rpm_in(car.gear).max(params.idle_rpm);
     let ratio = params.gear_ratios[car.gear - 1] * params.final_drive;
-    let drive_total = inputs.gas * engine_torque(params, car.engine_rpm) * ratio
-        * params.drivetrain_efficiency
-        / params.wheel_radius;
+    let drive_total =
+        inputs.gas * engine_torque(params, car.engine_rpm) * ratio * params.drivetrain_efficiency
+            / params.wheel_radius;
 
     // The hand brake disconnects and locks the rear axle: all drive goes to the front.
     let rear_locked = inputs.hand_brake > 0.5;
@@ -390,7 +390,8 @@ mod tests {
     fn engine_torque_is_capped_and_stops_at_the_redline() {
         let p = CarParams::default();
         assert!(engine_torque(&p, 3000.0) <= p.max_torque_nm + 1e-9);
-        let power = engine_torque(&p, p.peak_power_rpm) * p.peak_power_rpm * std::f64::consts::TAU / 60.0;
+        let power =
+            engine_torque(&p, p.peak_power_rpm) * p.peak_power_rpm * std::f64::consts::TAU / 60.0;
         assert!((power - p.peak_power_w).abs() < 1.0, "{power}");
         assert_eq!(engine_torque(&p, p.redline_rpm + 1.0), 0.0);
     }

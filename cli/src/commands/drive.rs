@@ -71,8 +71,8 @@ pub fn run(args: Args) -> Result<()> {
 
     let mut encoder = match &args.record {
         Some(path) => {
-            let file = File::create(path)
-                .with_context(|| format!("cannot create {}", path.display()))?;
+            let file =
+                File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
             let (w, h) = (u16::try_from(args.width)?, u16::try_from(args.height)?);
             let mut encoder = gif::Encoder::new(BufWriter::new(file), w, h, &[])?;
             encoder.set_repeat(gif::Repeat::Infinite)?;
@@ -131,7 +131,11 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         0.0
     };
-    println!("stage          {} ({:.2} km)", stage.name(), stage.length_m() / 1000.0);
+    println!(
+        "stage          {} ({:.2} km)",
+        stage.name(),
+        stage.length_m() / 1000.0
+    );
     println!("end            {end}");
     println!("distance       {distance_km:.2} km (from {:.0} m)", start_s);
     println!("time           {time_s:.1} s");

@@ -2,6 +2,7 @@
 
 pub mod doctor;
 pub mod drive;
+pub mod game;
 pub mod track;
 pub mod actor;
 pub mod learner;

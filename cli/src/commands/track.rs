@@ -157,7 +157,13 @@ fn run_show(args: ShowArgs) -> Result<()> {
     }
     for r in road {
         let (x, y) = view.pixel(r.centre.x, r.centre.y);
-        disc(&mut img, x, y, r.half_width * scale, surface_colour(r.surface));
+        disc(
+            &mut img,
+            x,
+            y,
+            r.half_width * scale,
+            surface_colour(r.surface),
+        );
     }
     for (i, &c) in stage.checkpoints_m().iter().enumerate() {
         let p = stage.sample_at(c).centre;
@@ -182,7 +188,9 @@ fn run_show(args: ShowArgs) -> Result<()> {
 
     let mut per_surface = std::collections::BTreeMap::new();
     for r in road {
-        *per_surface.entry(format!("{:?}", r.surface)).or_insert(0usize) += 1;
+        *per_surface
+            .entry(format!("{:?}", r.surface))
+            .or_insert(0usize) += 1;
     }
     let climb: f64 = road
         .windows(2)
@@ -195,7 +203,10 @@ fn run_show(args: ShowArgs) -> Result<()> {
         .recip();
     println!("stage      {} ({:?})", stage.name(), stage.theme());
     println!("length     {:.2} km", stage.length_m() / 1000.0);
-    println!("checkpoints {} (every 100 m; big dots every km)", stage.checkpoints_m().len());
+    println!(
+        "checkpoints {} (every 100 m; big dots every km)",
+        stage.checkpoints_m().len()
+    );
     println!("climb      {climb:.0} m, tightest radius {min_radius:.0} m");
     for (surface, metres) in per_surface {
         println!("surface    {surface:8} {:.2} km", metres as f64 / 1000.0);

@@ -35,9 +35,9 @@ pub mod synthetic;
 mod tests;
 
 use crate::math::Vec3;
-use crate::world::{BarrierKind, Camera, Lighting, ObjectKind, Scene, Surface};
+use crate::world::{BarrierKind, Camera, Lighting, ObjectKind, Scene, Surface, Theme};
 use palette::{hash, palette, skyline_elevation, surface_colour, Palette, Rgb, LINE};
-use raster::{Cull, Raster, V3};
+use raster::{Cull, Raster, Vert, V3};
 
 /// How far behind the hint the road window starts, m.
 pub const WINDOW_BEHIND_M: f64 = 30.0;
@@ -46,6 +46,10 @@ pub const WINDOW_AHEAD_M: f64 = 400.0;
 
 /// Width of the verge strip next to the road edge, m.
 const VERGE_M: f32 = 1.2;
+/// How far the verge's outer edge lies below the road edge, m.
+const VERGE_DROP_M: f32 = 0.03;
+/// The ground beyond the verge falls away from the road by this much per metre.
+const GROUND_SLOPE: f32 = 0.04;
 /// Width of the painted lines on tarmac, m.
 const EDGE_LINE_M: f32 = 0.15;
 const CENTRE_LINE_HALF_M: f32 = 0.06;
@@ -65,7 +69,24 @@ pub struct Renderer {
     samples: Vec<Sample>,
     barriers: Vec<usize>,
     lut: Vec<[u8; 3]>,
+    /// Unit directions around the horizon and the far skyline's elevation there (per theme).
+    skyline_dirs: Vec<Vec3>,
+    skyline: Vec<f32>,
+    skyline_theme: Option<Theme>,
 }
+
+/// Cross-section vertices of a kept sample, right to left.
+const X_GROUND_R: usize = 0;
+const X_VERGE_R: usize = 1;
+const X_EDGE_R: usize = 2;
+const X_LINE_R: usize = 3;
+const X_CENTRE_R: usize = 4;
+const X_CENTRE_L: usize = 5;
+const X_LINE_L: usize = 6;
+const X_EDGE_L: usize = 7;
+const X_VERGE_L: usize = 8;
+const X_GROUND_L: usize = 9;
+const X_N: usize = 10;
 
 /// A kept road sample, in camera space.
 #[derive(Clone, Copy, Debug)]
@@ -82,9 +103,12 @@ struct Sample {
     hw: f32,
     dist: f32,
     surface: Surface,
-    /// Ground strip widths beyond the verge.
-    ground_l: f32,
-    ground_r: f32,
+    /// The cross-section, projected; the painted-line vertices only where `marks`.
+    x: [Vert; X_N],
+    /// Near enough for painted lines.
+    marks: bool,
+    /// Some cross-section vertex is in front of the near plane.
+    any_front: bool,
 }
 
 /// The camera's frame: eye and orthonormal right / up / forward axes in the world.
@@ -209,6 +233,14 @@ impl Renderer {
             samples: Vec::with_capacity(512),
             barriers: Vec::with_capacity(64),
             lut: Vec::with_capacity(1024),
+            skyline_dirs: (0..SKYLINE_SEGMENTS)
+                .map(|k| {
+                    let a = k as f64 / SKYLINE_SEGMENTS as f64 * std::f64::consts::TAU;
+                    Vec3::new(a.cos(), a.sin(), 0.0)
+                })
+                .collect(),
+            skyline: Vec::with_capacity(SKYLINE_SEGMENTS),
+            skyline_theme: None,
         }
     }
 
@@ -306,7 +338,7 @@ impl Renderer {
         };
 
         let s_hint = if s_hint_m.is_finite() { s_hint_m } else { 0.0 };
-        let eye_height = self.build_samples(scene, &frame, s_hint, focal);
+        let eye_height = self.build_samples(scene, &frame, s_hint, &ctx);
         let s_lo = s_hint - WINDOW_BEHIND_M;
         let s_hi = s_hint + WINDOW_AHEAD_M;
         self.barriers.clear();
@@ -323,14 +355,28 @@ impl Renderer {
             &ctx,
         );
         draw_objects(&mut self.raster, out_rgb, &frame, &ctx, s_lo, s_hi);
-        draw_skyline(&mut self.raster, out_rgb, &frame, &ctx, haze);
+        if self.skyline_theme != Some(scene.theme) {
+            self.skyline.clear();
+            self.skyline
+                .extend((0..SKYLINE_SEGMENTS).map(|k| skyline_elevation(&pal, k, SKYLINE_SEGMENTS)));
+            self.skyline_theme = Some(scene.theme);
+        }
+        draw_skyline(
+            &mut self.raster,
+            out_rgb,
+            &frame,
+            &ctx,
+            haze,
+            &self.skyline_dirs,
+            &self.skyline,
+        );
         build_lut(&mut self.lut, h, &ctx, zenith, horizon, eye_height);
         fill_background(&self.raster, out_rgb, &frame, &self.lut);
     }
 
     /// Picks the road samples to draw and moves them to camera space. Returns the eye's height
     /// above the road near the hint (for the far ground plane).
-    fn build_samples(&mut self, scene: &Scene, frame: &Frame, s_hint: f64, focal: f32) -> f32 {
+    fn build_samples(&mut self, scene: &Scene, frame: &Frame, s_hint: f64, ctx: &Ctx) -> f32 {
         self.samples.clear();
         let road = scene.road;
         if road.is_empty() {
@@ -353,15 +399,18 @@ impl Renderer {
         } else {
             1.5
         };
-        let up = frame.dir(Vec3::new(0.0, 0.0, 1.0));
-        // Metres per step grow with distance: about 4 px of the frame's focal per step metre.
-        let lod_k = 4.0 / focal.max(1.0);
+        let up = ctx.up;
+        let raster = &self.raster;
+        // Metres per step grow with distance, about 10 m per focal length: the chord of even a
+        // tight bend then strays less than a pixel from the curve.
+        let lod_k = 10.0 / raster.focal.max(1.0);
         let mut i = i_lo;
         loop {
             let rs = &road[i];
             let d = rs.centre - frame.eye;
             let dist = d.length() as f32;
             let left = rs.left();
+            let c = frame.dir(d);
             let lf = frame.dir(left);
             let (sb, cb) = (rs.bank as f32).sin_cos();
             let lat = lf * cb - up * sb;
@@ -378,7 +427,27 @@ impl Renderer {
                     ground_r = ground_r.min(lim);
                 }
             }
-            let want_m = (dist * lod_k).clamp(1.0, 16.0);
+            let marks = rs.surface == Surface::Tarmac && dist < ctx.line_cutoff;
+            // The road plane, then the verges and ground sloping gently down away from it.
+            let edge_l = c + lat * hw;
+            let edge_r = c - lat * hw;
+            let verge_l = edge_l + lf * VERGE_M - up * VERGE_DROP_M;
+            let verge_r = edge_r - lf * VERGE_M - up * VERGE_DROP_M;
+            let mut x = [Vert::default(); X_N];
+            x[X_GROUND_R] = raster.vert(verge_r - lf * ground_r - up * (GROUND_SLOPE * ground_r));
+            x[X_VERGE_R] = raster.vert(verge_r);
+            x[X_EDGE_R] = raster.vert(edge_r);
+            x[X_EDGE_L] = raster.vert(edge_l);
+            x[X_VERGE_L] = raster.vert(verge_l);
+            x[X_GROUND_L] = raster.vert(verge_l + lf * ground_l - up * (GROUND_SLOPE * ground_l));
+            if marks {
+                x[X_LINE_R] = raster.vert(c - lat * (hw - EDGE_LINE_M));
+                x[X_CENTRE_R] = raster.vert(c - lat * CENTRE_LINE_HALF_M);
+                x[X_CENTRE_L] = raster.vert(c + lat * CENTRE_LINE_HALF_M);
+                x[X_LINE_L] = raster.vert(c + lat * (hw - EDGE_LINE_M));
+            }
+            let any_front = x.iter().any(|v| v.c.z >= raster.near);
+            let want_m = (dist * lod_k).clamp(1.0, 32.0);
             let mut step_m = 1.0f32;
             while step_m * 2.0 <= want_m {
                 step_m *= 2.0;
@@ -387,15 +456,16 @@ impl Renderer {
             let step = step.next_power_of_two();
             self.samples.push(Sample {
                 s: rs.s,
-                c: frame.dir(d),
+                c,
                 lat,
                 lf,
                 left_w: [left.x as f32, left.y as f32],
                 hw,
                 dist,
                 surface: rs.surface,
-                ground_l,
-                ground_r,
+                x,
+                marks,
+                any_front,
             });
             if i >= i_hi {
                 break;
@@ -418,15 +488,15 @@ fn draw_road(
     }
     let pal = &ctx.pal;
     let up = ctx.up;
+    let verge_cutoff = VERGE_M * r.focal;
     for k in 0..samples.len() - 1 {
         let a = &samples[k];
         let b = &samples[k + 1];
+        if !(a.any_front || b.any_front) {
+            continue;
+        }
         let mid = (a.c + b.c) * 0.5;
-        let extent = (a.c - b.c).length() * 0.5
-            + a.hw.max(b.hw)
-            + VERGE_M
-            + a.ground_l.max(a.ground_r).max(b.ground_l).max(b.ground_r)
-            + 6.0;
+        let extent = (a.c - b.c).length() * 0.5 + 0.5 * (a.x[X_GROUND_L].c - a.x[X_GROUND_R].c).length().max((b.x[X_GROUND_L].c - b.x[X_GROUND_R].c).length()) + 6.0;
         if !ctx.visible(mid, extent) {
             continue;
         }
@@ -434,53 +504,30 @@ fn draw_road(
         let fog = ctx.shader.fog(dist);
         let patch = (hash((a.s / 4.0).floor() as i64 as u32) & 1) as f32;
         let vary = 0.97 + 0.06 * patch;
+        // A strip between cross-section vertices `lo` (right) and `hi` (left).
+        let quad = |lo: usize, hi: usize| [a.x[hi], a.x[lo], b.x[lo], b.x[hi]];
 
         // The road surface.
-        let a_l = a.c + a.lat * a.hw;
-        let a_r = a.c - a.lat * a.hw;
-        let b_l = b.c + b.lat * b.hw;
-        let b_r = b.c - b.lat * b.hw;
         let road = surface_colour(a.surface, pal);
-        let markings = a.surface == Surface::Tarmac && dist < ctx.line_cutoff;
-        if markings {
-            let road_c = ctx.shader.col(road, vary, fog);
+        let road_c = ctx.shader.col(road, vary, fog);
+        if a.marks && b.marks {
             let line_c = ctx.shader.col(LINE, 1.0, fog);
             let dashed = a.s.rem_euclid(DASH_PERIOD_M) < DASH_M;
-            let offs = |s: &Sample| {
-                [
-                    -s.hw,
-                    -s.hw + EDGE_LINE_M,
-                    -CENTRE_LINE_HALF_M,
-                    CENTRE_LINE_HALF_M,
-                    s.hw - EDGE_LINE_M,
-                    s.hw,
-                ]
-            };
-            let oa = offs(a);
-            let ob = offs(b);
-            let cols = [
-                line_c,
-                road_c,
-                if dashed { line_c } else { road_c },
-                road_c,
-                line_c,
+            let strips = [
+                (X_EDGE_R, X_LINE_R, line_c),
+                (X_LINE_R, X_CENTRE_R, road_c),
+                (X_CENTRE_R, X_CENTRE_L, if dashed { line_c } else { road_c }),
+                (X_CENTRE_L, X_LINE_L, road_c),
+                (X_LINE_L, X_EDGE_L, line_c),
             ];
-            for j in 0..5 {
-                let q = [
-                    a.c + a.lat * oa[j + 1],
-                    a.c + a.lat * oa[j],
-                    b.c + b.lat * ob[j],
-                    b.c + b.lat * ob[j + 1],
-                ];
-                r.poly(out, &q, cols[j], Cull::Back);
+            for (lo, hi, col) in strips {
+                r.poly_v(out, &quad(lo, hi), col, Cull::Back);
             }
         } else {
-            let col = ctx.shader.col(road, vary, fog);
-            r.poly(out, &[a_l, a_r, b_r, b_l], col, Cull::Back);
+            r.poly_v(out, &quad(X_EDGE_R, X_EDGE_L), road_c, Cull::Back);
         }
 
-        // Verges and ground, following the road's elevation and sloping gently down from it.
-        let verge = ctx.shader.col(pal.shoulder, vary, fog);
+        // Verges and ground.
         let ground = ctx.shader.col(
             if patch > 0.5 {
                 pal.ground
@@ -490,19 +537,16 @@ fn draw_road(
             1.0,
             fog,
         );
-        let drop = 0.03;
-        let a_lv = a_l + a.lf * VERGE_M - up * drop;
-        let b_lv = b_l + b.lf * VERGE_M - up * drop;
-        let a_rv = a_r - a.lf * VERGE_M - up * drop;
-        let b_rv = b_r - b.lf * VERGE_M - up * drop;
-        let a_lg = a_lv + a.lf * a.ground_l - up * (0.04 * a.ground_l);
-        let b_lg = b_lv + b.lf * b.ground_l - up * (0.04 * b.ground_l);
-        let a_rg = a_rv - a.lf * a.ground_r - up * (0.04 * a.ground_r);
-        let b_rg = b_rv - b.lf * b.ground_r - up * (0.04 * b.ground_r);
-        r.poly(out, &[a_lv, a_l, b_l, b_lv], verge, Cull::Back);
-        r.poly(out, &[a_r, a_rv, b_rv, b_r], verge, Cull::Back);
-        r.poly(out, &[a_lg, a_lv, b_lv, b_lg], ground, Cull::Back);
-        r.poly(out, &[a_rv, a_rg, b_rg, b_rv], ground, Cull::Back);
+        if dist < verge_cutoff {
+            let verge = ctx.shader.col(pal.shoulder, vary, fog);
+            r.poly_v(out, &quad(X_EDGE_L, X_VERGE_L), verge, Cull::Back);
+            r.poly_v(out, &quad(X_VERGE_R, X_EDGE_R), verge, Cull::Back);
+            r.poly_v(out, &quad(X_VERGE_L, X_GROUND_L), ground, Cull::Back);
+            r.poly_v(out, &quad(X_GROUND_R, X_VERGE_R), ground, Cull::Back);
+        } else {
+            r.poly_v(out, &quad(X_EDGE_L, X_GROUND_L), ground, Cull::Back);
+            r.poly_v(out, &quad(X_GROUND_R, X_EDGE_R), ground, Cull::Back);
+        }
 
         // Barriers along the edges.
         let ds = b.s - a.s;
@@ -743,9 +787,20 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
 }
 
 /// The far ring of hills around the eye (rotation only: it stays at the horizon).
-fn draw_skyline(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, haze: f32) {
+fn draw_skyline(
+    r: &mut Raster,
+    out: &mut [u8],
+    frame: &Frame,
+    ctx: &Ctx,
+    haze: f32,
+    dirs: &[Vec3],
+    elevation: &[f32],
+) {
     let pal = &ctx.pal;
-    let n = SKYLINE_SEGMENTS;
+    let n = dirs.len().min(elevation.len());
+    if n == 0 {
+        return;
+    }
     let fog = 0.3 + 0.45 * haze;
     let rock = [
         ctx.shader.col(pal.hills, 0.92, fog),
@@ -757,34 +812,46 @@ fn draw_skyline(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, haze: 
     ];
     let up = ctx.up;
     let base = -0.012 * SKYLINE_M;
-    let mut prev: Option<(V3, f32)> = None;
-    for k in 0..=n {
-        let a = (k % n) as f64 / n as f64 * std::f64::consts::TAU;
-        let d = frame.dir(Vec3::new(a.cos(), a.sin(), 0.0)) * SKYLINE_M;
-        let e = skyline_elevation(pal, k % n, n);
-        if let Some((pd, pe)) = prev {
-            if (pd.z > 0.0 || d.z > 0.0) && (pe > 0.0 || e > 0.0) {
-                let lit = (e > pe) as usize;
-                let hs = pal.snowline;
-                let t0 = pe.min(hs) * SKYLINE_M;
-                let t1 = e.min(hs) * SKYLINE_M;
+    let hs = pal.snowline;
+    // A direction is outside the view sideways (with room for the hills' height).
+    let side = |d: V3| {
+        let m = 0.4 * d.z.abs() + 0.4 * SKYLINE_M;
+        if d.x > ctx.tan_x * d.z + m {
+            1
+        } else if d.x < -ctx.tan_x * d.z - m {
+            -1
+        } else {
+            0
+        }
+    };
+    let mut pd = frame.dir(dirs[n - 1]) * SKYLINE_M;
+    let mut pe = elevation[n - 1];
+    for k in 0..n {
+        let d = frame.dir(dirs[k]) * SKYLINE_M;
+        let e = elevation[k];
+        let (sp, sd) = (side(pd), side(d));
+        let visible = (pd.z > 0.0 || d.z > 0.0) && (pe > 0.0 || e > 0.0) && !(sp != 0 && sp == sd);
+        if visible {
+            let lit = (e > pe) as usize;
+            let t0 = pe.min(hs) * SKYLINE_M;
+            let t1 = e.min(hs) * SKYLINE_M;
+            r.poly(
+                out,
+                &[pd + up * base, d + up * base, d + up * t1, pd + up * t0],
+                rock[lit],
+                Cull::None,
+            );
+            if pe > hs || e > hs {
                 r.poly(
                     out,
-                    &[pd + up * base, d + up * base, d + up * t1, pd + up * t0],
-                    rock[lit],
+                    &[pd + up * t0, d + up * t1, d + up * (e * SKYLINE_M), pd + up * (pe * SKYLINE_M)],
+                    caps[lit],
                     Cull::None,
                 );
-                if pe > hs || e > hs {
-                    r.poly(
-                        out,
-                        &[pd + up * t0, d + up * t1, d + up * (e * SKYLINE_M), pd + up * (pe * SKYLINE_M)],
-                        caps[lit],
-                        Cull::None,
-                    );
-                }
             }
         }
-        prev = Some((d, e));
+        pd = d;
+        pe = e;
     }
 }
 
@@ -823,7 +890,13 @@ fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
     let uz = frame.up.z as f32;
     let fz = frame.fwd.z as f32;
     let n = lut.len();
+    if n == 0 {
+        return;
+    }
+    let top = (n - 1) as i32;
     let scale = 0.5 * (n - 1) as f32;
+    // The table index is affine along a row: step it in 16.16 fixed point.
+    const ONE: f32 = 65536.0;
     for row in 0..h {
         let zrow = &r.zbuf[row * w..(row + 1) * w];
         if zrow.iter().all(|&z| z > 0.0) {
@@ -831,15 +904,20 @@ fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
         }
         let b = (r.cy - (row as f32 + 0.5)) / f;
         let inv_len = 1.0 / (1.0 + b * b).sqrt();
-        let mut t = (fz + uz * b + rz * (0.5 - r.cx) / f) * inv_len;
+        let t0 = (fz + uz * b + rz * (0.5 - r.cx) / f) * inv_len;
         let dt = rz / f * inv_len;
+        // Clamped in float first, so the fixed-point sums cannot overflow (NaN gives 0).
+        let lim = 4.0 * n as f32;
+        let i0 = (((t0 + 1.0) * scale + 0.5).clamp(-lim, lim) * ONE) as i32;
+        let di = ((dt * scale).clamp(-lim / w as f32, lim / w as f32) * ONE) as i32;
+        let mut fi = i0;
         let orow = &mut out[row * w * 3..(row + 1) * w * 3];
         for (z, o) in zrow.iter().zip(orow.chunks_exact_mut(3)) {
             if *z <= 0.0 {
-                let i = ((t + 1.0) * scale + 0.5).clamp(0.0, (n - 1) as f32) as usize;
+                let i = (fi >> 16).clamp(0, top) as usize;
                 o.copy_from_slice(&lut[i]);
             }
-            t += dt;
+            fi = fi.wrapping_add(di);
         }
     }
 }

@@ -55,10 +55,19 @@ impl Mul<f32> for V3 {
 
 /// A projected vertex: screen position and 1/z (affine in screen space).
 #[derive(Clone, Copy, Debug, Default)]
-struct P {
+pub(crate) struct P {
     x: f32,
     y: f32,
     w: f32,
+}
+
+/// A camera-space vertex with its projection, computed once and shared by the polygons that
+/// meet there. `front` says whether it is in front of the near plane (and `p` valid).
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Vert {
+    pub c: V3,
+    p: P,
+    front: bool,
 }
 
 /// Which polygons to skip by their facing.
@@ -73,6 +82,9 @@ pub(crate) enum Cull {
 
 /// Most vertices a polygon may have (before clipping adds at most one).
 pub(crate) const MAX_POLY: usize = 8;
+/// Room for a clipped polygon's projection; a power of two, see `MASK`.
+const PROJ_N: usize = 16;
+const MASK: usize = PROJ_N - 1;
 
 pub(crate) struct Raster {
     pub w: usize,
@@ -110,6 +122,44 @@ impl Raster {
         self.zbuf.fill(0.0);
     }
 
+    /// Projects a camera-space point.
+    pub fn vert(&self, c: V3) -> Vert {
+        let front = c.z >= self.near && c.is_finite();
+        let p = if front {
+            let w = 1.0 / c.z;
+            P {
+                x: self.cx + c.x * self.focal * w,
+                y: self.cy - c.y * self.focal * w,
+                w,
+            }
+        } else {
+            P::default()
+        };
+        Vert { c, p, front }
+    }
+
+    /// Draws a convex polygon of projected vertices: the fast path when all are in front of the
+    /// near plane, else clipped like [`Raster::poly`].
+    pub fn poly_v(&mut self, out: &mut [u8], vs: &[Vert], col: [u8; 3], cull: Cull) {
+        let n = vs.len();
+        if !(3..=MAX_POLY).contains(&n) {
+            return;
+        }
+        if vs.iter().all(|v| v.front) {
+            let mut proj = [P::default(); PROJ_N];
+            for (p, v) in proj.iter_mut().zip(vs) {
+                *p = v.p;
+            }
+            self.fill(out, &proj, n, col, cull);
+        } else {
+            let mut pts = [V3::default(); MAX_POLY];
+            for (p, v) in pts.iter_mut().zip(vs) {
+                *p = v.c;
+            }
+            self.poly(out, &pts[..n], col, cull);
+        }
+    }
+
     /// Draws a convex polygon (3 to [`MAX_POLY`] camera-space vertices) in one flat colour.
     pub fn poly(&mut self, out: &mut [u8], pts: &[V3], col: [u8; 3], cull: Cull) {
         let n = pts.len();
@@ -141,7 +191,7 @@ impl Raster {
         } else {
             for i in 0..n {
                 let a = pts[i];
-                let b = pts[(i + 1) % n];
+                let b = pts[if i + 1 == n { 0 } else { i + 1 }];
                 let a_in = a.z >= near;
                 let b_in = b.z >= near;
                 if a_in {
@@ -160,76 +210,78 @@ impl Raster {
                 return;
             }
         }
-        // Projection.
-        let mut proj = [P::default(); MAX_POLY * 2];
-        let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+        let mut proj = [P::default(); PROJ_N];
         for i in 0..m {
             let v = clipped[i];
             let w = 1.0 / v.z;
-            let p = P {
+            proj[i] = P {
                 x: self.cx + v.x * self.focal * w,
                 y: self.cy - v.y * self.focal * w,
                 w,
             };
-            x0 = x0.min(p.x);
-            x1 = x1.max(p.x);
-            y0 = y0.min(p.y);
-            y1 = y1.max(p.y);
-            proj[i] = p;
         }
-        // Off-screen, or covering no pixel centre.
-        if x1 < 0.5 || y1 < 0.5 || x0 > self.w as f32 - 0.5 || y0 > self.h as f32 - 0.5 {
-            return;
-        }
-        if (x0 - 0.5).ceil() > (x1 - 0.5).floor() || (y0 - 0.5).ceil() > (y1 - 0.5).floor() {
-            return;
-        }
-        if cull == Cull::Back {
-            let mut area2 = 0.0;
-            for i in 0..m {
-                let a = proj[i];
-                let b = proj[(i + 1) % m];
-                area2 += a.x * b.y - b.x * a.y;
-            }
-            // Screen y points down: counter-clockwise seen by the viewer is negative here.
-            if !(area2 < 0.0) {
-                return;
-            }
-        }
-        for i in 1..m - 1 {
-            self.tri(out, proj[0], proj[i], proj[i + 1], col);
-        }
+        self.fill(out, &proj, m, col, cull);
     }
 
-    fn tri(&mut self, out: &mut [u8], a: P, b: P, c: P, col: [u8; 3]) {
-        // Plane of 1/z over the screen.
-        let det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
-        if !(det.abs() > 1e-7) {
+    /// Scan-converts a convex screen polygon: walks its two chains from the top vertex down.
+    fn fill(&mut self, out: &mut [u8], v: &[P; PROJ_N], m: usize, col: [u8; 3], cull: Cull) {
+        // Indices are masked so the compiler can drop the bounds checks.
+        let m = m.clamp(3, PROJ_N);
+        let (mut x0, mut x1) = (v[0].x, v[0].x);
+        let (mut top, mut bottom) = (0, 0);
+        let (mut y0, mut y1) = (v[0].y, v[0].y);
+        for i in 1..m {
+            let p = v[i & MASK];
+            x0 = x0.min(p.x);
+            x1 = x1.max(p.x);
+            if p.y < y0 {
+                top = i;
+                y0 = p.y;
+            }
+            if p.y > y1 {
+                bottom = i;
+                y1 = p.y;
+            }
+        }
+        let wf = self.w as f32;
+        let hf = self.h as f32;
+        // Covering no pixel centre (this also rejects anything off-screen).
+        let row_start = ceil_clamp(y0 - 0.5, hf);
+        let row_end = ceil_clamp(y1 - 0.5, hf);
+        if row_start >= row_end || ceil_clamp(x0 - 0.5, wf) >= ceil_clamp(x1 - 0.5, wf) {
             return;
         }
+        // Signed area and the plane of 1/z from the fan triangle with the largest area.
+        let mut area2 = 0.0;
+        let mut best = 0.0f32;
+        let mut bi = 1;
+        for i in 1..m - 1 {
+            let a = v[0];
+            let b = v[i & MASK];
+            let c = v[(i + 1) & MASK];
+            let det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
+            area2 += det;
+            if det.abs() > best {
+                best = det.abs();
+                bi = i;
+            }
+        }
+        // Screen y points down: counter-clockwise seen by the viewer is negative here.
+        if cull == Cull::Back && !(area2 < 0.0) {
+            return;
+        }
+        if !(best > 1e-6) {
+            return;
+        }
+        let (a, b, c) = (v[0], v[bi & MASK], v[(bi + 1) & MASK]);
+        let det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
         let inv = 1.0 / det;
         let dwdx = ((b.w - a.w) * (c.y - a.y) - (c.w - a.w) * (b.y - a.y)) * inv;
         let dwdy = ((c.w - a.w) * (b.x - a.x) - (b.w - a.w) * (c.x - a.x)) * inv;
-        // Sort by y (ties by x, so a shared edge has the same endpoints in both triangles).
-        let mut v = [a, b, c];
-        let before = |p: &P, q: &P| p.y < q.y || (p.y == q.y && p.x < q.x);
-        if before(&v[1], &v[0]) {
-            v.swap(0, 1);
-        }
-        if before(&v[2], &v[1]) {
-            v.swap(1, 2);
-        }
-        if before(&v[1], &v[0]) {
-            v.swap(0, 1);
-        }
-        let [p0, p1, p2] = v;
-        let hf = self.h as f32;
-        let wf = self.w as f32;
-        let row_start = (p0.y - 0.5).ceil().clamp(0.0, hf) as usize;
-        let row_end = (p2.y - 0.5).ceil().clamp(0.0, hf) as usize;
-        if row_start >= row_end {
-            return;
-        }
+
+        // Two chains from the top vertex to the bottom one, one each way round.
+        let next = |i: usize| if i + 1 == m { 0 } else { i + 1 };
+        let prev = |i: usize| if i == 0 { m - 1 } else { i - 1 };
         let slope = |p: P, q: P| {
             let dy = q.y - p.y;
             if dy > 0.0 {
@@ -238,34 +290,57 @@ impl Raster {
                 0.0
             }
         };
-        let s02 = slope(p0, p2);
-        let s01 = slope(p0, p1);
-        let s12 = slope(p1, p2);
+        let (mut ja, mut jb) = (next(top), prev(top));
+        let mut pa = v[top & MASK];
+        let mut pb = pa;
+        let mut qa = v[ja & MASK];
+        let mut qb = v[jb & MASK];
+        let mut sa = slope(pa, qa);
+        let mut sb = slope(pb, qb);
         let w = self.w;
         for row in row_start..row_end {
             let yc = row as f32 + 0.5;
-            let xa = p0.x + (yc - p0.y) * s02;
-            let xb = if yc < p1.y {
-                p0.x + (yc - p0.y) * s01
-            } else {
-                p1.x + (yc - p1.y) * s12
-            };
+            while qa.y < yc && ja != bottom {
+                ja = next(ja);
+                pa = qa;
+                qa = v[ja & MASK];
+                sa = slope(pa, qa);
+            }
+            while qb.y < yc && jb != bottom {
+                jb = prev(jb);
+                pb = qb;
+                qb = v[jb & MASK];
+                sb = slope(pb, qb);
+            }
+            let xa = pa.x + (yc - pa.y) * sa;
+            let xb = pb.x + (yc - pb.y) * sb;
             let (xl, xr) = if xa < xb { (xa, xb) } else { (xb, xa) };
-            let xs = (xl - 0.5).ceil().clamp(0.0, wf) as usize;
-            let xe = (xr - 0.5).ceil().clamp(0.0, wf) as usize;
+            let xs = ceil_clamp(xl - 0.5, wf);
+            let xe = ceil_clamp(xr - 0.5, wf);
             if xs >= xe {
                 continue;
             }
             let mut wv = a.w + (xs as f32 + 0.5 - a.x) * dwdx + (yc - a.y) * dwdy;
-            let zrow = &mut self.zbuf[row * w + xs..row * w + xe];
-            let orow = &mut out[(row * w + xs) * 3..(row * w + xe) * 3];
-            for (z, o) in zrow.iter_mut().zip(orow.chunks_exact_mut(3)) {
-                if wv > *z {
-                    *z = wv;
-                    o.copy_from_slice(&col);
+            let zrow = &mut self.zbuf[row * w..row * w + w];
+            let orow = &mut out[row * w * 3..row * w * 3 + w * 3];
+            // A plain loop: spans are short, and a vectorised one costs more to set up.
+            for x in xs..xe.min(w) {
+                if wv > zrow[x] {
+                    zrow[x] = wv;
+                    orow[x * 3] = col[0];
+                    orow[x * 3 + 1] = col[1];
+                    orow[x * 3 + 2] = col[2];
                 }
                 wv += dwdx;
             }
         }
     }
+}
+
+/// `ceil(x)` clamped to `[0, max]`, as an index (NaN gives 0). Avoids the libm call.
+#[inline]
+fn ceil_clamp(x: f32, max: f32) -> usize {
+    let x = x.clamp(0.0, max);
+    let i = x as u32;
+    (i + ((i as f32) < x) as u32) as usize
 }

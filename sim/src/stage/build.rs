@@ -96,7 +96,10 @@ pub fn build(parsed: StageFile, file: &str) -> Result<Stage, StageError> {
         MAX_BANK_PERCENT,
         "%",
     )?;
-    for (name, side) in [("defaults.left", &defaults.left), ("defaults.right", &defaults.right)] {
+    for (name, side) in [
+        ("defaults.left", &defaults.left),
+        ("defaults.right", &defaults.right),
+    ] {
         if let Some(side) = side {
             check_side(file, name, side)?;
         }
@@ -296,7 +299,11 @@ fn resolve_sections(parsed: &StageFile, file: &str) -> Result<Vec<Resolved>, Sta
                     }
                 }
                 let length = sec.length.ok_or_else(|| {
-                    invalid(file, field("length"), "missing: a straight or transition needs a length in m")
+                    invalid(
+                        file,
+                        field("length"),
+                        "missing: a straight or transition needs a length in m",
+                    )
                 })?;
                 let length = check_range(file, field("length"), length, 1.0, 100_000.0, "m")?;
                 Shape {
@@ -305,13 +312,17 @@ fn resolve_sections(parsed: &StageFile, file: &str) -> Result<Vec<Resolved>, Sta
                 }
             }
             SectionKind::Arc => {
-                let radius = sec
-                    .radius
-                    .ok_or_else(|| invalid(file, field("radius"), "missing: an arc needs a radius in m"))?;
+                let radius = sec.radius.ok_or_else(|| {
+                    invalid(file, field("radius"), "missing: an arc needs a radius in m")
+                })?;
                 let radius =
                     check_range(file, field("radius"), radius, MIN_RADIUS_M, 100_000.0, "m")?;
                 let turn = sec.turn.ok_or_else(|| {
-                    invalid(file, field("turn"), "missing: an arc needs turn = \"left\" or \"right\"")
+                    invalid(
+                        file,
+                        field("turn"),
+                        "missing: an arc needs turn = \"left\" or \"right\"",
+                    )
                 })?;
                 let length = match (sec.length, sec.angle_deg) {
                     (Some(_), Some(_)) => {
@@ -325,7 +336,8 @@ fn resolve_sections(parsed: &StageFile, file: &str) -> Result<Vec<Resolved>, Sta
                         check_range(file, field("length"), length, 1.0, 100_000.0, "m")?
                     }
                     (None, Some(angle)) => {
-                        let angle = check_range(file, field("angle_deg"), angle, 1.0, 330.0, "deg")?;
+                        let angle =
+                            check_range(file, field("angle_deg"), angle, 1.0, 330.0, "deg")?;
                         angle.to_radians() * radius
                     }
                     (None, None) => {
@@ -370,8 +382,14 @@ fn resolve_sections(parsed: &StageFile, file: &str) -> Result<Vec<Resolved>, Sta
         }
         let grade_end = match sec.grade {
             Some(g) => {
-                check_range(file, field("grade"), g, -MAX_GRADE_PERCENT, MAX_GRADE_PERCENT, "%")?
-                    / 100.0
+                check_range(
+                    file,
+                    field("grade"),
+                    g,
+                    -MAX_GRADE_PERCENT,
+                    MAX_GRADE_PERCENT,
+                    "%",
+                )? / 100.0
             }
             None => grade,
         };
@@ -380,7 +398,14 @@ fn resolve_sections(parsed: &StageFile, file: &str) -> Result<Vec<Resolved>, Sta
             None => 0.0,
         };
         let bank = match sec.bank {
-            Some(b) => check_range(file, field("bank"), b, -MAX_BANK_PERCENT, MAX_BANK_PERCENT, "%")?,
+            Some(b) => check_range(
+                file,
+                field("bank"),
+                b,
+                -MAX_BANK_PERCENT,
+                MAX_BANK_PERCENT,
+                "%",
+            )?,
             None if sec.kind == SectionKind::Straight => 0.0,
             None => defaults.bank,
         } / 100.0;
@@ -588,12 +613,9 @@ fn build_objects(
     road: &[RoadSample],
     grid: &Grid,
 ) -> Vec<SideObject> {
-    let seed = parsed
-        .name
-        .bytes()
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
-        });
+    let seed = parsed.name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    });
     let mut objects = Vec::new();
     let mut counter = 0u64;
     let last = road.len() - 1;
@@ -625,8 +647,7 @@ fn build_objects(
                 // Decoration only: drop an object that would stand on another part of the road.
                 let on_road = grid.near(position.xy()).any(|j| {
                     let other = &road[j];
-                    (other.centre.xy() - position.xy()).length()
-                        < other.half_width + radius + 0.5
+                    (other.centre.xy() - position.xy()).length() < other.half_width + radius + 0.5
                 });
                 if !on_road {
                     objects.push(SideObject {
@@ -644,4 +665,3 @@ fn build_objects(
     objects.sort_by(|a, b| a.s.total_cmp(&b.s));
     objects
 }
-

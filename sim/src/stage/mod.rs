@@ -249,7 +249,9 @@ impl Stage {
 
     /// Index of the last checkpoint at or before `s`.
     pub fn checkpoint_index(&self, s: f64) -> usize {
-        self.checkpoints.partition_point(|&c| c <= s).saturating_sub(1)
+        self.checkpoints
+            .partition_point(|&c| c <= s)
+            .saturating_sub(1)
     }
 
     /// World position of the centre line at `s`.
