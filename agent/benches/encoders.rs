@@ -1,1 +1,102 @@
-fn main() {}
+//! The compute limit of one core: both encoders (discrete head) on the CPU with one libtorch
+//! thread, for one step of acting (forward, batch 1, with sampling) and one 5-step A3C update
+//! (forward over 5 frames, the bootstrap frame, backward, gradient copies and clipping); then the
+//! codecs and RMSProp on the full parameter set, which sit on the same hot path.
+//!
+//! `cargo bench -p rally-agent --bench encoders`; figures in docs/agent.md.
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
+use rally_agent::codec::{decode_gradients, encode_gradients, encode_weights, load_weights, GradientsMeta};
+use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, Observation, Sampling};
+use rally_agent::optim::{RmsProp, RmsPropConfig};
+use rally_agent::{Action, Dtype};
+use rally_proto::Message;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Duration;
+use tch::Device;
+
+fn setup(encoder: EncoderKind) -> (ActorCritic, Rollout, ChaCha8Rng) {
+    tch::manual_seed(0);
+    let cfg = ModelConfig::new(encoder, HeadKind::Discrete);
+    let model = ActorCritic::new(&cfg, Device::Cpu);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut obs = |prev| Observation {
+        image: (0..cfg.image_bytes()).map(|_| rng.random()).collect(),
+        speed_mps: 15.0,
+        prev_action: prev,
+    };
+    let steps = (0..5)
+        .map(|k| RolloutStep { observation: obs(Some(Action::Class(k))), action: Action::Class(k + 1), reward: 0.5 })
+        .collect();
+    let rollout = Rollout { initial_state: model.initial_state(), steps, bootstrap: Some(obs(Some(Action::Class(6)))) };
+    (model, rollout, ChaCha8Rng::seed_from_u64(1))
+}
+
+fn encoders(c: &mut Criterion) {
+    tch::set_num_threads(1);
+    let mut g = c.benchmark_group("encoder");
+    g.sample_size(20).measurement_time(Duration::from_secs(6)).warm_up_time(Duration::from_secs(2));
+    for encoder in [EncoderKind::Paper, EncoderKind::Mnih] {
+        let (mut model, rollout, mut rng) = setup(encoder);
+        let obs = &rollout.steps[0].observation;
+        let state = model.initial_state();
+        g.throughput(Throughput::Elements(1));
+        g.bench_function(BenchmarkId::new("act_1_step", encoder.name()), |b| {
+            b.iter(|| model.act(obs, &state, Sampling::Sample, &mut rng).unwrap())
+        });
+        // Throughput in env steps: one update covers 5.
+        g.throughput(Throughput::Elements(5));
+        let cfg = A3cConfig::default();
+        g.bench_function(BenchmarkId::new("update_5_steps", encoder.name()), |b| {
+            b.iter(|| compute_gradients(&mut model, &rollout, &cfg).unwrap())
+        });
+    }
+    g.finish();
+}
+
+fn codecs(c: &mut Criterion) {
+    tch::set_num_threads(1);
+    let mut g = c.benchmark_group("codec");
+    g.sample_size(30).measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_secs(1));
+    for encoder in [EncoderKind::Paper, EncoderKind::Mnih] {
+        let (mut model, rollout, _) = setup(encoder);
+        let (grads, stats, _) = compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
+        let meta = GradientsMeta { model: model.id(), stats, ..Default::default() };
+        let n = model.num_parameters() as u64;
+        g.throughput(Throughput::Elements(n));
+        for dtype in [Dtype::F32, Dtype::Bf16] {
+            let tag = format!("{}/{}", encoder.name(), if dtype == Dtype::F32 { "f32" } else { "bf16" });
+            g.bench_function(BenchmarkId::new("encode_gradients", &tag), |b| {
+                b.iter(|| encode_gradients(&grads, dtype, &meta))
+            });
+            let msg = encode_gradients(&grads, dtype, &meta);
+            g.bench_function(BenchmarkId::new("decode_gradients", &tag), |b| {
+                b.iter(|| decode_gradients(&model, &msg).unwrap())
+            });
+            g.bench_function(BenchmarkId::new("gradients_to_bytes_and_back", &tag), |b| {
+                b.iter(|| {
+                    let bytes = encode_gradients(&grads, dtype, &meta).encode_to_vec();
+                    let msg = rally_proto::bus::Gradients::decode(bytes.as_slice()).unwrap();
+                    decode_gradients(&model, &msg).unwrap()
+                })
+            });
+            g.bench_function(BenchmarkId::new("encode_weights", &tag), |b| {
+                b.iter(|| encode_weights(&model, 1, 0, dtype))
+            });
+            let w = encode_weights(&model, 1, 0, dtype);
+            g.bench_function(BenchmarkId::new("load_weights", &tag), |b| {
+                b.iter(|| load_weights(&mut model, &w).unwrap())
+            });
+        }
+        let mut opt = RmsProp::new(&model, RmsPropConfig { anneal_env_steps: 1 << 40, ..Default::default() });
+        g.bench_function(BenchmarkId::new("rmsprop_apply", encoder.name()), |b| {
+            b.iter(|| opt.apply(&mut model, &grads, 0).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, encoders, codecs);
+criterion_main!(benches);

@@ -260,23 +260,17 @@ impl GameClient {
     }
 
     /// Sends one message and reads its answer; an `Error` answer becomes `Err`.
-    fn request(
-        &mut self,
-        body: client_message::Body,
-    ) -> Result<server_message::Body, ClientError> {
+    fn request(&mut self, body: client_message::Body) -> Result<server_message::Body, ClientError> {
         self.send(body)?;
-        let answer: game::ServerMessage =
-            frame::read_frame(&mut self.reader, MAX_SERVER_FRAME_LEN)
-                .map_err(|err| self.fail(ClientError::from_frame_error(err, self.timeout)))?;
+        let answer: game::ServerMessage = frame::read_frame(&mut self.reader, MAX_SERVER_FRAME_LEN)
+            .map_err(|err| self.fail(ClientError::from_frame_error(err, self.timeout)))?;
         match answer.body {
             Some(server_message::Body::Error(error)) => Err(self.fail(ClientError::Protocol {
                 code: ErrorCode::try_from(error.code).unwrap_or(ErrorCode::Unspecified),
                 message: error.message,
             })),
             Some(body) => Ok(body),
-            None => Err(self.fail(ClientError::Malformed(
-                "server message with no body".into(),
-            ))),
+            None => Err(self.fail(ClientError::Malformed("server message with no body".into()))),
         }
     }
 

@@ -1,5 +1,5 @@
-//! Serves one TCP connection: reads frames, lets its [`Session`] answer them on a blocking
-//! thread (a game step is CPU work), writes the answers, and closes on the first error.
+//! Serves one TCP connection: reads frames, lets its [`Session`] answer them, writes the
+//! answers, and closes on the first error. Each connection runs on its own thread.
 
 use crate::error::ProtocolError;
 use crate::frame::{self, MAX_CLIENT_FRAME_LEN};
@@ -53,7 +53,8 @@ impl Connection {
                 ) => Some(read),
             };
             let Some(read) = read else {
-                let err = ProtocolError::new(ErrorCode::ShuttingDown, "the game server is stopping");
+                let err =
+                    ProtocolError::new(ErrorCode::ShuttingDown, "the game server is stopping");
                 self.refuse(&err).await;
                 return;
             };
@@ -88,19 +89,14 @@ impl Connection {
                     "hello"
                 );
             }
-            let handled = tokio::task::spawn_blocking(move || {
-                let outcome = session.handle(message);
-                (session, outcome)
-            })
-            .await;
+            // The game runs inline: this thread and its runtime serve this connection alone,
+            // so a step stalls nobody else. A panic in the game ends the session, not the server.
+            let handled =
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| session.handle(message)));
             let outcome = match handled {
-                Ok((returned, outcome)) => {
-                    session = returned;
-                    outcome
-                }
-                Err(join_error) => {
-                    // The game panicked: this session is gone, the server is not.
-                    tracing::error!(%peer, "game session failed: {join_error}");
+                Ok(outcome) => outcome,
+                Err(_panic) => {
+                    tracing::error!(%peer, "the game panicked; ending this session");
                     let err = ProtocolError::new(ErrorCode::Internal, "the game failed");
                     self.refuse(&err).await;
                     return;

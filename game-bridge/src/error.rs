@@ -38,7 +38,9 @@ impl ProtocolError {
             FrameError::Truncated { .. } | FrameError::Decode(_) => {
                 Some(Self::new(ErrorCode::Malformed, err.to_string()))
             }
-            FrameError::TooLarge { .. } => Some(Self::new(ErrorCode::FrameTooLarge, err.to_string())),
+            FrameError::TooLarge { .. } => {
+                Some(Self::new(ErrorCode::FrameTooLarge, err.to_string()))
+            }
             FrameError::Io(io_err) if is_timeout(io_err) => {
                 Some(Self::new(ErrorCode::Timeout, err.to_string()))
             }

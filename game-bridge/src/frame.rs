@@ -258,6 +258,9 @@ mod tests {
             .unwrap();
         assert_eq!(first, hello());
         let second = read_frame_async::<ClientMessage>(&mut reader, MAX_CLIENT_FRAME_LEN).await;
-        assert!(matches!(second, Err(FrameError::TooLarge { len: 65537, .. })));
+        assert!(matches!(
+            second,
+            Err(FrameError::TooLarge { len: 65537, .. })
+        ));
     }
 }

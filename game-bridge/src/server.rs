@@ -76,12 +76,13 @@ impl Server {
             &config.default_stage,
             config.allow_stage_files,
         )?);
-        let listener = TcpListener::bind(config.listen)
-            .await
-            .map_err(|source| ServerError::Bind {
-                addr: config.listen,
-                source,
-            })?;
+        let listener =
+            TcpListener::bind(config.listen)
+                .await
+                .map_err(|source| ServerError::Bind {
+                    addr: config.listen,
+                    source,
+                })?;
         Ok(Self {
             listener,
             catalog,
@@ -91,9 +92,7 @@ impl Server {
 
     /// The address actually bound (useful with port 0).
     pub fn local_addr(&self) -> SocketAddr {
-        self.listener
-            .local_addr()
-            .unwrap_or(self.config.listen)
+        self.listener.local_addr().unwrap_or(self.config.listen)
     }
 
     /// Serves until `shutdown` completes, then tells every client SHUTTING_DOWN and waits for
@@ -124,7 +123,6 @@ impl Server {
                     continue;
                 }
             };
-            let connection = Connection::new(stream, peer, self.config.idle_timeout);
             let Ok(slot) = Arc::clone(&slots).try_acquire_owned() else {
                 tracing::warn!(%peer, "refused: already serving {} connections", self.config.max_connections);
                 let busy = ProtocolError::new(
@@ -134,16 +132,28 @@ impl Server {
                         self.config.max_connections
                     ),
                 );
+                let connection = Connection::new(stream, peer, self.config.idle_timeout);
                 connections.spawn(async move { connection.refuse(&busy).await });
                 continue;
             };
             tracing::info!(%peer, "client connected");
             let session = Session::new(Arc::clone(&self.catalog), self.config.limits.clone());
-            let stopping = stopping.clone();
-            connections.spawn(async move {
-                connection.serve(session, stopping).await;
-                drop(slot);
-            });
+            match spawn_session_thread(
+                stream,
+                peer,
+                session,
+                self.config.idle_timeout,
+                stopping.clone(),
+            ) {
+                Ok(finished) => {
+                    connections.spawn(async move {
+                        // Dropped sender: the thread is done, however it ended.
+                        let _ = finished.await;
+                        drop(slot);
+                    });
+                }
+                Err(err) => tracing::error!(%peer, "cannot start a session thread: {err}"),
+            }
         }
         tracing::info!(%addr, "game server stopping");
         drop(self.listener);
@@ -152,6 +162,48 @@ impl Server {
         connections.wait().await;
         tracing::info!(%addr, "game server stopped");
     }
+}
+
+/// Serves one connection on a thread of its own, with its own current-thread runtime: the
+/// game step (CPU work, ~0.1 ms) then runs inline without stalling other connections, and an
+/// answer costs one thread wake-up on the server instead of a hop to a blocking pool and back.
+/// The returned receiver completes when the thread ends.
+fn spawn_session_thread(
+    stream: tokio::net::TcpStream,
+    peer: SocketAddr,
+    session: Session,
+    idle_timeout: Duration,
+    stopping: CancellationToken,
+) -> std::io::Result<tokio::sync::oneshot::Receiver<()>> {
+    // The socket moves to the new thread's runtime; a std socket is the way across.
+    let stream = stream.into_std()?;
+    let (finished, on_finished) = tokio::sync::oneshot::channel::<()>();
+    std::thread::Builder::new()
+        .name(format!("game-session-{}", peer.port()))
+        .spawn(move || {
+            let _finished = finished;
+            let runtime = match tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+            {
+                Ok(runtime) => runtime,
+                Err(err) => {
+                    tracing::error!(%peer, "cannot start a session runtime: {err}");
+                    return;
+                }
+            };
+            runtime.block_on(async move {
+                match tokio::net::TcpStream::from_std(stream) {
+                    Ok(stream) => {
+                        Connection::new(stream, peer, idle_timeout)
+                            .serve(session, stopping)
+                            .await
+                    }
+                    Err(err) => tracing::error!(%peer, "cannot adopt the connection: {err}"),
+                }
+            });
+        })?;
+    Ok(on_finished)
 }
 
 /// Runs a server on the current thread until Ctrl-C or SIGTERM: what `rally game` does.

@@ -274,8 +274,9 @@ impl Session {
                     return Err(ProtocolError::new(
                         ErrorCode::InvalidArgument,
                         format!(
-                            "checkpoint {index} does not exist; this stage has {checkpoints} (0..={})",
-                            *checkpoints - 1
+                            "checkpoint {index} does not exist; this stage has {checkpoints} \
+                             (0..={})",
+                            checkpoints.saturating_sub(1)
                         ),
                     ));
                 }

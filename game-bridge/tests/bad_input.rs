@@ -74,7 +74,11 @@ fn refused_after(addr: SocketAddr, bodies: Vec<Body>, code: ErrorCode) -> String
 fn garbage_bytes_are_malformed() {
     let server = start_server();
     let addr = server.local_addr();
-    let message = refused_bytes(addr, &[0, 0, 0, 4, 0xff, 0xff, 0xff, 0xff], ErrorCode::Malformed);
+    let message = refused_bytes(
+        addr,
+        &[0, 0, 0, 4, 0xff, 0xff, 0xff, 0xff],
+        ErrorCode::Malformed,
+    );
     assert!(message.contains("decode"), "{message}");
     assert_still_serves(addr);
 }
@@ -86,7 +90,10 @@ fn oversized_frames_are_refused_before_reading_them() {
     // One byte over the limit, announced but never sent: the server must not wait for it.
     let over = (MAX_CLIENT_FRAME_LEN as u32 + 1).to_be_bytes();
     let message = refused_bytes(addr, &over, ErrorCode::FrameTooLarge);
-    assert!(message.contains(&MAX_CLIENT_FRAME_LEN.to_string()), "{message}");
+    assert!(
+        message.contains(&MAX_CLIENT_FRAME_LEN.to_string()),
+        "{message}"
+    );
     // Someone pointing a web browser at the port.
     refused_bytes(
         addr,
@@ -135,7 +142,10 @@ fn unknown_stages_and_unpermitted_files_are_refused() {
         })],
         ErrorCode::UnknownStage,
     );
-    assert!(message.contains("coast"), "names the built-in stages: {message}");
+    assert!(
+        message.contains("coast"),
+        "names the built-in stages: {message}"
+    );
     let stage_file = concat!(env!("CARGO_MANIFEST_DIR"), "/../sim/stages/coast.toml");
     let message = refused_after(
         addr,
@@ -291,7 +301,13 @@ fn out_of_range_arguments_are_refused() {
     );
     refused_after(
         addr,
-        vec![Body::Hello(hello(0)), Body::Reset(Reset { kind: 9, checkpoint: 0 })],
+        vec![
+            Body::Hello(hello(0)),
+            Body::Reset(Reset {
+                kind: 9,
+                checkpoint: 0,
+            }),
+        ],
         ErrorCode::InvalidArgument,
     );
     assert_still_serves(addr);

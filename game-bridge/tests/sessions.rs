@@ -47,7 +47,11 @@ fn an_episode_over_tcp_matches_the_game_in_process() {
     let mut steps = 0;
     loop {
         assert_eq!(remote.frame, local.frame);
-        assert!(remote.image == local.image, "image differs at frame {}", local.frame);
+        assert!(
+            remote.image == local.image,
+            "image differs at frame {}",
+            local.frame
+        );
         assert_eq!(remote.telemetry, telemetry_to_proto(&local.telemetry));
         assert_eq!(remote.done, local.end.is_some());
         if remote.done || steps == 300 {
@@ -92,7 +96,10 @@ fn sessions_are_deterministic_per_seed() {
     assert_eq!(checkpoints_a, checkpoints_b);
     assert_eq!(last_a, last_b);
     let seeds_differ = (6..10).any(|seed| run(seed).0 != checkpoints_a);
-    assert!(seeds_differ, "other seeds never changed the respawn checkpoints");
+    assert!(
+        seeds_differ,
+        "other seeds never changed the respawn checkpoints"
+    );
 }
 
 #[test]
@@ -160,9 +167,11 @@ fn a_client_reconnects_when_the_server_restarts() {
         multiplier: 2.0,
         give_up_after: Some(Duration::from_secs(10)),
     };
-    let (mut client, _) = GameClient::connect_with_backoff(addr, &options, TIMEOUT, &backoff)
-        .expect("reconnects");
-    let observation = client.reset(ResetTo::Start).expect("a reset after reconnecting");
+    let (mut client, _) =
+        GameClient::connect_with_backoff(addr, &options, TIMEOUT, &backoff).expect("reconnects");
+    let observation = client
+        .reset(ResetTo::Start)
+        .expect("a reset after reconnecting");
     assert_eq!(observation.frame, 0);
     client.step_class(14).unwrap();
     client.close().unwrap();

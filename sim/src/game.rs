@@ -80,7 +80,7 @@ pub struct GameConfig {
     pub image_height: u32,
     /// Seeds everything stochastic: light, animations, respawn choice.
     pub seed: u64,
-    /// A run ends with [`EndReason::TimeLimit`] after this many frames.
+    /// A run ends with [`EndReason::TimeLimit`] after this many frames (0: no limit).
     pub max_frames: u32,
 }
 
@@ -460,7 +460,7 @@ impl Game {
             Some(EndReason::WrongWay)
         } else if (run.frame - run.best_frame) as f64 >= STUCK_AFTER_S * frames_per_s {
             Some(EndReason::Stuck)
-        } else if run.frame >= self.config.max_frames as u64 {
+        } else if self.config.max_frames > 0 && run.frame >= self.config.max_frames as u64 {
             Some(EndReason::TimeLimit)
         } else {
             None

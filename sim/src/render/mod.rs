@@ -58,7 +58,7 @@ const DASH_PERIOD_M: f64 = 12.0;
 const DASH_M: f64 = 4.0;
 /// Radius of the far skyline ring, m.
 const SKYLINE_M: f32 = 5000.0;
-const SKYLINE_SEGMENTS: usize = 64;
+const SKYLINE_SEGMENTS: usize = 32;
 
 /// Renders scenes into RGB8 frames of a fixed size. Holds every buffer it needs, so rendering
 /// allocates nothing after the first frame.
@@ -332,13 +332,16 @@ impl Renderer {
             tan_x: w as f32 * 0.5 / focal,
             tan_y: h as f32 * 0.5 / focal,
             near: self.raster.near,
-            line_cutoff: EDGE_LINE_M * focal / 0.35,
+            line_cutoff: EDGE_LINE_M * focal / 0.6,
             time,
             scene,
         };
 
         let s_hint = if s_hint_m.is_finite() { s_hint_m } else { 0.0 };
         let eye_height = self.build_samples(scene, &frame, s_hint, &ctx);
+        build_lut(&mut self.lut, h, &ctx, zenith, horizon, eye_height);
+        if unsafe { SKIP } & 8 == 0 { fill_background(&self.raster, out_rgb, &frame, &self.lut); }
+        unsafe { NSAMP += self.samples.len() as u64; }
         let s_lo = s_hint - WINDOW_BEHIND_M;
         let s_hi = s_hint + WINDOW_AHEAD_M;
         self.barriers.clear();
@@ -347,21 +350,21 @@ impl Renderer {
                 self.barriers.push(i);
             }
         }
-        draw_road(
+        if unsafe { SKIP } & 1 == 0 { draw_road(
             &mut self.raster,
             out_rgb,
             &self.samples,
             &self.barriers,
             &ctx,
-        );
-        draw_objects(&mut self.raster, out_rgb, &frame, &ctx, s_lo, s_hi);
+        ); }
+        if unsafe { SKIP } & 2 == 0 { draw_objects(&mut self.raster, out_rgb, &frame, &ctx, s_lo, s_hi); }
         if self.skyline_theme != Some(scene.theme) {
             self.skyline.clear();
             self.skyline
                 .extend((0..SKYLINE_SEGMENTS).map(|k| skyline_elevation(&pal, k, SKYLINE_SEGMENTS)));
             self.skyline_theme = Some(scene.theme);
         }
-        draw_skyline(
+        if unsafe { SKIP } & 4 == 0 { draw_skyline(
             &mut self.raster,
             out_rgb,
             &frame,
@@ -369,13 +372,13 @@ impl Renderer {
             haze,
             &self.skyline_dirs,
             &self.skyline,
-        );
-        build_lut(&mut self.lut, h, &ctx, zenith, horizon, eye_height);
-        fill_background(&self.raster, out_rgb, &frame, &self.lut);
+        ); }
+
     }
 
     /// Picks the road samples to draw and moves them to camera space. Returns the eye's height
     /// above the road near the hint (for the far ground plane).
+    #[inline(never)]
     fn build_samples(&mut self, scene: &Scene, frame: &Frame, s_hint: f64, ctx: &Ctx) -> f32 {
         self.samples.clear();
         let road = scene.road;
@@ -401,9 +404,9 @@ impl Renderer {
         };
         let up = ctx.up;
         let raster = &self.raster;
-        // Metres per step grow with distance, about 10 m per focal length: the chord of even a
-        // tight bend then strays less than a pixel from the curve.
-        let lod_k = 10.0 / raster.focal.max(1.0);
+        // Metres per step grow with distance, 24 m per focal length (a 2 m step from 6 m away
+        // at 84x84): the chord of even a tight bend then strays a pixel or two from the curve.
+        let lod_k = 24.0 / raster.focal.max(1.0);
         let mut i = i_lo;
         loop {
             let rs = &road[i];
@@ -476,6 +479,7 @@ impl Renderer {
     }
 }
 
+#[inline(never)]
 fn draw_road(
     r: &mut Raster,
     out: &mut [u8],
@@ -488,7 +492,9 @@ fn draw_road(
     }
     let pal = &ctx.pal;
     let up = ctx.up;
-    let verge_cutoff = VERGE_M * r.focal;
+    // Beyond this the verge is narrower than about two pixels: the ground reaches the road.
+    let verge_cutoff = VERGE_M * r.focal * 0.5;
+    let ground_cutoff = 1.2 * r.focal;
     for k in 0..samples.len() - 1 {
         let a = &samples[k];
         let b = &samples[k + 1];
@@ -505,7 +511,7 @@ fn draw_road(
         let patch = (hash((a.s / 4.0).floor() as i64 as u32) & 1) as f32;
         let vary = 0.97 + 0.06 * patch;
         // A strip between cross-section vertices `lo` (right) and `hi` (left).
-        let quad = |lo: usize, hi: usize| [a.x[hi], a.x[lo], b.x[lo], b.x[hi]];
+        let quad = |lo: usize, hi: usize| [&a.x[hi], &a.x[lo], &b.x[lo], &b.x[hi]];
 
         // The road surface.
         let road = surface_colour(a.surface, pal);
@@ -537,7 +543,18 @@ fn draw_road(
             1.0,
             fog,
         );
-        if dist < verge_cutoff {
+        // Far away, ground strips below eye level add nothing to the far ground plane behind
+        // them; they are drawn only where they rise into the sky (hills ahead).
+        let far = dist > ground_cutoff;
+        let above = |i: usize| a.x[i].c.dot(up) > -0.5 || b.x[i].c.dot(up) > -0.5;
+        if far {
+            if above(X_EDGE_L) || above(X_GROUND_L) {
+                r.poly_v(out, &quad(X_EDGE_L, X_GROUND_L), ground, Cull::Back);
+            }
+            if above(X_EDGE_R) || above(X_GROUND_R) {
+                r.poly_v(out, &quad(X_GROUND_R, X_EDGE_R), ground, Cull::Back);
+            }
+        } else if dist < verge_cutoff {
             let verge = ctx.shader.col(pal.shoulder, vary, fog);
             r.poly_v(out, &quad(X_EDGE_L, X_VERGE_L), verge, Cull::Back);
             r.poly_v(out, &quad(X_VERGE_R, X_EDGE_R), verge, Cull::Back);
@@ -644,6 +661,7 @@ fn draw_road(
     }
 }
 
+#[inline(never)]
 fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: f64, s_hi: f64) {
     let objects = ctx.scene.objects;
     let first = objects.partition_point(|o| o.s < s_lo);
@@ -672,16 +690,49 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
             frame.dir(frame.right)
         };
         let dist = p.length();
+        // Projected height in pixels: skip what is too small to see, simplify what is small.
+        let px = height * r.focal / dist.max(0.1);
+        if px < 0.7 {
+            continue;
+        }
         let fog = ctx.shader.fog(dist);
-        let phase = (hash((o.s * 8.0) as i64 as u32) & 0xffff) as f32 / 65535.0 * 6.283;
+        let bits = hash((o.s * 8.0) as i64 as u32 ^ o.kind as u32);
+        let phase = (bits & 0xffff) as f32 / 65535.0 * 6.283;
+        let shade = 0.9 + 0.2 * ((bits >> 16) & 0xff) as f32 / 255.0;
         let at = |u: f32, v: f32| p + right * u + up * v;
         match o.kind {
+            ObjectKind::Tree if px < 6.0 => {
+                // A far tree: just its crown.
+                let crown = reach;
+                let canopy = ctx.shader.col(pal.canopy, shade, fog);
+                if pal.conifer {
+                    r.poly(
+                        out,
+                        &[at(-crown, 0.1 * height), at(crown, 0.1 * height), at(0.0, height)],
+                        canopy,
+                        Cull::None,
+                    );
+                } else {
+                    r.poly(
+                        out,
+                        &[
+                            at(-0.15 * crown, 0.0),
+                            at(0.15 * crown, 0.0),
+                            at(crown, 0.6 * height),
+                            at(0.5 * crown, height),
+                            at(-0.5 * crown, height),
+                            at(-crown, 0.6 * height),
+                        ],
+                        canopy,
+                        Cull::None,
+                    );
+                }
+            }
             ObjectKind::Tree => {
                 let sway = (ctx.time * 1.3 + phase).sin() * 0.03 * height;
                 let trunk_w = (radius * 0.5).max(0.08);
                 let crown = reach;
                 let trunk = ctx.shader.col(pal.trunk, 1.0, fog);
-                let shade = 0.9 + 0.2 * (phase * 3.0).sin().abs();
                 let canopy = ctx.shader.col(pal.canopy, shade, fog);
                 if pal.conifer {
                     r.poly(
@@ -748,7 +799,7 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
                 );
             }
             ObjectKind::Rock => {
-                let col = ctx.shader.col(pal.rock, 0.9 + 0.15 * (phase).sin().abs(), fog);
+                let col = ctx.shader.col(pal.rock, shade, fog);
                 let (rw, h) = (radius, height);
                 r.poly(
                     out,
@@ -765,7 +816,7 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
                 );
             }
             ObjectKind::Bush => {
-                let col = ctx.shader.col(pal.bush, 0.9 + 0.2 * (phase).sin().abs(), fog);
+                let col = ctx.shader.col(pal.bush, shade, fog);
                 let (rw, h) = (radius, height);
                 let s = 0.3 * (ctx.time * 1.7 + phase).sin() * 0.03 * h;
                 r.poly(
@@ -787,6 +838,7 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
 }
 
 /// The far ring of hills around the eye (rotation only: it stays at the horizon).
+#[inline(never)]
 fn draw_skyline(
     r: &mut Raster,
     out: &mut [u8],
@@ -856,6 +908,7 @@ fn draw_skyline(
 }
 
 /// Background colours by the sine of the view ray's elevation, from -1 to 1.
+#[inline(never)]
 fn build_lut(lut: &mut Vec<[u8; 3]>, h: usize, ctx: &Ctx, zenith: Rgb, horizon: Rgb, eye_height: f32) {
     let n = (2 * h).clamp(64, 1024);
     lut.clear();
@@ -883,6 +936,7 @@ fn build_lut(lut: &mut Vec<[u8; 3]>, h: usize, ctx: &Ctx, zenith: Rgb, horizon: 
     }
 }
 
+/// Paints the whole frame with the background, before any geometry.
 fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
     let (w, h) = (r.w, r.h);
     let f = r.focal;
@@ -890,34 +944,39 @@ fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
     let uz = frame.up.z as f32;
     let fz = frame.fwd.z as f32;
     let n = lut.len();
-    if n == 0 {
+    if n == 0 || w == 0 {
         return;
     }
     let top = (n - 1) as i32;
     let scale = 0.5 * (n - 1) as f32;
     // The table index is affine along a row: step it in 16.16 fixed point.
     const ONE: f32 = 65536.0;
-    for row in 0..h {
-        let zrow = &r.zbuf[row * w..(row + 1) * w];
-        if zrow.iter().all(|&z| z > 0.0) {
-            continue;
-        }
+    let lim = 4.0 * n as f32;
+    for (row, orow) in out.chunks_exact_mut(w * 3).take(h).enumerate() {
         let b = (r.cy - (row as f32 + 0.5)) / f;
         let inv_len = 1.0 / (1.0 + b * b).sqrt();
         let t0 = (fz + uz * b + rz * (0.5 - r.cx) / f) * inv_len;
         let dt = rz / f * inv_len;
         // Clamped in float first, so the fixed-point sums cannot overflow (NaN gives 0).
-        let lim = 4.0 * n as f32;
         let i0 = (((t0 + 1.0) * scale + 0.5).clamp(-lim, lim) * ONE) as i32;
         let di = ((dt * scale).clamp(-lim / w as f32, lim / w as f32) * ONE) as i32;
-        let mut fi = i0;
-        let orow = &mut out[row * w * 3..(row + 1) * w * 3];
-        for (z, o) in zrow.iter().zip(orow.chunks_exact_mut(3)) {
-            if *z <= 0.0 {
-                let i = (fi >> 16).clamp(0, top) as usize;
-                o.copy_from_slice(&lut[i]);
+        let i_end = i0.wrapping_add(di.wrapping_mul(w as i32 - 1));
+        let (c0, c1) = ((i0 >> 16).clamp(0, top), (i_end >> 16).clamp(0, top));
+        if c0 == c1 {
+            // One colour along the whole row (a level horizon, or far from it).
+            let c = lut[c0 as usize];
+            for o in orow.chunks_exact_mut(3) {
+                o.copy_from_slice(&c);
             }
+            continue;
+        }
+        let mut fi = i0;
+        for o in orow.chunks_exact_mut(3) {
+            o.copy_from_slice(&lut[(fi >> 16).clamp(0, top) as usize]);
             fi = fi.wrapping_add(di);
         }
     }
 }
+
+pub static mut SKIP: u32 = 0;
+pub static mut NSAMP: u64 = 0;

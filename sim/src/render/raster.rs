@@ -140,7 +140,7 @@ impl Raster {
 
     /// Draws a convex polygon of projected vertices: the fast path when all are in front of the
     /// near plane, else clipped like [`Raster::poly`].
-    pub fn poly_v(&mut self, out: &mut [u8], vs: &[Vert], col: [u8; 3], cull: Cull) {
+    pub fn poly_v(&mut self, out: &mut [u8], vs: &[&Vert], col: [u8; 3], cull: Cull) {
         let n = vs.len();
         if !(3..=MAX_POLY).contains(&n) {
             return;
@@ -183,7 +183,7 @@ impl Raster {
             return;
         }
         // Near-plane clipping (Sutherland-Hodgman against z = near).
-        let mut clipped = [V3::default(); MAX_POLY * 2];
+        let mut clipped = [V3::default(); PROJ_N];
         let mut m = 0;
         if all_in {
             clipped[..n].copy_from_slice(pts);
@@ -195,14 +195,14 @@ impl Raster {
                 let a_in = a.z >= near;
                 let b_in = b.z >= near;
                 if a_in {
-                    clipped[m] = a;
+                    clipped[m & MASK] = a;
                     m += 1;
                 }
                 if a_in != b_in {
                     let t = (near - a.z) / (b.z - a.z);
                     let mut q = a.lerp(b, t);
                     q.z = near;
-                    clipped[m] = q;
+                    clipped[m & MASK] = q;
                     m += 1;
                 }
             }
@@ -211,10 +211,9 @@ impl Raster {
             }
         }
         let mut proj = [P::default(); PROJ_N];
-        for i in 0..m {
-            let v = clipped[i];
+        for (p, v) in proj.iter_mut().zip(&clipped[..m]) {
             let w = 1.0 / v.z;
-            proj[i] = P {
+            *p = P {
                 x: self.cx + v.x * self.focal * w,
                 y: self.cy - v.y * self.focal * w,
                 w,
@@ -227,36 +226,37 @@ impl Raster {
     fn fill(&mut self, out: &mut [u8], v: &[P; PROJ_N], m: usize, col: [u8; 3], cull: Cull) {
         // Indices are masked so the compiler can drop the bounds checks.
         let m = m.clamp(3, PROJ_N);
-        let (mut x0, mut x1) = (v[0].x, v[0].x);
-        let (mut top, mut bottom) = (0, 0);
-        let (mut y0, mut y1) = (v[0].y, v[0].y);
+        let (w, h) = (self.w, self.h);
+        if out.len() < w * h * 3 || self.zbuf.len() < w * h {
+            return;
+        }
+        let mut top = 0;
+        let mut bottom = 0;
+        let mut left = 0;
+        let mut right = 0;
         for i in 1..m {
             let p = v[i & MASK];
-            x0 = x0.min(p.x);
-            x1 = x1.max(p.x);
-            if p.y < y0 {
-                top = i;
-                y0 = p.y;
-            }
-            if p.y > y1 {
-                bottom = i;
-                y1 = p.y;
-            }
+            top = if p.y < v[top & MASK].y { i } else { top };
+            bottom = if p.y > v[bottom & MASK].y { i } else { bottom };
+            left = if p.x < v[left & MASK].x { i } else { left };
+            right = if p.x > v[right & MASK].x { i } else { right };
         }
-        let wf = self.w as f32;
-        let hf = self.h as f32;
+        let wf = w as f32;
+        let hf = h as f32;
         // Covering no pixel centre (this also rejects anything off-screen).
-        let row_start = ceil_clamp(y0 - 0.5, hf);
-        let row_end = ceil_clamp(y1 - 0.5, hf);
-        if row_start >= row_end || ceil_clamp(x0 - 0.5, wf) >= ceil_clamp(x1 - 0.5, wf) {
+        let row_start = ceil_clamp(v[top & MASK].y - 0.5, hf);
+        let row_end = ceil_clamp(v[bottom & MASK].y - 0.5, hf);
+        if row_start >= row_end
+            || ceil_clamp(v[left & MASK].x - 0.5, wf) >= ceil_clamp(v[right & MASK].x - 0.5, wf)
+        {
             return;
         }
         // Signed area and the plane of 1/z from the fan triangle with the largest area.
+        let a = v[0];
         let mut area2 = 0.0;
         let mut best = 0.0f32;
         let mut bi = 1;
         for i in 1..m - 1 {
-            let a = v[0];
             let b = v[i & MASK];
             let c = v[(i + 1) & MASK];
             let det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
@@ -273,11 +273,13 @@ impl Raster {
         if !(best > 1e-6) {
             return;
         }
-        let (a, b, c) = (v[0], v[bi & MASK], v[(bi + 1) & MASK]);
+        let (b, c) = (v[bi & MASK], v[(bi + 1) & MASK]);
         let det = (b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y);
         let inv = 1.0 / det;
         let dwdx = ((b.w - a.w) * (c.y - a.y) - (c.w - a.w) * (b.y - a.y)) * inv;
         let dwdy = ((c.w - a.w) * (b.x - a.x) - (b.w - a.w) * (c.x - a.x)) * inv;
+        // 1/z at the centre of pixel (0, 0).
+        let w00 = a.w + (0.5 - a.x) * dwdx + (0.5 - a.y) * dwdy;
 
         // Two chains from the top vertex to the bottom one, one each way round.
         let next = |i: usize| if i + 1 == m { 0 } else { i + 1 };
@@ -297,7 +299,8 @@ impl Raster {
         let mut qb = v[jb & MASK];
         let mut sa = slope(pa, qa);
         let mut sb = slope(pb, qb);
-        let w = self.w;
+        let zbuf = self.zbuf.as_mut_ptr();
+        let rgb = out.as_mut_ptr();
         for row in row_start..row_end {
             let yc = row as f32 + 0.5;
             while qa.y < yc && ja != bottom {
@@ -317,19 +320,20 @@ impl Raster {
             let (xl, xr) = if xa < xb { (xa, xb) } else { (xb, xa) };
             let xs = ceil_clamp(xl - 0.5, wf);
             let xe = ceil_clamp(xr - 0.5, wf);
-            if xs >= xe {
-                continue;
-            }
-            let mut wv = a.w + (xs as f32 + 0.5 - a.x) * dwdx + (yc - a.y) * dwdy;
-            let zrow = &mut self.zbuf[row * w..row * w + w];
-            let orow = &mut out[row * w * 3..row * w * 3 + w * 3];
-            // A plain loop: spans are short, and a vectorised one costs more to set up.
-            for x in xs..xe.min(w) {
-                if wv > zrow[x] {
-                    zrow[x] = wv;
-                    orow[x * 3] = col[0];
-                    orow[x * 3 + 1] = col[1];
-                    orow[x * 3 + 2] = col[2];
+            let mut wv = w00 + xs as f32 * dwdx + row as f32 * dwdy;
+            let base = row * w;
+            for x in xs..xe {
+                // SAFETY: row < h and xs <= x < xe <= w, and both buffers hold at least w * h
+                // pixels (checked above).
+                unsafe {
+                    let z = zbuf.add(base + x);
+                    if wv > *z {
+                        *z = wv;
+                        let o = rgb.add((base + x) * 3);
+                        *o = col[0];
+                        *o.add(1) = col[1];
+                        *o.add(2) = col[2];
+                    }
                 }
                 wv += dwdx;
             }
@@ -340,7 +344,9 @@ impl Raster {
 /// `ceil(x)` clamped to `[0, max]`, as an index (NaN gives 0). Avoids the libm call.
 #[inline]
 fn ceil_clamp(x: f32, max: f32) -> usize {
-    let x = x.clamp(0.0, max);
-    let i = x as u32;
-    (i + ((i as f32) < x) as u32) as usize
+    // `max`/`min` return the other operand for NaN, so `x` ends up in [0, max].
+    let x = x.max(0.0).min(max);
+    // SAFETY: x is finite and within [0, max], max being a frame size.
+    let i: i32 = unsafe { x.to_int_unchecked() };
+    (i + ((i as f32) < x) as i32) as usize
 }
