@@ -200,7 +200,13 @@ pub fn run(
         .liveliness()
         .declare_token(keys.alive_actor(&config.name))
         .wait()
-        .map_err(|err| zenoh_error("declare liveliness token", &keys.alive_actor(&config.name), err))?;
+        .map_err(|err| {
+            zenoh_error(
+                "declare liveliness token",
+                &keys.alive_actor(&config.name),
+                err,
+            )
+        })?;
 
     let mut handles = Vec::with_capacity(config.workers);
     for index in 0..config.workers {
@@ -235,7 +241,9 @@ pub fn run(
     // Ask for the latest weights until some arrive (a learner may start after us).
     let mut last_query: Option<Instant> = None;
     while !shutdown.is_cancelled() {
-        if latest.get().is_none() && last_query.is_none_or(|at| at.elapsed() > Duration::from_secs(2)) {
+        if latest.get().is_none()
+            && last_query.is_none_or(|at| at.elapsed() > Duration::from_secs(2))
+        {
             last_query = Some(Instant::now());
             match query_latest_weights(session, keys, Duration::from_secs(1)) {
                 Ok(Some(bytes)) => {

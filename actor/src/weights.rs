@@ -59,7 +59,11 @@ mod tests {
         latest.offer(weights(3));
         assert_eq!(latest.version(), Some(5));
         latest.publish(weights(0));
-        assert_eq!(latest.version(), Some(0), "a restarted learner's weights win");
+        assert_eq!(
+            latest.version(),
+            Some(0),
+            "a restarted learner's weights win"
+        );
         latest.publish(weights(7));
         assert_eq!(latest.version(), Some(7));
     }

@@ -62,7 +62,9 @@ impl Worker {
                         "game {} lost ({err}); reconnecting",
                         self.game_addr
                     );
-                    self.counters.game_reconnects.fetch_add(1, Ordering::Relaxed);
+                    self.counters
+                        .game_reconnects
+                        .fetch_add(1, Ordering::Relaxed);
                 }
             }
         }

@@ -7,7 +7,9 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
-use rally_agent::codec::{decode_gradients, encode_gradients, encode_weights, load_weights, GradientsMeta};
+use rally_agent::codec::{
+    decode_gradients, encode_gradients, encode_weights, load_weights, GradientsMeta,
+};
 use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, Observation, Sampling};
 use rally_agent::optim::{RmsProp, RmsPropConfig};
 use rally_agent::{Action, Dtype};
@@ -28,16 +30,26 @@ fn setup(encoder: EncoderKind) -> (ActorCritic, Rollout, ChaCha8Rng) {
         prev_action: prev,
     };
     let steps = (0..5)
-        .map(|k| RolloutStep { observation: obs(Some(Action::Class(k))), action: Action::Class(k + 1), reward: 0.5 })
+        .map(|k| RolloutStep {
+            observation: obs(Some(Action::Class(k))),
+            action: Action::Class(k + 1),
+            reward: 0.5,
+        })
         .collect();
-    let rollout = Rollout { initial_state: model.initial_state(), steps, bootstrap: Some(obs(Some(Action::Class(6)))) };
+    let rollout = Rollout {
+        initial_state: model.initial_state(),
+        steps,
+        bootstrap: Some(obs(Some(Action::Class(6)))),
+    };
     (model, rollout, ChaCha8Rng::seed_from_u64(1))
 }
 
 fn encoders(c: &mut Criterion) {
     tch::set_num_threads(1);
     let mut g = c.benchmark_group("encoder");
-    g.sample_size(20).measurement_time(Duration::from_secs(6)).warm_up_time(Duration::from_secs(2));
+    g.sample_size(20)
+        .measurement_time(Duration::from_secs(6))
+        .warm_up_time(Duration::from_secs(2));
     for encoder in [EncoderKind::Paper, EncoderKind::Mnih] {
         let (mut model, rollout, mut rng) = setup(encoder);
         let obs = &rollout.steps[0].observation;
@@ -59,15 +71,26 @@ fn encoders(c: &mut Criterion) {
 fn codecs(c: &mut Criterion) {
     tch::set_num_threads(1);
     let mut g = c.benchmark_group("codec");
-    g.sample_size(30).measurement_time(Duration::from_secs(4)).warm_up_time(Duration::from_secs(1));
+    g.sample_size(30)
+        .measurement_time(Duration::from_secs(4))
+        .warm_up_time(Duration::from_secs(1));
     for encoder in [EncoderKind::Paper, EncoderKind::Mnih] {
         let (mut model, rollout, _) = setup(encoder);
-        let (grads, stats, _) = compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
-        let meta = GradientsMeta { model: model.id(), stats, ..Default::default() };
+        let (grads, stats, _) =
+            compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
+        let meta = GradientsMeta {
+            model: model.id(),
+            stats,
+            ..Default::default()
+        };
         let n = model.num_parameters() as u64;
         g.throughput(Throughput::Elements(n));
         for dtype in [Dtype::F32, Dtype::Bf16] {
-            let tag = format!("{}/{}", encoder.name(), if dtype == Dtype::F32 { "f32" } else { "bf16" });
+            let tag = format!(
+                "{}/{}",
+                encoder.name(),
+                if dtype == Dtype::F32 { "f32" } else { "bf16" }
+            );
             g.bench_function(BenchmarkId::new("encode_gradients", &tag), |b| {
                 b.iter(|| encode_gradients(&grads, dtype, &meta))
             });
@@ -90,7 +113,13 @@ fn codecs(c: &mut Criterion) {
                 b.iter(|| load_weights(&mut model, &w).unwrap())
             });
         }
-        let mut opt = RmsProp::new(&model, RmsPropConfig { anneal_env_steps: 1 << 40, ..Default::default() });
+        let mut opt = RmsProp::new(
+            &model,
+            RmsPropConfig {
+                anneal_env_steps: 1 << 40,
+                ..Default::default()
+            },
+        );
         g.bench_function(BenchmarkId::new("rmsprop_apply", encoder.name()), |b| {
             b.iter(|| opt.apply(&mut model, &grads, 0).unwrap())
         });

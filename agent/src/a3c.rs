@@ -38,7 +38,13 @@ pub struct A3cConfig {
 
 impl Default for A3cConfig {
     fn default() -> Self {
-        Self { gamma: 0.99, t_max: 5, entropy_beta: 0.01, value_loss_coef: 0.5, max_grad_norm: 40.0 }
+        Self {
+            gamma: 0.99,
+            t_max: 5,
+            entropy_beta: 0.01,
+            value_loss_coef: 0.5,
+            max_grad_norm: 40.0,
+        }
     }
 }
 
@@ -83,7 +89,10 @@ pub struct Gradients {
 
 impl Clone for Gradients {
     fn clone(&self) -> Self {
-        Self { names: self.names.clone(), tensors: self.tensors.iter().map(|t| t.copy()).collect() }
+        Self {
+            names: self.names.clone(),
+            tensors: self.tensors.iter().map(|t| t.copy()).collect(),
+        }
     }
 }
 
@@ -92,7 +101,10 @@ impl Gradients {
     pub fn new(mut named: Vec<(String, Tensor)>) -> Result<Self, AgentError> {
         named.sort_by(|a, b| a.0.cmp(&b.0));
         if let Some(w) = named.windows(2).find(|w| w[0].0 == w[1].0) {
-            return Err(AgentError::Mismatch(format!("gradient {} given twice", w[0].0)));
+            return Err(AgentError::Mismatch(format!(
+                "gradient {} given twice",
+                w[0].0
+            )));
         }
         let (names, tensors) = named.into_iter().unzip();
         Ok(Self { names, tensors })
@@ -100,8 +112,11 @@ impl Gradients {
 
     /// Zeros shaped like every parameter of `model`.
     pub fn zeros_like(model: &ActorCritic) -> Self {
-        let (names, tensors) =
-            model.parameters().iter().map(|(n, p)| (n.clone(), p.detach().zeros_like())).unzip();
+        let (names, tensors) = model
+            .parameters()
+            .iter()
+            .map(|(n, p)| (n.clone(), p.detach().zeros_like()))
+            .unzip();
         Self { names, tensors }
     }
 
@@ -118,7 +133,10 @@ impl Gradients {
     }
 
     pub fn get(&self, name: &str) -> Option<&Tensor> {
-        self.names.binary_search_by(|n| n.as_str().cmp(name)).ok().map(|i| &self.tensors[i])
+        self.names
+            .binary_search_by(|n| n.as_str().cmp(name))
+            .ok()
+            .map(|i| &self.tensors[i])
     }
 
     pub fn len(&self) -> usize {
@@ -165,7 +183,9 @@ impl Gradients {
     /// Adds `other` (same names and shapes), e.g. to sum several rollouts before one publish.
     pub fn add_(&mut self, other: &Gradients) -> Result<(), AgentError> {
         if self.names != other.names {
-            return Err(AgentError::Mismatch("gradients of different parameters".into()));
+            return Err(AgentError::Mismatch(
+                "gradients of different parameters".into(),
+            ));
         }
         for (a, b) in self.tensors.iter_mut().zip(&other.tensors) {
             if a.size() != b.size() {
@@ -178,12 +198,14 @@ impl Gradients {
 
     /// True when every value is finite.
     pub fn all_finite(&self) -> bool {
-        self.tensors.iter().all(|t| t.isfinite().all().int64_value(&[]) != 0)
+        self.tensors
+            .iter()
+            .all(|t| t.isfinite().all().int64_value(&[]) != 0)
     }
 }
 
 /// Computes the A3C loss of `rollout` on `model`, backpropagates it, and returns the global-norm
-/// clipped gradients (copies; the model's own gradients are left zeroed), the loss terms, and the
+/// clipped gradients (new tensors; the parameters' own `.grad` is not touched), the loss terms, and the
 /// LSTM state after the last step (detached) to start the episode's next rollout with.
 pub fn compute_gradients(
     model: &mut ActorCritic,
@@ -199,11 +221,12 @@ pub fn compute_gradients(
     let actions: Vec<Action> = rollout.steps.iter().map(|s| s.action).collect();
 
     // Forward through the rollout, then bootstrap from the state it ends in.
-    model.zero_grad();
     let out = model.unroll(&observations, &rollout.initial_state)?;
     let bootstrap = match &rollout.bootstrap {
         None => 0.0,
-        Some(obs) => tch::no_grad(|| model.unroll(&[obs], &out.state))?.values.double_value(&[0]),
+        Some(obs) => tch::no_grad(|| model.unroll(&[obs], &out.state))?
+            .values
+            .double_value(&[0]),
     };
 
     // n-step returns, computed backwards in f64.
@@ -220,29 +243,39 @@ pub fn compute_gradients(
     let policy_loss = -(log_probs * advantages).sum(Kind::Float);
     let entropy = entropies.sum(Kind::Float);
     let value_loss = ((&returns - &out.values).square() * 0.5).sum(Kind::Float);
-    let total = &policy_loss - &entropy * config.entropy_beta + &value_loss * config.value_loss_coef;
+    let total =
+        &policy_loss - &entropy * config.entropy_beta + &value_loss * config.value_loss_coef;
 
     let total_value = total.double_value(&[]);
     if !total_value.is_finite() {
-        return Err(AgentError::NonFinite { what: "loss", value: total_value });
+        return Err(AgentError::NonFinite {
+            what: "loss",
+            value: total_value,
+        });
     }
-    total.f_backward()?;
-
+    // autograd.grad: fresh gradient tensors, nothing accumulated into the parameters' .grad.
+    let params: Vec<&Tensor> = model.parameters().iter().map(|(_, p)| p).collect();
+    let raw = Tensor::f_run_backward(&[&total], &params, false, false)?;
     let mut grads = Gradients {
         names: model.parameters().iter().map(|(n, _)| n.clone()).collect(),
-        tensors: model
-            .parameters()
-            .iter()
-            .map(|(_, p)| {
-                let g = p.grad();
-                if g.defined() { g.copy() } else { p.detach().zeros_like() }
+        tensors: raw
+            .into_iter()
+            .zip(&params)
+            .map(|(g, p)| {
+                if g.defined() {
+                    g
+                } else {
+                    p.detach().zeros_like()
+                }
             })
             .collect(),
     };
-    model.zero_grad();
     let grad_norm = grads.clip_global_norm_(config.max_grad_norm);
     if !grad_norm.is_finite() {
-        return Err(AgentError::NonFinite { what: "gradient norm", value: grad_norm });
+        return Err(AgentError::NonFinite {
+            what: "gradient norm",
+            value: grad_norm,
+        });
     }
     let stats = LossStats {
         policy_loss: policy_loss.double_value(&[]) as f32,

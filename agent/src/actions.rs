@@ -84,6 +84,9 @@ mod tests {
         assert_eq!(Action::Class(99).controls(), Controls::default());
         let near = Action::Continuous(Controls::new(0.9, 0.6, 0.0, 0.0));
         assert_eq!(near.controls().steering, 0.9);
-        assert_eq!(CONTROL_CLASSES[near.class() as usize], Controls::new(1.0, 0.5, 0.0, 0.0));
+        assert_eq!(
+            CONTROL_CLASSES[near.class() as usize],
+            Controls::new(1.0, 0.5, 0.0, 0.0)
+        );
     }
 }

@@ -35,15 +35,25 @@ pub struct Counters {
 }
 
 fn err(path: &Path, message: impl Into<String>) -> AgentError {
-    AgentError::Checkpoint { path: path.display().to_string(), message: message.into() }
+    AgentError::Checkpoint {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> AgentError {
-    AgentError::Io { path: path.display().to_string(), source }
+    AgentError::Io {
+        path: path.display().to_string(),
+        source,
+    }
 }
 
 fn f32_bytes(t: &Tensor) -> Vec<u8> {
-    let t = t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
+    let t = t
+        .detach()
+        .to_device(Device::Cpu)
+        .to_kind(Kind::Float)
+        .contiguous();
     let n = t.numel();
     let mut v = vec![0f32; n];
     t.copy_data(&mut v, n);
@@ -70,7 +80,12 @@ pub fn save(
     if let Some(o) = optimizer {
         for (name, t) in o.state() {
             let shape = t.size().iter().map(|&d| d as usize).collect();
-            entries.push((format!("{OPTIMIZER_PREFIX}{name}"), StDtype::F32, shape, f32_bytes(t)));
+            entries.push((
+                format!("{OPTIMIZER_PREFIX}{name}"),
+                StDtype::F32,
+                shape,
+                f32_bytes(t),
+            ));
         }
     }
     for (name, v) in [
@@ -78,7 +93,12 @@ pub fn save(
         ("env_steps", counters.env_steps),
         ("updates", counters.updates),
     ] {
-        entries.push((format!("{COUNTER_PREFIX}{name}"), StDtype::I64, vec![], (v as i64).to_le_bytes().to_vec()));
+        entries.push((
+            format!("{COUNTER_PREFIX}{name}"),
+            StDtype::I64,
+            vec![],
+            (v as i64).to_le_bytes().to_vec(),
+        ));
     }
     let mut metadata = HashMap::new();
     metadata.insert("format".to_string(), FORMAT.to_string());
@@ -104,11 +124,17 @@ pub fn save(
         })
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| err(path, e.to_string()))?;
-    let bytes = safetensors::serialize(views, Some(metadata)).map_err(|e| err(path, e.to_string()))?;
+    let bytes =
+        safetensors::serialize(views, Some(metadata)).map_err(|e| err(path, e.to_string()))?;
 
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
-    let file_name = path.file_name().ok_or_else(|| err(path, "not a file path"))?;
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| err(path, "not a file path"))?;
     let tmp = dir.join(format!(
         ".{}.tmp.{}",
         file_name.to_string_lossy(),
@@ -134,19 +160,30 @@ pub struct CheckpointInfo {
     pub counters: Counters,
 }
 
-fn read_info(path: &Path, st: &SafeTensors, meta: &HashMap<String, String>) -> Result<CheckpointInfo, AgentError> {
+fn read_info(
+    path: &Path,
+    st: &SafeTensors,
+    meta: &HashMap<String, String>,
+) -> Result<CheckpointInfo, AgentError> {
     if meta.get("format").map(String::as_str) != Some(FORMAT) {
         return Err(err(path, format!("not a {FORMAT} checkpoint")));
     }
-    let config: ModelConfig = serde_json::from_str(meta.get("config").ok_or_else(|| err(path, "no model config"))?)
-        .map_err(|e| err(path, format!("model config: {e}")))?;
+    let config: ModelConfig = serde_json::from_str(
+        meta.get("config")
+            .ok_or_else(|| err(path, "no model config"))?,
+    )
+    .map_err(|e| err(path, format!("model config: {e}")))?;
     let optimizer = match meta.get("optimizer") {
         None => None,
-        Some(s) => Some(serde_json::from_str(s).map_err(|e| err(path, format!("optimizer config: {e}")))?),
+        Some(s) => {
+            Some(serde_json::from_str(s).map_err(|e| err(path, format!("optimizer config: {e}")))?)
+        }
     };
     let counter = |name: &str| -> Result<u64, AgentError> {
         let full = format!("{COUNTER_PREFIX}{name}");
-        let t = st.tensor(&full).map_err(|_| err(path, format!("missing {full}")))?;
+        let t = st
+            .tensor(&full)
+            .map_err(|_| err(path, format!("missing {full}")))?;
         if t.dtype() != StDtype::I64 || t.data().len() != 8 {
             return Err(err(path, format!("{full} is not an int64 scalar")));
         }
@@ -157,7 +194,11 @@ fn read_info(path: &Path, st: &SafeTensors, meta: &HashMap<String, String>) -> R
         env_steps: counter("env_steps")?,
         updates: counter("updates")?,
     };
-    Ok(CheckpointInfo { config, optimizer, counters })
+    Ok(CheckpointInfo {
+        config,
+        optimizer,
+        counters,
+    })
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>, AgentError> {
@@ -171,16 +212,31 @@ pub fn info(path: impl AsRef<Path>) -> Result<CheckpointInfo, AgentError> {
     let bytes = read_file(path)?;
     let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| err(path, e.to_string()))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| err(path, e.to_string()))?;
-    read_info(path, &st, meta.metadata().as_ref().unwrap_or(&HashMap::new()))
+    read_info(
+        path,
+        &st,
+        meta.metadata().as_ref().unwrap_or(&HashMap::new()),
+    )
 }
 
-fn view_to_tensor(path: &Path, name: &str, v: &TensorView, expected: &Tensor) -> Result<Tensor, AgentError> {
+fn view_to_tensor(
+    path: &Path,
+    name: &str,
+    v: &TensorView,
+    expected: &Tensor,
+) -> Result<Tensor, AgentError> {
     let shape: Vec<i64> = v.shape().iter().map(|&d| d as i64).collect();
     if shape != expected.size() {
-        return Err(err(path, format!("{name}: shape {shape:?}, expected {:?}", expected.size())));
+        return Err(err(
+            path,
+            format!("{name}: shape {shape:?}, expected {:?}", expected.size()),
+        ));
     }
     if v.dtype() != StDtype::F32 {
-        return Err(err(path, format!("{name}: dtype {:?}, expected F32", v.dtype())));
+        return Err(err(
+            path,
+            format!("{name}: dtype {:?}, expected F32", v.dtype()),
+        ));
     }
     let t = Tensor::from_data_size(v.data(), &shape, Kind::Float);
     if t.isfinite().all().int64_value(&[]) == 0 {
@@ -201,13 +257,26 @@ pub fn load(
     let bytes = read_file(path)?;
     let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| err(path, e.to_string()))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| err(path, e.to_string()))?;
-    let info = read_info(path, &st, meta.metadata().as_ref().unwrap_or(&HashMap::new()))?;
+    let info = read_info(
+        path,
+        &st,
+        meta.metadata().as_ref().unwrap_or(&HashMap::new()),
+    )?;
     if &info.config != model.config() {
-        return Err(err(path, format!("checkpoint is for {}, model is {}", info.config.id(), model.id())));
+        return Err(err(
+            path,
+            format!(
+                "checkpoint is for {}, model is {}",
+                info.config.id(),
+                model.id()
+            ),
+        ));
     }
     let mut params = Vec::new();
     for (name, p) in model.parameters() {
-        let v = st.tensor(name).map_err(|_| err(path, format!("missing parameter {name}")))?;
+        let v = st
+            .tensor(name)
+            .map_err(|_| err(path, format!("missing parameter {name}")))?;
         params.push(view_to_tensor(path, name, &v, p)?);
     }
     for name in st.names() {
@@ -222,7 +291,9 @@ pub fn load(
     if let Some(o) = &optimizer {
         for (name, s) in o.state() {
             let full = format!("{OPTIMIZER_PREFIX}{name}");
-            let v = st.tensor(&full).map_err(|_| err(path, format!("missing optimizer state {full}")))?;
+            let v = st
+                .tensor(&full)
+                .map_err(|_| err(path, format!("missing optimizer state {full}")))?;
             states.push((name.to_string(), view_to_tensor(path, &full, &v, s)?));
         }
     }

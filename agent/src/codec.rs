@@ -26,13 +26,25 @@ pub enum CodecError {
     #[error("tensor {0}: given more than once")]
     Duplicate(String),
     #[error("tensor {name}: shape {got:?}, expected {expected:?}")]
-    Shape { name: String, expected: Vec<i64>, got: Vec<i64> },
+    Shape {
+        name: String,
+        expected: Vec<i64>,
+        got: Vec<i64>,
+    },
     #[error("tensor {name}: unsupported dtype {dtype}")]
     Dtype { name: String, dtype: i32 },
     #[error("tensor {name}: {got} bytes of data, expected {expected}")]
-    DataSize { name: String, expected: usize, got: usize },
+    DataSize {
+        name: String,
+        expected: usize,
+        got: usize,
+    },
     #[error("tensor {name}: non-finite value {value} at index {index}")]
-    NonFinite { name: String, index: usize, value: f32 },
+    NonFinite {
+        name: String,
+        index: usize,
+        value: f32,
+    },
 }
 
 /// What a gradients message says besides the tensors.
@@ -48,73 +60,139 @@ pub struct GradientsMeta {
     pub stats: LossStats,
 }
 
-/// The f32 values of a tensor, flattened (copied to the CPU when needed).
-fn tensor_f32(t: &Tensor) -> Vec<f32> {
-    let t = t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
+/// A tensor's values as little-endian `dtype` bytes (copied to the CPU when needed; bf16 is
+/// rounded to nearest even by libtorch, like `half::bf16::from_f32`).
+fn tensor_bytes(t: &Tensor, dtype: Dtype) -> Vec<u8> {
+    let kind = if dtype == Dtype::Bf16 {
+        Kind::BFloat16
+    } else {
+        Kind::Float
+    };
+    let t = t.detach().to_device(Device::Cpu).to_kind(kind).contiguous();
     let n = t.numel();
-    let mut v = vec![0f32; n];
-    t.copy_data(&mut v, n);
-    v
+    let mut out = vec![0u8; n * kind.elt_size_in_bytes()];
+    t.copy_data_u8(&mut out, n);
+    if cfg!(target_endian = "big") {
+        out.chunks_exact_mut(kind.elt_size_in_bytes())
+            .for_each(<[u8]>::reverse);
+    }
+    out
 }
 
-/// Encodes f32 values as `dtype` bytes, little-endian.
+/// Encodes f32 values as `dtype` bytes, little-endian (`Unspecified` is taken as f32).
 pub fn encode_values(values: &[f32], dtype: Dtype) -> Vec<u8> {
     match dtype {
-        Dtype::Bf16 => {
-            let mut out = vec![0u8; values.len() * 2];
-            for (o, v) in out.chunks_exact_mut(2).zip(values) {
-                o.copy_from_slice(&bf16::from_f32(*v).to_bits().to_le_bytes());
-            }
-            out
-        }
-        // Unspecified is taken as f32 on encode.
-        Dtype::F32 | Dtype::Unspecified => {
-            let mut out = vec![0u8; values.len() * 4];
-            for (o, v) in out.chunks_exact_mut(4).zip(values) {
-                o.copy_from_slice(&v.to_le_bytes());
-            }
-            out
-        }
+        Dtype::Bf16 => values
+            .iter()
+            .flat_map(|v| bf16::from_f32(*v).to_bits().to_le_bytes())
+            .collect(),
+        Dtype::F32 | Dtype::Unspecified => values.iter().flat_map(|v| v.to_le_bytes()).collect(),
     }
 }
 
 fn encode_tensor(name: &str, t: &Tensor, dtype: Dtype) -> bus::Tensor {
-    let dtype = if dtype == Dtype::Unspecified { Dtype::F32 } else { dtype };
+    let dtype = if dtype == Dtype::Unspecified {
+        Dtype::F32
+    } else {
+        dtype
+    };
     bus::Tensor {
         name: name.to_string(),
         shape: t.size(),
         dtype: dtype as i32,
-        data: encode_values(&tensor_f32(t), dtype),
+        data: tensor_bytes(t, dtype),
     }
 }
 
-/// Decodes one tensor's data into f32 values, checking dtype, size and finiteness.
-pub fn decode_values(t: &bus::Tensor, numel: usize) -> Result<Vec<f32>, CodecError> {
+/// Checks one tensor's dtype, data size and finiteness; returns its element width in bytes.
+fn check_data(t: &bus::Tensor, numel: usize) -> Result<usize, CodecError> {
     let name = || t.name.clone();
     let width = match Dtype::try_from(t.dtype) {
         Ok(Dtype::F32) => 4,
         Ok(Dtype::Bf16) => 2,
-        _ => return Err(CodecError::Dtype { name: name(), dtype: t.dtype }),
+        _ => {
+            return Err(CodecError::Dtype {
+                name: name(),
+                dtype: t.dtype,
+            })
+        }
     };
     if t.data.len() != numel * width {
-        return Err(CodecError::DataSize { name: name(), expected: numel * width, got: t.data.len() });
+        return Err(CodecError::DataSize {
+            name: name(),
+            expected: numel * width,
+            got: t.data.len(),
+        });
     }
-    let mut out = vec![0f32; numel];
-    if width == 4 {
-        for (o, b) in out.iter_mut().zip(t.data.chunks_exact(4)) {
-            *o = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    // A value is not finite when its exponent bits are all ones. Branch-free scan first (it
+    // vectorises); look for the culprit only when there is one.
+    let bad = |i: usize| -> bool {
+        if width == 4 {
+            let b = &t.data[4 * i..4 * i + 4];
+            u32::from_le_bytes([b[0], b[1], b[2], b[3]]) & 0x7f80_0000 == 0x7f80_0000
+        } else {
+            let b = &t.data[2 * i..2 * i + 2];
+            u16::from_le_bytes([b[0], b[1]]) & 0x7f80 == 0x7f80
         }
+    };
+    let any_bad = if width == 4 {
+        t.data.chunks_exact(4).fold(false, |acc, b| {
+            acc | (u32::from_le_bytes([b[0], b[1], b[2], b[3]]) & 0x7f80_0000 == 0x7f80_0000)
+        })
     } else {
-        for (o, b) in out.iter_mut().zip(t.data.chunks_exact(2)) {
-            *o = f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16);
-        }
+        t.data.chunks_exact(2).fold(false, |acc, b| {
+            acc | (u16::from_le_bytes([b[0], b[1]]) & 0x7f80 == 0x7f80)
+        })
+    };
+    if any_bad {
+        let index = (0..numel).find(|&i| bad(i)).unwrap_or(0);
+        let value = decode_values(t, numel)
+            .map(|v| v[index])
+            .unwrap_or(f32::NAN);
+        return Err(CodecError::NonFinite {
+            name: name(),
+            index,
+            value,
+        });
     }
-    // Branch-free scan first; look for the culprit only when there is one.
-    if !out.iter().fold(true, |ok, v| ok & v.is_finite()) {
-        let index = out.iter().position(|v| !v.is_finite()).unwrap_or(0);
-        return Err(CodecError::NonFinite { name: name(), index, value: out[index] });
+    Ok(width)
+}
+
+/// Decodes one tensor's data into f32 values (no finiteness check).
+pub fn decode_values(t: &bus::Tensor, numel: usize) -> Result<Vec<f32>, CodecError> {
+    match Dtype::try_from(t.dtype) {
+        Ok(Dtype::F32) if t.data.len() == 4 * numel => Ok(t
+            .data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()),
+        Ok(Dtype::Bf16) if t.data.len() == 2 * numel => Ok(t
+            .data
+            .chunks_exact(2)
+            .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
+            .collect()),
+        _ => Err(CodecError::Dtype {
+            name: t.name.clone(),
+            dtype: t.dtype,
+        }),
     }
-    Ok(out)
+}
+
+/// Decodes one checked tensor into an f32 tensor of `shape` on `device`.
+fn to_tensor(t: &bus::Tensor, width: usize, shape: &[i64], device: Device) -> Tensor {
+    let kind = if width == 4 {
+        Kind::Float
+    } else {
+        Kind::BFloat16
+    };
+    let out = if cfg!(target_endian = "big") {
+        let mut swapped = t.data.to_vec();
+        swapped.chunks_exact_mut(width).for_each(<[u8]>::reverse);
+        Tensor::from_data_size(&swapped, shape, kind)
+    } else {
+        Tensor::from_data_size(&t.data, shape, kind)
+    };
+    out.to_device(device).to_kind(Kind::Float)
 }
 
 /// Checks `tensors` against the model's parameters and decodes them, in the model's order.
@@ -142,10 +220,14 @@ fn decode_named(model: &ActorCritic, tensors: &[bus::Tensor]) -> Result<Vec<Tens
             let t = slot.ok_or_else(|| CodecError::Missing(name.clone()))?;
             let shape = p.size();
             if t.shape != shape {
-                return Err(CodecError::Shape { name: name.clone(), expected: shape, got: t.shape.clone() });
+                return Err(CodecError::Shape {
+                    name: name.clone(),
+                    expected: shape,
+                    got: t.shape.clone(),
+                });
             }
-            let values = decode_values(t, p.numel())?;
-            Ok(Tensor::from_slice(&values).reshape(&shape).to_device(device))
+            let width = check_data(t, p.numel())?;
+            Ok(to_tensor(t, width, &shape, device))
         })
         .collect()
 }
@@ -153,17 +235,29 @@ fn decode_named(model: &ActorCritic, tensors: &[bus::Tensor]) -> Result<Vec<Tens
 fn check_model(model: &ActorCritic, got: &str) -> Result<(), CodecError> {
     let expected = model.id();
     if got != expected {
-        return Err(CodecError::Model { expected, got: got.to_string() });
+        return Err(CodecError::Model {
+            expected,
+            got: got.to_string(),
+        });
     }
     Ok(())
 }
 
 /// The model's parameters as a weights message (a copy: later updates do not show in it).
-pub fn encode_weights(model: &ActorCritic, version: u64, env_steps: u64, dtype: Dtype) -> bus::Weights {
+pub fn encode_weights(
+    model: &ActorCritic,
+    version: u64,
+    env_steps: u64,
+    dtype: Dtype,
+) -> bus::Weights {
     bus::Weights {
         version,
         model: model.id(),
-        tensors: model.parameters().iter().map(|(n, t)| encode_tensor(n, t, dtype)).collect(),
+        tensors: model
+            .parameters()
+            .iter()
+            .map(|(n, t)| encode_tensor(n, t, dtype))
+            .collect(),
         env_steps,
     }
 }
@@ -189,7 +283,10 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
         model: meta.model.clone(),
         env_steps: meta.env_steps,
         rollouts: meta.rollouts,
-        tensors: grads.iter().map(|(n, t)| encode_tensor(n, t, dtype)).collect(),
+        tensors: grads
+            .iter()
+            .map(|(n, t)| encode_tensor(n, t, dtype))
+            .collect(),
         policy_loss: meta.stats.policy_loss,
         value_loss: meta.stats.value_loss,
         entropy: meta.stats.entropy,
@@ -197,9 +294,45 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
 }
 
 /// Decodes a gradients message for `model` (on its device), checking it fully.
-pub fn decode_gradients(model: &ActorCritic, msg: &bus::Gradients) -> Result<Gradients, CodecError> {
+pub fn decode_gradients(
+    model: &ActorCritic,
+    msg: &bus::Gradients,
+) -> Result<Gradients, CodecError> {
     check_model(model, &msg.model)?;
     let tensors = decode_named(model, &msg.tensors)?;
-    let named = model.parameters().iter().map(|(n, _)| n.clone()).zip(tensors).collect();
+    let named = model
+        .parameters()
+        .iter()
+        .map(|(n, _)| n.clone())
+        .zip(tensors)
+        .collect();
     Ok(Gradients::new(named).expect("model parameter names are unique"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// libtorch's bf16 rounding (used on the hot path) is the half crate's, ties and all.
+    #[test]
+    fn bf16_rounding_matches_half() {
+        let mut v: Vec<f32> = vec![
+            0.0, -0.0, 1.0, -1.5, 1e-30, 3.0e38, 1.00390625, 1.01171875, 65504.0,
+        ];
+        v.extend((0..10_000).map(|i| ((i as f32) * 0.7123).sin() * 10f32.powi(i % 20 - 10)));
+        let t = Tensor::from_slice(&v);
+        assert_eq!(
+            tensor_bytes(&t, Dtype::Bf16),
+            encode_values(&v, Dtype::Bf16)
+        );
+        assert_eq!(tensor_bytes(&t, Dtype::F32), encode_values(&v, Dtype::F32));
+        let msg = bus::Tensor {
+            name: "x".into(),
+            shape: vec![v.len() as i64],
+            dtype: Dtype::F32 as i32,
+            data: encode_values(&v, Dtype::F32),
+        };
+        assert_eq!(decode_values(&msg, v.len()).unwrap(), v);
+        assert_eq!(check_data(&msg, v.len()).unwrap(), 4);
+    }
 }

@@ -36,3 +36,18 @@ pub use reward::RewardKind;
 
 /// The bus dtype (re-exported so that users need not name `rally_proto`).
 pub use rally_proto::bus::Dtype;
+
+#[cfg(test)]
+mod tests {
+    /// Models, states, gradients and optimizers can move to another thread (one owner at a time).
+    #[test]
+    fn types_are_send() {
+        fn send<T: Send>() {}
+        send::<crate::ActorCritic>();
+        send::<crate::LstmState>();
+        send::<crate::Gradients>();
+        send::<crate::RmsProp>();
+        send::<crate::Rollout>();
+        send::<crate::AgentError>();
+    }
+}

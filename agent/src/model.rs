@@ -38,16 +38,41 @@ pub struct ConvLayer {
 /// (stride 1), each convolution followed by 2x2 max pooling. On 84x84: 78 -> 39, 35 -> 17,
 /// 14 -> 7, so 64 x 7 x 7 = 3136 features into the fully connected layer.
 pub const PAPER_CONVS: [ConvLayer; 3] = [
-    ConvLayer { out_channels: 32, kernel: 7, stride: 1, pool: 2 },
-    ConvLayer { out_channels: 32, kernel: 5, stride: 1, pool: 2 },
-    ConvLayer { out_channels: 64, kernel: 4, stride: 1, pool: 2 },
+    ConvLayer {
+        out_channels: 32,
+        kernel: 7,
+        stride: 1,
+        pool: 2,
+    },
+    ConvLayer {
+        out_channels: 32,
+        kernel: 5,
+        stride: 1,
+        pool: 2,
+    },
+    ConvLayer {
+        out_channels: 64,
+        kernel: 4,
+        stride: 1,
+        pool: 2,
+    },
 ];
 
 /// Mnih et al. 2016's encoder: 16@8x8 stride 4, 32@4x4 stride 2, no pooling. On 84x84: 20, 9,
 /// so 32 x 9 x 9 = 2592 features.
 pub const MNIH_CONVS: [ConvLayer; 2] = [
-    ConvLayer { out_channels: 16, kernel: 8, stride: 4, pool: 1 },
-    ConvLayer { out_channels: 32, kernel: 4, stride: 2, pool: 1 },
+    ConvLayer {
+        out_channels: 16,
+        kernel: 8,
+        stride: 4,
+        pool: 1,
+    },
+    ConvLayer {
+        out_channels: 32,
+        kernel: 4,
+        stride: 2,
+        pool: 1,
+    },
 ];
 
 /// Width of the fully connected layer after the convolutions (both encoders).
@@ -66,7 +91,9 @@ pub const LOG_STD_MAX: f64 = 1.0;
 pub const PRE_SQUASH_BOUND: f32 = 7.0;
 
 /// Which state encoder.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum EncoderKind {
     /// The paper's: three dense (stride 1) convolutions with max pooling ([`PAPER_CONVS`]).
@@ -93,7 +120,9 @@ impl EncoderKind {
 }
 
 /// Which policy head.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum HeadKind {
     /// Softmax over the 32 control classes.
@@ -147,7 +176,12 @@ macro_rules! name_parse_display {
         }
     };
 }
-name_parse_display!(EncoderKind, "encoder", "paper, mnih", [EncoderKind::Paper, EncoderKind::Mnih]);
+name_parse_display!(
+    EncoderKind,
+    "encoder",
+    "paper, mnih",
+    [EncoderKind::Paper, EncoderKind::Mnih]
+);
 name_parse_display!(
     HeadKind,
     "head",
@@ -180,7 +214,11 @@ impl Default for ModelConfig {
 
 impl ModelConfig {
     pub fn new(encoder: EncoderKind, head: HeadKind) -> Self {
-        Self { encoder, head, ..Self::default() }
+        Self {
+            encoder,
+            head,
+            ..Self::default()
+        }
     }
 
     /// `"<encoder>/<head>"`, plus `"/<w>x<h>/lstm<n>"` when the image size or LSTM size are not
@@ -235,7 +273,10 @@ impl ModelConfig {
 
     pub fn validate(&self) -> Result<(), AgentError> {
         if self.lstm_size < 1 {
-            return Err(AgentError::Input(format!("lstm_size {} < 1", self.lstm_size)));
+            return Err(AgentError::Input(format!(
+                "lstm_size {} < 1",
+                self.lstm_size
+            )));
         }
         self.conv_output().map(|_| ())
     }
@@ -263,7 +304,10 @@ pub struct LstmState {
 
 impl Clone for LstmState {
     fn clone(&self) -> Self {
-        Self { h: self.h.detach().copy(), c: self.c.detach().copy() }
+        Self {
+            h: self.h.detach().copy(),
+            c: self.c.detach().copy(),
+        }
     }
 }
 
@@ -281,7 +325,10 @@ impl LstmState {
     /// (h, c) as plain vectors (to move the state between threads or save it).
     pub fn to_vecs(&self) -> (Vec<f32>, Vec<f32>) {
         let v = |t: &Tensor| Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).flatten(0, -1));
-        (v(&self.h).unwrap_or_default(), v(&self.c).unwrap_or_default())
+        (
+            v(&self.h).unwrap_or_default(),
+            v(&self.c).unwrap_or_default(),
+        )
     }
 
     pub fn from_vecs(h: &[f32], c: &[f32], device: Device) -> Result<Self, AgentError> {
@@ -292,12 +339,19 @@ impl LstmState {
                 c.len()
             )));
         }
-        let t = |v: &[f32]| Tensor::from_slice(v).reshape([1, v.len() as i64]).to_device(device);
+        let t = |v: &[f32]| {
+            Tensor::from_slice(v)
+                .reshape([1, v.len() as i64])
+                .to_device(device)
+        };
         Ok(Self { h: t(h), c: t(c) })
     }
 
     fn to(&self, device: Device) -> Self {
-        Self { h: self.h.to_device(device), c: self.c.to_device(device) }
+        Self {
+            h: self.h.to_device(device),
+            c: self.c.to_device(device),
+        }
     }
 }
 
@@ -370,9 +424,17 @@ impl ActorCritic {
         let mut convs = Vec::new();
         let mut in_channels = 3;
         for (i, l) in config.encoder.conv_layers().iter().enumerate() {
-            let cfg = nn::ConvConfig { stride: l.stride, ..Default::default() };
-            let conv =
-                nn::conv2d(&root / format!("conv{}", i + 1), in_channels, l.out_channels, l.kernel, cfg);
+            let cfg = nn::ConvConfig {
+                stride: l.stride,
+                ..Default::default()
+            };
+            let conv = nn::conv2d(
+                &root / format!("conv{}", i + 1),
+                in_channels,
+                l.out_channels,
+                l.kernel,
+                cfg,
+            );
             convs.push((conv, *l));
             in_channels = l.out_channels;
         }
@@ -390,8 +452,12 @@ impl ActorCritic {
             bias_ih: lp.var("bias_ih", &[4 * hidden], init),
             bias_hh: lp.var("bias_hh", &[4 * hidden], init),
         };
-        let policy =
-            nn::linear(&root / "policy", hidden, config.head.policy_outputs(), Default::default());
+        let policy = nn::linear(
+            &root / "policy",
+            hidden,
+            config.head.policy_outputs(),
+            Default::default(),
+        );
         tch::no_grad(|| {
             let _ = policy.ws.shallow_clone().g_mul_scalar_(POLICY_INIT_SCALE);
         });
@@ -402,7 +468,18 @@ impl ActorCritic {
         let value = nn::linear(&root / "value", hidden, 1, Default::default());
         let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
         params.sort_by(|a, b| a.0.cmp(&b.0));
-        Ok(Self { config: config.clone(), device, vs, convs, fc, lstm, policy, log_std, value, params })
+        Ok(Self {
+            config: config.clone(),
+            device,
+            vs,
+            convs,
+            fc,
+            lstm,
+            policy,
+            log_std,
+            value,
+            params,
+        })
     }
 
     pub fn config(&self) -> &ModelConfig {
@@ -426,7 +503,10 @@ impl ActorCritic {
 
     /// The parameter called `name`.
     pub fn parameter(&self, name: &str) -> Option<&Tensor> {
-        self.params.binary_search_by(|(n, _)| n.as_str().cmp(name)).ok().map(|i| &self.params[i].1)
+        self.params
+            .binary_search_by(|(n, _)| n.as_str().cmp(name))
+            .ok()
+            .map(|i| &self.params[i].1)
     }
 
     /// Number of scalar parameters.
@@ -517,11 +597,17 @@ impl ActorCritic {
         let width = 1 + self.config.head.action_inputs();
         let mut v = Vec::with_capacity(obs.len() * width as usize);
         for o in obs {
-            let speed = if o.speed_mps.is_finite() { o.speed_mps } else { 0.0 };
+            let speed = if o.speed_mps.is_finite() {
+                o.speed_mps
+            } else {
+                0.0
+            };
             v.push(speed / SPEED_SCALE_MPS);
             self.action_input(o.prev_action.as_ref(), &mut v);
         }
-        Tensor::from_slice(&v).reshape([obs.len() as i64, width]).to_device(self.device)
+        Tensor::from_slice(&v)
+            .reshape([obs.len() as i64, width])
+            .to_device(self.device)
     }
 
     /// The convolutions and the fully connected layer: `[N, 3, H, W]` -> `[N, FC_SIZE]`.
@@ -570,12 +656,19 @@ impl ActorCritic {
             hs.push(state.h.shallow_clone());
         }
         let (policy, values) = self.heads(&Tensor::cat(&hs, 0));
-        Ok(Unrolled { policy, values, state })
+        Ok(Unrolled {
+            policy,
+            values,
+            state,
+        })
     }
 
     /// The continuous head's log standard deviations, clamped, `[2]`.
     fn log_std(&self) -> Tensor {
-        self.log_std.as_ref().expect("continuous head").clamp(LOG_STD_MIN, LOG_STD_MAX)
+        self.log_std
+            .as_ref()
+            .expect("continuous head")
+            .clamp(LOG_STD_MIN, LOG_STD_MAX)
     }
 
     /// Log-probabilities `[T]` of `actions` and entropies `[T]` under policy outputs `[T, P]`.
@@ -601,7 +694,9 @@ impl ActorCritic {
                 for a in actions {
                     v.extend_from_slice(&continuous_target(a.controls()));
                 }
-                let target = Tensor::from_slice(&v).reshape([actions.len() as i64, 4]).to_device(device);
+                let target = Tensor::from_slice(&v)
+                    .reshape([actions.len() as i64, 4])
+                    .to_device(device);
                 let mean = policy.narrow(1, 0, 2);
                 let logits = policy.narrow(1, 2, 2);
                 let log_std = self.log_std();
@@ -642,7 +737,8 @@ impl ActorCritic {
         let action = match self.config.head {
             HeadKind::Discrete => Action::Class(pick_class(&out, sampling, rng)),
             HeadKind::Continuous => {
-                let log_std: Vec<f32> = Vec::<f32>::try_from(self.log_std().to_device(Device::Cpu))?;
+                let log_std: Vec<f32> =
+                    Vec::<f32>::try_from(self.log_std().to_device(Device::Cpu))?;
                 Action::Continuous(pick_continuous(&out, &log_std, sampling, rng))
             }
         };
@@ -681,7 +777,12 @@ pub fn continuous_target(c: Controls) -> [f32; 4] {
     let u_g = (g / (1.0 - g)).ln().clamp(-b, b);
     let pressed = |x: f32| if x > 0.5 { 1.0 } else { 0.0 };
     let nan_to_zero = |x: f32| if x.is_nan() { 0.0 } else { x };
-    [nan_to_zero(u_s), nan_to_zero(u_g), pressed(c.brake), pressed(c.hand_brake)]
+    [
+        nan_to_zero(u_s),
+        nan_to_zero(u_g),
+        pressed(c.brake),
+        pressed(c.hand_brake),
+    ]
 }
 
 fn pick_class<R: Rng + ?Sized>(logits: &[f32], sampling: Sampling, rng: &mut R) -> u32 {
@@ -756,14 +857,27 @@ mod tests {
     fn names_and_ids() {
         assert_eq!("paper".parse::<EncoderKind>().unwrap(), EncoderKind::Paper);
         assert_eq!("mnih".parse::<EncoderKind>().unwrap(), EncoderKind::Mnih);
-        assert_eq!("continuous".parse::<HeadKind>().unwrap(), HeadKind::Continuous);
+        assert_eq!(
+            "continuous".parse::<HeadKind>().unwrap(),
+            HeadKind::Continuous
+        );
         assert!("lstm".parse::<EncoderKind>().is_err());
         assert_eq!(ModelConfig::default().id(), "paper/discrete");
-        assert_eq!(ModelConfig::new(EncoderKind::Mnih, HeadKind::Continuous).id(), "mnih/continuous");
-        let small = ModelConfig { image_width: 64, lstm_size: 32, ..Default::default() };
+        assert_eq!(
+            ModelConfig::new(EncoderKind::Mnih, HeadKind::Continuous).id(),
+            "mnih/continuous"
+        );
+        let small = ModelConfig {
+            image_width: 64,
+            lstm_size: 32,
+            ..Default::default()
+        };
         assert_eq!(small.id(), "paper/discrete/64x84/lstm32");
         let back: ModelConfig = serde_json::from_str(r#"{"encoder":"mnih"}"#).unwrap();
-        assert_eq!(back, ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete));
+        assert_eq!(
+            back,
+            ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete)
+        );
     }
 
     #[test]
@@ -774,13 +888,20 @@ mod tests {
         assert_eq!(mnih.conv_output().unwrap(), (32, 9, 9));
         let m = ActorCritic::new(&mnih, Device::Cpu);
         // conv 3088 + 8224, fc 663808, lstm 4*256*(289+256) + 2048, policy 8224, value 257.
-        assert_eq!(m.num_parameters(), 3088 + 8224 + 663808 + 560128 + 8224 + 257);
+        assert_eq!(
+            m.num_parameters(),
+            3088 + 8224 + 663808 + 560128 + 8224 + 257
+        );
         let names: Vec<&str> = m.parameters().iter().map(|(n, _)| n.as_str()).collect();
         let mut sorted = names.clone();
         sorted.sort();
         assert_eq!(names, sorted);
         assert!(names.contains(&"lstm.weight_ih"));
-        let tiny = ModelConfig { image_width: 20, image_height: 20, ..Default::default() };
+        let tiny = ModelConfig {
+            image_width: 20,
+            image_height: 20,
+            ..Default::default()
+        };
         assert!(tiny.validate().is_err());
     }
 
@@ -788,7 +909,10 @@ mod tests {
     fn act_is_deterministic_given_the_rng_and_carries_state() {
         tch::manual_seed(1);
         for head in [HeadKind::Discrete, HeadKind::Continuous] {
-            let cfg = ModelConfig { head, ..ModelConfig::new(EncoderKind::Mnih, head) };
+            let cfg = ModelConfig {
+                head,
+                ..ModelConfig::new(EncoderKind::Mnih, head)
+            };
             let m = ActorCritic::new(&cfg, Device::Cpu);
             let obs = Observation {
                 image: (0..cfg.image_bytes()).map(|i| (i % 251) as u8).collect(),
@@ -804,10 +928,16 @@ mod tests {
             assert_eq!(v1, v2);
             assert!(a1.controls().validate().is_ok());
             assert!(s1.h.abs().sum(Kind::Float).double_value(&[]) > 0.0);
-            let obs2 = Observation { prev_action: Some(a1), ..obs.clone() };
+            let obs2 = Observation {
+                prev_action: Some(a1),
+                ..obs.clone()
+            };
             let (_, v3, _) = m.act(&obs2, &s1, Sampling::Greedy, &mut r1).unwrap();
             assert_ne!(v1, v3);
-            let bad = Observation { image: vec![0; 10], ..obs };
+            let bad = Observation {
+                image: vec![0; 10],
+                ..obs
+            };
             assert!(m.act(&bad, &s0, Sampling::Greedy, &mut r1).is_err());
         }
     }
@@ -828,7 +958,12 @@ mod tests {
 
     #[test]
     fn continuous_targets_invert_the_squashing() {
-        let t = continuous_target(Controls::new(0.5f32.tanh(), 1.0 / (1.0 + 0.3f32.exp()), 1.0, 0.0));
+        let t = continuous_target(Controls::new(
+            0.5f32.tanh(),
+            1.0 / (1.0 + 0.3f32.exp()),
+            1.0,
+            0.0,
+        ));
         assert!((t[0] - 0.5).abs() < 1e-5 && (t[1] + 0.3).abs() < 1e-5);
         assert_eq!((t[2], t[3]), (1.0, 0.0));
         let sat = continuous_target(Controls::new(1.0, 0.0, 0.0, 1.0));

@@ -27,7 +27,12 @@ pub struct RmsPropConfig {
 
 impl Default for RmsPropConfig {
     fn default() -> Self {
-        Self { lr: 7e-4, alpha: 0.99, eps: 0.1, anneal_env_steps: 0 }
+        Self {
+            lr: 7e-4,
+            alpha: 0.99,
+            eps: 0.1,
+            anneal_env_steps: 0,
+        }
     }
 }
 
@@ -42,9 +47,16 @@ pub struct RmsProp {
 impl RmsProp {
     /// Zero statistics for every parameter of `model`.
     pub fn new(model: &ActorCritic, config: RmsPropConfig) -> Self {
-        let (names, square_avg) =
-            model.parameters().iter().map(|(n, p)| (n.clone(), p.detach().zeros_like())).unzip();
-        Self { config, names, square_avg }
+        let (names, square_avg) = model
+            .parameters()
+            .iter()
+            .map(|(n, p)| (n.clone(), p.detach().zeros_like()))
+            .unzip();
+        Self {
+            config,
+            names,
+            square_avg,
+        }
     }
 
     pub fn config(&self) -> &RmsPropConfig {
@@ -95,7 +107,11 @@ impl RmsProp {
     ) -> Result<(), AgentError> {
         if grads.names() != self.names.as_slice()
             || model.parameters().len() != self.names.len()
-            || model.parameters().iter().zip(&self.names).any(|((n, _), m)| n != m)
+            || model
+                .parameters()
+                .iter()
+                .zip(&self.names)
+                .any(|((n, _), m)| n != m)
         {
             return Err(AgentError::Mismatch(
                 "gradients, optimizer and model have different parameters".into(),
@@ -104,8 +120,11 @@ impl RmsProp {
         let lr = self.lr_at(env_steps_so_far);
         let (alpha, eps) = (self.config.alpha, self.config.eps);
         tch::no_grad(|| {
-            for (((name, p), ms), g) in
-                model.parameters().iter().zip(&mut self.square_avg).zip(grads.tensors())
+            for (((name, p), ms), g) in model
+                .parameters()
+                .iter()
+                .zip(&mut self.square_avg)
+                .zip(grads.tensors())
             {
                 if g.size() != p.size() {
                     return Err(AgentError::Mismatch(format!(
@@ -132,8 +151,17 @@ mod tests {
 
     #[test]
     fn annealing() {
-        let m = ActorCritic::new(&ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete), Device::Cpu);
-        let mut o = RmsProp::new(&m, RmsPropConfig { anneal_env_steps: 1000, ..Default::default() });
+        let m = ActorCritic::new(
+            &ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
+            Device::Cpu,
+        );
+        let mut o = RmsProp::new(
+            &m,
+            RmsPropConfig {
+                anneal_env_steps: 1000,
+                ..Default::default()
+            },
+        );
         assert_eq!(o.lr_at(0), 7e-4);
         assert!((o.lr_at(250) - 7e-4 * 0.75).abs() < 1e-12);
         assert_eq!(o.lr_at(5000), 0.0);
@@ -144,9 +172,17 @@ mod tests {
     /// Two steps by hand on one scalar, against the formulas.
     #[test]
     fn update_rule() {
-        let mut m =
-            ActorCritic::new(&ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete), Device::Cpu);
-        let mut o = RmsProp::new(&m, RmsPropConfig { lr: 0.01, ..Default::default() });
+        let mut m = ActorCritic::new(
+            &ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
+            Device::Cpu,
+        );
+        let mut o = RmsProp::new(
+            &m,
+            RmsPropConfig {
+                lr: 0.01,
+                ..Default::default()
+            },
+        );
         let name = "value.bias";
         let p0 = m.parameter(name).unwrap().double_value(&[0]);
         let grads = Gradients::zeros_like(&m);
@@ -163,6 +199,11 @@ mod tests {
         assert_eq!(w.isfinite().all().int64_value(&[]), 1);
         let (_, ms) = o.state().find(|(n, _)| *n == name).unwrap();
         assert!((ms.double_value(&[0]) - ms2).abs() < 1e-6);
-        assert_eq!(o.state().map(|(_, t)| t.sum(Kind::Float).double_value(&[])).sum::<f64>() as f32, ms2 as f32);
+        assert_eq!(
+            o.state()
+                .map(|(_, t)| t.sum(Kind::Float).double_value(&[]))
+                .sum::<f64>() as f32,
+            ms2 as f32
+        );
     }
 }

@@ -38,7 +38,9 @@ pub const MIN_ROAD_WIDTH_M: f32 = 1.0;
 pub const SIGMOID_STEEPNESS: f32 = 4.0;
 
 /// Which of the paper's rewards to use.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum RewardKind {
     /// Mnih et al. 2016: `v cos a`.
@@ -156,17 +158,29 @@ mod tests {
         let (v, a, off, w) = (2.0 * V100, 0.3f32, -3.0f32, 8.0f32);
         let d = 3.0 / 4.0;
         assert!(close(RewardKind::Mnih.reward(v, a, off, w), 2.0 * a.cos()));
-        assert!(close(RewardKind::Ours.reward(v, a, off, w), 2.0 * (a.cos() - d)));
+        assert!(close(
+            RewardKind::Ours.reward(v, a, off, w),
+            2.0 * (a.cos() - d)
+        ));
         // Inside the road the margin reward is Mnih's; 2 m beyond the edge it is penalised by 0.5.
-        assert!(close(RewardKind::OursMargin.reward(v, a, off, w), 2.0 * a.cos()));
+        assert!(close(
+            RewardKind::OursMargin.reward(v, a, off, w),
+            2.0 * a.cos()
+        ));
         assert!(close(
             RewardKind::OursMargin.reward(v, a, 6.0, w),
             2.0 * (a.cos() - 0.5)
         ));
         let sig = 1.0 / (1.0 + (-4.0f32 * (d - 1.0)).exp());
-        assert!(close(RewardKind::OursSigmoid.reward(v, a, off, w), 2.0 * (a.cos() - sig)));
+        assert!(close(
+            RewardKind::OursSigmoid.reward(v, a, off, w),
+            2.0 * (a.cos() - sig)
+        ));
         // On the edge the sigmoid is one half.
-        assert!(close(RewardKind::OursSigmoid.reward(V100, 0.0, 4.0, 8.0), 0.5));
+        assert!(close(
+            RewardKind::OursSigmoid.reward(V100, 0.0, 4.0, 8.0),
+            0.5
+        ));
     }
 
     #[test]
@@ -176,6 +190,8 @@ mod tests {
         assert_eq!(RewardKind::Ours.reward(f32::NAN, 0.0, 0.0, 8.0), 0.0);
         // A zero width is taken as the minimum, not a division by zero.
         assert!(RewardKind::Ours.reward(V100, 0.0, 0.5, 0.0).is_finite());
-        assert!(RewardKind::OursSigmoid.reward(V100, 0.0, 1e6, 8.0).is_finite());
+        assert!(RewardKind::OursSigmoid
+            .reward(V100, 0.0, 1e6, 8.0)
+            .is_finite());
     }
 }

@@ -34,14 +34,24 @@ fn act_and_the_loss_see_the_same_network() {
             let mut values = Vec::new();
             for _ in 0..5 {
                 let obs = observation(&cfg, &mut rng, prev);
-                let (action, value, next) = model.act(&obs, &state, Sampling::Sample, &mut rng).unwrap();
+                let (action, value, next) =
+                    model.act(&obs, &state, Sampling::Sample, &mut rng).unwrap();
                 values.push(value);
-                steps.push(RolloutStep { observation: obs, action, reward: 0.5 });
+                steps.push(RolloutStep {
+                    observation: obs,
+                    action,
+                    reward: 0.5,
+                });
                 state = next;
                 prev = Some(action);
             }
-            let rollout = Rollout { initial_state, steps, bootstrap: Some(observation(&cfg, &mut rng, prev)) };
-            let (grads, stats, final_state) = compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
+            let rollout = Rollout {
+                initial_state,
+                steps,
+                bootstrap: Some(observation(&cfg, &mut rng, prev)),
+            };
+            let (grads, stats, final_state) =
+                compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
             assert_eq!(stats.steps, 5);
             assert!(grads.all_finite() && stats.grad_norm > 0.0);
             let diff = (&final_state.h - &state.h).abs().max().double_value(&[]);
@@ -53,7 +63,14 @@ fn act_and_the_loss_see_the_same_network() {
             state = final_state;
         }
         // The values act reported for the last rollout are those the loss used: check one.
-        let _ = model.act(&observation(&cfg, &mut rng, prev), &state, Sampling::Greedy, &mut rng).unwrap();
+        let _ = model
+            .act(
+                &observation(&cfg, &mut rng, prev),
+                &state,
+                Sampling::Greedy,
+                &mut rng,
+            )
+            .unwrap();
     }
 }
 
@@ -68,19 +85,37 @@ fn clipping_and_errors() {
         action: Action::Class(3),
         reward: r,
     };
-    let rollout = Rollout { initial_state: model.initial_state(), steps: vec![step(&mut rng, 50.0)], bootstrap: None };
-    let tight = A3cConfig { max_grad_norm: 0.25, ..Default::default() };
+    let rollout = Rollout {
+        initial_state: model.initial_state(),
+        steps: vec![step(&mut rng, 50.0)],
+        bootstrap: None,
+    };
+    let tight = A3cConfig {
+        max_grad_norm: 0.25,
+        ..Default::default()
+    };
     let (grads, stats, _) = compute_gradients(&mut model, &rollout, &tight).unwrap();
     assert!(stats.grad_norm > 0.25);
-    assert!((grads.global_norm() - 0.25).abs() < 1e-4, "{}", grads.global_norm());
-    let loose = A3cConfig { max_grad_norm: 1e9, ..Default::default() };
+    assert!(
+        (grads.global_norm() - 0.25).abs() < 1e-4,
+        "{}",
+        grads.global_norm()
+    );
+    let loose = A3cConfig {
+        max_grad_norm: 1e9,
+        ..Default::default()
+    };
     let (mut sum, _, _) = compute_gradients(&mut model, &rollout, &loose).unwrap();
     let norm = sum.global_norm();
     assert!((norm - stats.grad_norm as f64).abs() < 1e-3 * norm);
     sum.add_(&grads).unwrap();
     assert!(sum.global_norm() > norm);
 
-    let empty = Rollout { initial_state: model.initial_state(), steps: vec![], bootstrap: None };
+    let empty = Rollout {
+        initial_state: model.initial_state(),
+        steps: vec![],
+        bootstrap: None,
+    };
     assert!(compute_gradients(&mut model, &empty, &A3cConfig::default()).is_err());
     let mut bad = rollout.clone();
     bad.steps[0].observation.image.truncate(100);
@@ -97,24 +132,44 @@ fn clipping_and_errors() {
 fn learns_a_bandit() {
     tch::manual_seed(7);
     tch::set_num_threads(1);
-    let cfg = ModelConfig { image_width: 36, image_height: 36, lstm_size: 32, ..ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete) };
+    let cfg = ModelConfig {
+        image_width: 36,
+        image_height: 36,
+        lstm_size: 32,
+        ..ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete)
+    };
     let mut model = ActorCritic::new(&cfg, Device::Cpu);
-    let mut opt = RmsProp::new(&model, RmsPropConfig { lr: 0.03, ..Default::default() });
+    let mut opt = RmsProp::new(
+        &model,
+        RmsPropConfig {
+            lr: 0.03,
+            ..Default::default()
+        },
+    );
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let obs = observation(&cfg, &mut rng, None);
     let p7 = |m: &ActorCritic| m.policy_and_value(&obs, &m.initial_state()).unwrap().0[7];
     let before = p7(&model);
     for _ in 0..400 {
-        let (action, _, _) = model.act(&obs, &model.initial_state(), Sampling::Sample, &mut rng).unwrap();
+        let (action, _, _) = model
+            .act(&obs, &model.initial_state(), Sampling::Sample, &mut rng)
+            .unwrap();
         let reward = if action == Action::Class(7) { 1.0 } else { 0.0 };
         let rollout = Rollout {
             initial_state: model.initial_state(),
-            steps: vec![RolloutStep { observation: obs.clone(), action, reward }],
+            steps: vec![RolloutStep {
+                observation: obs.clone(),
+                action,
+                reward,
+            }],
             bootstrap: None,
         };
         let (grads, _, _) = compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
         opt.apply(&mut model, &grads, 0).unwrap();
     }
     let after = p7(&model);
-    assert!(after > 0.5 && after > 10.0 * before, "p(7) {before} -> {after}");
+    assert!(
+        after > 0.5 && after > 10.0 * before,
+        "p(7) {before} -> {after}"
+    );
 }

@@ -12,10 +12,22 @@ fn tiny_network_forward_backward_by_hand() {
     let l1 = nn::linear(vs.root() / "l1", 2, 2, Default::default());
     let l2 = nn::linear(vs.root() / "l2", 2, 1, Default::default());
     tch::no_grad(|| {
-        l1.ws.shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 0.5, 0.5]).reshape([2, 2]));
-        l1.bs.as_ref().unwrap().shallow_clone().copy_(&Tensor::from_slice(&[0.0f32, -1.0]));
-        l2.ws.shallow_clone().copy_(&Tensor::from_slice(&[2.0f32, -3.0]).reshape([1, 2]));
-        l2.bs.as_ref().unwrap().shallow_clone().copy_(&Tensor::from_slice(&[0.5f32]));
+        l1.ws
+            .shallow_clone()
+            .copy_(&Tensor::from_slice(&[1.0f32, -1.0, 0.5, 0.5]).reshape([2, 2]));
+        l1.bs
+            .as_ref()
+            .unwrap()
+            .shallow_clone()
+            .copy_(&Tensor::from_slice(&[0.0f32, -1.0]));
+        l2.ws
+            .shallow_clone()
+            .copy_(&Tensor::from_slice(&[2.0f32, -3.0]).reshape([1, 2]));
+        l2.bs
+            .as_ref()
+            .unwrap()
+            .shallow_clone()
+            .copy_(&Tensor::from_slice(&[0.5f32]));
     });
     let x = Tensor::from_slice(&[1.0f32, 2.0]).reshape([1, 2]);
     // Hidden pre-activations: (1 - 2 + 0, 0.5 + 1 - 1) = (-1, 0.5); after relu (0, 0.5).

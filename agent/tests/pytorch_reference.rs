@@ -42,12 +42,66 @@ fn cases() -> Vec<Case> {
     use HeadKind::*;
     let both: &'static [&'static str] = &["flip-entropy", "no-bootstrap"];
     vec![
-        Case { name: "paper-discrete", encoder: Paper, head: Discrete, steps: 5, terminal: false, first_prev_none: true, max_grad_norm: 1e6, mutations: both },
-        Case { name: "paper-discrete-terminal-clipped", encoder: Paper, head: Discrete, steps: 3, terminal: true, first_prev_none: false, max_grad_norm: 0.5, mutations: &["flip-entropy"] },
-        Case { name: "mnih-discrete", encoder: Mnih, head: Discrete, steps: 5, terminal: false, first_prev_none: false, max_grad_norm: 1e6, mutations: both },
-        Case { name: "mnih-discrete-one-step-clipped", encoder: Mnih, head: Discrete, steps: 1, terminal: false, first_prev_none: true, max_grad_norm: 0.5, mutations: &["no-bootstrap"] },
-        Case { name: "mnih-continuous", encoder: Mnih, head: Continuous, steps: 5, terminal: false, first_prev_none: false, max_grad_norm: 1e6, mutations: both },
-        Case { name: "paper-continuous-terminal", encoder: Paper, head: Continuous, steps: 4, terminal: true, first_prev_none: true, max_grad_norm: 40.0, mutations: &[] },
+        Case {
+            name: "paper-discrete",
+            encoder: Paper,
+            head: Discrete,
+            steps: 5,
+            terminal: false,
+            first_prev_none: true,
+            max_grad_norm: 1e6,
+            mutations: both,
+        },
+        Case {
+            name: "paper-discrete-terminal-clipped",
+            encoder: Paper,
+            head: Discrete,
+            steps: 3,
+            terminal: true,
+            first_prev_none: false,
+            max_grad_norm: 0.5,
+            mutations: &["flip-entropy"],
+        },
+        Case {
+            name: "mnih-discrete",
+            encoder: Mnih,
+            head: Discrete,
+            steps: 5,
+            terminal: false,
+            first_prev_none: false,
+            max_grad_norm: 1e6,
+            mutations: both,
+        },
+        Case {
+            name: "mnih-discrete-one-step-clipped",
+            encoder: Mnih,
+            head: Discrete,
+            steps: 1,
+            terminal: false,
+            first_prev_none: true,
+            max_grad_norm: 0.5,
+            mutations: &["no-bootstrap"],
+        },
+        Case {
+            name: "mnih-continuous",
+            encoder: Mnih,
+            head: Continuous,
+            steps: 5,
+            terminal: false,
+            first_prev_none: false,
+            max_grad_norm: 1e6,
+            mutations: both,
+        },
+        Case {
+            name: "paper-continuous-terminal",
+            encoder: Paper,
+            head: Continuous,
+            steps: 4,
+            terminal: true,
+            first_prev_none: true,
+            max_grad_norm: 40.0,
+            mutations: &[],
+        },
     ]
 }
 
@@ -63,8 +117,16 @@ fn random_action(head: HeadKind, rng: &mut ChaCha8Rng) -> Action {
         HeadKind::Discrete => Action::Class(rng.random_range(0..NUM_CLASSES as u32)),
         HeadKind::Continuous => {
             // Mostly interior values, sometimes saturated ones (exercising the clamps).
-            let steering = if rng.random_bool(0.2) { 1.0 } else { rng.random_range(-0.95..0.95) };
-            let gas = if rng.random_bool(0.2) { 0.0 } else { rng.random_range(0.05..0.95) };
+            let steering = if rng.random_bool(0.2) {
+                1.0
+            } else {
+                rng.random_range(-0.95..0.95)
+            };
+            let gas = if rng.random_bool(0.2) {
+                0.0
+            } else {
+                rng.random_range(0.05..0.95)
+            };
             Action::Continuous(Controls::new(
                 steering,
                 gas,
@@ -76,7 +138,11 @@ fn random_action(head: HeadKind, rng: &mut ChaCha8Rng) -> Action {
 }
 
 fn random_state(size: i64, rng: &mut ChaCha8Rng) -> LstmState {
-    let mut v = || (0..size).map(|_| rng.random_range(-0.5f32..0.5)).collect::<Vec<_>>();
+    let mut v = || {
+        (0..size)
+            .map(|_| rng.random_range(-0.5f32..0.5))
+            .collect::<Vec<_>>()
+    };
     let (h, c) = (v(), v());
     LstmState::from_vecs(&h, &c, Device::Cpu).unwrap()
 }
@@ -90,37 +156,69 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
     // Undo the small policy initialisation so that the policy is far from uniform and the
     // entropy's gradient is not negligible.
     tch::no_grad(|| {
-        let _ = model.parameter("policy.weight").unwrap().shallow_clone().g_mul_scalar_(100.0);
+        let _ = model
+            .parameter("policy.weight")
+            .unwrap()
+            .shallow_clone()
+            .g_mul_scalar_(100.0);
         if let Some(l) = model.parameter("policy.log_std") {
-            let _ = l.shallow_clone().copy_(&Tensor::from_slice(&[-0.3f32, 0.4]));
+            let _ = l
+                .shallow_clone()
+                .copy_(&Tensor::from_slice(&[-0.3f32, 0.4]));
         }
     });
-    let a3c = A3cConfig { max_grad_norm: case.max_grad_norm, ..Default::default() };
+    let a3c = A3cConfig {
+        max_grad_norm: case.max_grad_norm,
+        ..Default::default()
+    };
 
     let observation = |prev: Option<Action>, rng: &mut ChaCha8Rng| Observation {
         image: (0..cfg.image_bytes()).map(|_| rng.random::<u8>()).collect(),
         speed_mps: rng.random_range(0.0..40.0),
         prev_action: prev,
     };
-    let mut prev = if case.first_prev_none { None } else { Some(random_action(case.head, &mut rng)) };
+    let mut prev = if case.first_prev_none {
+        None
+    } else {
+        Some(random_action(case.head, &mut rng))
+    };
     let mut steps = Vec::new();
     for _ in 0..case.steps {
         let obs = observation(prev, &mut rng);
         let action = random_action(case.head, &mut rng);
-        steps.push(RolloutStep { observation: obs, action, reward: rng.random_range(-1.0..2.0) });
+        steps.push(RolloutStep {
+            observation: obs,
+            action,
+            reward: rng.random_range(-1.0..2.0),
+        });
         prev = Some(action);
     }
     let bootstrap = (!case.terminal).then(|| observation(prev, &mut rng));
-    let rollout = Rollout { initial_state: random_state(cfg.lstm_size, &mut rng), steps, bootstrap };
+    let rollout = Rollout {
+        initial_state: random_state(cfg.lstm_size, &mut rng),
+        steps,
+        bootstrap,
+    };
 
     std::fs::create_dir_all(dir).unwrap();
-    checkpoint::save(dir.join("weights.safetensors"), &model, None, Counters::default()).unwrap();
+    checkpoint::save(
+        dir.join("weights.safetensors"),
+        &model,
+        None,
+        Counters::default(),
+    )
+    .unwrap();
     write_rollout(case, &cfg, &rollout, &a3c, &dir.join("rollout.safetensors"));
     (model, rollout, a3c)
 }
 
 fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, path: &Path) {
-    let obs: Vec<&Observation> = r.steps.iter().map(|s| &s.observation).chain(r.bootstrap.as_ref()).collect();
+    let obs: Vec<&Observation> = r
+        .steps
+        .iter()
+        .map(|s| &s.observation)
+        .chain(r.bootstrap.as_ref())
+        .collect();
     let n = obs.len();
     let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
     let i64s = |v: &[i64]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
@@ -129,25 +227,56 @@ fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, p
         [c.steering, c.gas, c.brake, c.hand_brake]
     };
     let mut t: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
-        ("images".into(), Dtype::U8, vec![n, cfg.image_height as usize, cfg.image_width as usize, 3], obs.iter().flat_map(|o| o.image.clone()).collect()),
-        ("speeds".into(), Dtype::F32, vec![n], f32s(&obs.iter().map(|o| o.speed_mps).collect::<Vec<_>>())),
-        ("rewards".into(), Dtype::F32, vec![r.steps.len()], f32s(&r.steps.iter().map(|s| s.reward).collect::<Vec<_>>())),
+        (
+            "images".into(),
+            Dtype::U8,
+            vec![n, cfg.image_height as usize, cfg.image_width as usize, 3],
+            obs.iter().flat_map(|o| o.image.clone()).collect(),
+        ),
+        (
+            "speeds".into(),
+            Dtype::F32,
+            vec![n],
+            f32s(&obs.iter().map(|o| o.speed_mps).collect::<Vec<_>>()),
+        ),
+        (
+            "rewards".into(),
+            Dtype::F32,
+            vec![r.steps.len()],
+            f32s(&r.steps.iter().map(|s| s.reward).collect::<Vec<_>>()),
+        ),
     ];
     let (h, c) = r.initial_state.to_vecs();
     t.push(("h0".into(), Dtype::F32, vec![1, h.len()], f32s(&h)));
     t.push(("c0".into(), Dtype::F32, vec![1, c.len()], f32s(&c)));
     match case.head {
         HeadKind::Discrete => {
-            let prev: Vec<i64> = obs.iter().map(|o| o.prev_action.map_or(-1, |a| a.class() as i64)).collect();
+            let prev: Vec<i64> = obs
+                .iter()
+                .map(|o| o.prev_action.map_or(-1, |a| a.class() as i64))
+                .collect();
             let acts: Vec<i64> = r.steps.iter().map(|s| s.action.class() as i64).collect();
             t.push(("prev_class".into(), Dtype::I64, vec![n], i64s(&prev)));
-            t.push(("action_class".into(), Dtype::I64, vec![acts.len()], i64s(&acts)));
+            t.push((
+                "action_class".into(),
+                Dtype::I64,
+                vec![acts.len()],
+                i64s(&acts),
+            ));
         }
         HeadKind::Continuous => {
-            let prev: Vec<f32> = obs.iter().flat_map(|o| o.prev_action.map_or([0.0; 4], |a| controls(&a))).collect();
+            let prev: Vec<f32> = obs
+                .iter()
+                .flat_map(|o| o.prev_action.map_or([0.0; 4], |a| controls(&a)))
+                .collect();
             let acts: Vec<f32> = r.steps.iter().flat_map(|s| controls(&s.action)).collect();
             t.push(("prev_controls".into(), Dtype::F32, vec![n, 4], f32s(&prev)));
-            t.push(("action_controls".into(), Dtype::F32, vec![r.steps.len(), 4], f32s(&acts)));
+            t.push((
+                "action_controls".into(),
+                Dtype::F32,
+                vec![r.steps.len(), 4],
+                f32s(&acts),
+            ));
         }
     }
     let meta = serde_json::json!({
@@ -156,8 +285,10 @@ fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, p
         "value_loss_coef": a3c.value_loss_coef, "max_grad_norm": a3c.max_grad_norm,
         "terminal": case.terminal, "mutations": case.mutations,
     });
-    let views: Vec<(String, TensorView)> =
-        t.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
+    let views: Vec<(String, TensorView)> = t
+        .iter()
+        .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+        .collect();
     let info = HashMap::from([("case".to_string(), meta.to_string())]);
     std::fs::write(path, safetensors::serialize(views, Some(info)).unwrap()).unwrap();
 }
@@ -169,21 +300,36 @@ fn read_reference(path: &Path) -> HashMap<String, Vec<f64>> {
     st.iter()
         .map(|(name, v)| {
             assert_eq!(v.dtype(), Dtype::F64, "{name}");
-            let vals = v.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
+            let vals = v
+                .data()
+                .chunks_exact(8)
+                .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+                .collect();
             (name.to_string(), vals)
         })
         .collect()
 }
 
 fn values(t: &Tensor) -> Vec<f64> {
-    Vec::<f32>::try_from(t.flatten(0, -1)).unwrap().into_iter().map(f64::from).collect()
+    Vec::<f32>::try_from(t.flatten(0, -1))
+        .unwrap()
+        .into_iter()
+        .map(f64::from)
+        .collect()
 }
 
 /// Compares one tensor; returns the worst relative error (to the tolerance) and a description
 /// of the first mismatch, if any.
 fn compare(name: &str, rust: &[f64], torch: &[f64]) -> (f64, Option<String>) {
     if rust.len() != torch.len() {
-        return (f64::INFINITY, Some(format!("{name}: {} values, reference has {}", rust.len(), torch.len())));
+        return (
+            f64::INFINITY,
+            Some(format!(
+                "{name}: {} values, reference has {}",
+                rust.len(),
+                torch.len()
+            )),
+        );
     }
     let rms = (torch.iter().map(|x| x * x).sum::<f64>() / torch.len().max(1) as f64).sqrt();
     let atol = RTOL * rms / 10.0;
@@ -193,7 +339,9 @@ fn compare(name: &str, rust: &[f64], torch: &[f64]) -> (f64, Option<String>) {
         let tol = RTOL * b.abs() + atol;
         let ratio = (a - b).abs() / tol.max(f64::MIN_POSITIVE);
         if !(ratio <= 1.0) && first.is_none() {
-            first = Some(format!("{name}[{i}]: rust {a:e}, torch {b:e} (tolerance {tol:e})"));
+            first = Some(format!(
+                "{name}[{i}]: rust {a:e}, torch {b:e} (tolerance {tol:e})"
+            ));
         }
         worst = worst.max(if ratio.is_nan() { f64::INFINITY } else { ratio });
     }
@@ -229,7 +377,10 @@ fn mismatches(
     }
     let expected = grads.len() + 7;
     if reference.len() != expected {
-        out.push(format!("reference has {} tensors, expected {expected}", reference.len()));
+        out.push(format!(
+            "reference has {} tensors, expected {expected}",
+            reference.len()
+        ));
     }
     (out, worst)
 }
@@ -263,7 +414,12 @@ fn loss_and_gradients_match_pytorch() {
         .args(prepared.iter().map(|(d, _)| d))
         .status()
         .unwrap_or_else(|e| panic!("running {}: {e}", python.display()));
-    assert!(status.success(), "{} {} failed", python.display(), script.display());
+    assert!(
+        status.success(),
+        "{} {} failed",
+        python.display(),
+        script.display()
+    );
 
     let mut failures = Vec::new();
     for (case, (dir, (grads, stats, state))) in cases.iter().zip(&prepared) {
@@ -280,11 +436,22 @@ fn loss_and_gradients_match_pytorch() {
             let wrong = read_reference(&dir.join(format!("out.{mutation}.safetensors")));
             let (bad, _) = mismatches(grads, stats, state, &wrong);
             let grads_bad = bad.iter().filter(|m| m.starts_with("grad.")).count();
-            eprintln!("{:34}   with {mutation}: {} mismatching tensors ({grads_bad} gradients)", "", bad.len());
+            eprintln!(
+                "{:34}   with {mutation}: {} mismatching tensors ({grads_bad} gradients)",
+                "",
+                bad.len()
+            );
             if grads_bad == 0 {
-                failures.push(format!("{}: the {mutation} mutation went unnoticed in the gradients", case.name));
+                failures.push(format!(
+                    "{}: the {mutation} mutation went unnoticed in the gradients",
+                    case.name
+                ));
             }
         }
     }
-    assert!(failures.is_empty(), "mismatches against PyTorch:\n{}", failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "mismatches against PyTorch:\n{}",
+        failures.join("\n")
+    );
 }

@@ -43,11 +43,16 @@ fn put_throughput(c: &mut Criterion) {
     while received.load(Ordering::Relaxed) == 0 {
         put_reliable(&sender, &key, vec![0; 16]).expect("a put");
         std::thread::sleep(Duration::from_millis(20));
-        assert!(Instant::now() < deadline, "the subscription never reached the sender");
+        assert!(
+            Instant::now() < deadline,
+            "the subscription never reached the sender"
+        );
     }
 
     let mut group = c.benchmark_group("put_block_loopback");
-    group.sample_size(10).measurement_time(Duration::from_secs(5));
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(5));
     // Bytes of the Mnih (about 0.6 M params) and paper networks' gradients, bf16 and f32.
     for size in [256 << 10, 1 << 20, 2_500_000, 5_000_000] {
         let payload = vec![1u8; size];

@@ -70,12 +70,10 @@ impl BusConfig {
     /// The zenoh configuration: the file (if any), then peer mode, scouting and endpoints.
     pub fn to_zenoh(&self) -> Result<zenoh::Config, BusError> {
         let mut config = match &self.zenoh_config {
-            Some(path) => {
-                zenoh::Config::from_file(path).map_err(|err| BusError::ConfigFile {
-                    path: path.clone(),
-                    reason: err.to_string(),
-                })?
-            }
+            Some(path) => zenoh::Config::from_file(path).map_err(|err| BusError::ConfigFile {
+                path: path.clone(),
+                reason: err.to_string(),
+            })?,
             None => zenoh::Config::default(),
         };
         set_json5(&mut config, "mode", "\"peer\"")?;
@@ -189,7 +187,9 @@ impl Keys {
 
     /// The actor name in an `alive/actor/<actor>` key, if it is one of this run's.
     pub fn actor_of_alive_key(&self, key: &str) -> Option<String> {
-        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/alive/actor/")?;
+        let rest = key
+            .strip_prefix(&self.prefix)?
+            .strip_prefix("/alive/actor/")?;
         is_key_chunk(rest).then(|| rest.to_string())
     }
 }

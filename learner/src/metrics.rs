@@ -21,7 +21,9 @@ impl MetricsWriter {
     pub fn open(run_dir: &Path) -> std::io::Result<MetricsWriter> {
         std::fs::create_dir_all(run_dir)?;
         let path = run_dir.join("metrics.csv");
-        let is_new = std::fs::metadata(&path).map(|m| m.len() == 0).unwrap_or(true);
+        let is_new = std::fs::metadata(&path)
+            .map(|m| m.len() == 0)
+            .unwrap_or(true);
         let mut csv = BufWriter::new(OpenOptions::new().create(true).append(true).open(&path)?);
         if is_new {
             writeln!(csv, "{HEADER}")?;
@@ -83,8 +85,14 @@ mod tests {
             env_steps: 15,
             ..Default::default()
         };
-        MetricsWriter::open(dir.path()).unwrap().write(&status).unwrap();
-        MetricsWriter::open(dir.path()).unwrap().write(&status).unwrap();
+        MetricsWriter::open(dir.path())
+            .unwrap()
+            .write(&status)
+            .unwrap();
+        MetricsWriter::open(dir.path())
+            .unwrap()
+            .write(&status)
+            .unwrap();
         let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 3, "{csv}");

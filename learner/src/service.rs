@@ -59,7 +59,11 @@ pub fn run(
         }
         None => Trainer::new(model_cfg, optim_cfg).map_err(LearnerError::Agent)?,
     };
-    tracing::info!(model = trainer.model_id(), run = keys.prefix(), "learner starting");
+    tracing::info!(
+        model = trainer.model_id(),
+        run = keys.prefix(),
+        "learner starting"
+    );
 
     // The newest encoded weights, shared with the queryable that answers late joiners.
     let latest_weights: Arc<Mutex<Vec<u8>>> = Arc::new(Mutex::new(Vec::new()));
@@ -93,7 +97,9 @@ pub fn run(
             let Some(actor) = alive_keys.actor_of_alive_key(sample.key_expr().as_str()) else {
                 return;
             };
-            let Ok(mut set) = alive_set.lock() else { return };
+            let Ok(mut set) = alive_set.lock() else {
+                return;
+            };
             match sample.kind() {
                 SampleKind::Put => {
                     if set.insert(actor.clone()) {
@@ -108,7 +114,13 @@ pub fn run(
             }
         })
         .wait()
-        .map_err(|err| zenoh_error("declare liveliness subscriber", &keys.all_alive_actors(), err))?;
+        .map_err(|err| {
+            zenoh_error(
+                "declare liveliness subscriber",
+                &keys.all_alive_actors(),
+                err,
+            )
+        })?;
 
     let recent_runs: Arc<Mutex<RecentRuns>> =
         Arc::new(Mutex::new(RecentRuns::new(config.stats_window.max(1))));
@@ -123,7 +135,9 @@ pub fn run(
                         runs.push(run);
                     }
                 }
-                Err(err) => tracing::debug!("undecodable run stats on {}: {err}", sample.key_expr()),
+                Err(err) => {
+                    tracing::debug!("undecodable run stats on {}: {err}", sample.key_expr())
+                }
             }
         })
         .wait()
@@ -184,7 +198,9 @@ pub fn run(
             }
         }
 
-        if published_version != Some(trainer.version()) && last_weights_put.elapsed() >= weights_interval {
+        if published_version != Some(trainer.version())
+            && last_weights_put.elapsed() >= weights_interval
+        {
             publish_weights(session, keys, &trainer, &latest_weights)?;
             published_version = Some(trainer.version());
             last_weights_put = Instant::now();
@@ -243,7 +259,11 @@ fn handle_gradients(
     if grads.model != trainer.model_id() {
         return Err((
             DropReason::WrongModel,
-            format!("model {:?}, learner has {:?}", grads.model, trainer.model_id()),
+            format!(
+                "model {:?}, learner has {:?}",
+                grads.model,
+                trainer.model_id()
+            ),
         ));
     }
     let version = trainer.version();
@@ -294,10 +314,12 @@ fn save_checkpoint(
         path: dir.clone(),
         source,
     })?;
-    trainer.save(&path).map_err(|source| LearnerError::Checkpoint {
-        path: path.clone(),
-        reason: source.to_string(),
-    })?;
+    trainer
+        .save(&path)
+        .map_err(|source| LearnerError::Checkpoint {
+            path: path.clone(),
+            reason: source.to_string(),
+        })?;
     if let Err(err) = trainer::prune_checkpoints(run_dir, keep.max(1)) {
         tracing::warn!("cannot prune old checkpoints in {}: {err}", dir.display());
     }

@@ -35,7 +35,8 @@ impl Trainer {
         path: &Path,
     ) -> Result<Trainer, AgentError> {
         let mut trainer = Trainer::new(model_cfg, optim_cfg)?;
-        trainer.counters = checkpoint::load(path, &mut trainer.model, Some(&mut trainer.optimizer))?;
+        trainer.counters =
+            checkpoint::load(path, &mut trainer.model, Some(&mut trainer.optimizer))?;
         Ok(trainer)
     }
 

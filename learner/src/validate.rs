@@ -136,7 +136,10 @@ mod tests {
 
     #[test]
     fn finite_values_pass() {
-        let f32s: Vec<u8> = [1.5f32, -0.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let f32s: Vec<u8> = [1.5f32, -0.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         assert!(check_finite(&grads_with(Dtype::F32, f32s)).is_ok());
         // bf16 1.0 = 0x3f80, -2.0 = 0xc000.
         let bf16s = [0x80, 0x3f, 0x00, 0xc0].to_vec();
@@ -147,10 +150,16 @@ mod tests {
     fn nan_and_infinity_are_refused_in_both_dtypes() {
         for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
             let f32s: Vec<u8> = [0.5f32, bad].iter().flat_map(|v| v.to_le_bytes()).collect();
-            assert!(check_finite(&grads_with(Dtype::F32, f32s)).is_err(), "{bad}");
+            assert!(
+                check_finite(&grads_with(Dtype::F32, f32s)).is_err(),
+                "{bad}"
+            );
             let bf16 = ((bad.to_bits() >> 16) as u16).to_le_bytes();
             let bf16s = [0x80, 0x3f, bf16[0], bf16[1]].to_vec();
-            assert!(check_finite(&grads_with(Dtype::Bf16, bf16s)).is_err(), "{bad}");
+            assert!(
+                check_finite(&grads_with(Dtype::Bf16, bf16s)).is_err(),
+                "{bad}"
+            );
         }
         let mut loss = grads_with(Dtype::F32, vec![0; 8]);
         loss.entropy = f32::NAN;

@@ -39,7 +39,10 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Opt
         if let Some(value) = check() {
             return value;
         }
-        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
+        assert!(
+            Instant::now() < deadline,
+            "timed out after {timeout:?} waiting for {what}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -60,7 +63,10 @@ impl Service {
         let err = out.try_clone().expect("a log file handle");
         let child = Command::new(rally_binary())
             .args(args)
-            .env("RUST_LOG", "warn,rally=info,rally_learner=info,rally_actor=info")
+            .env(
+                "RUST_LOG",
+                "warn,rally=info,rally_learner=info,rally_actor=info",
+            )
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
@@ -105,11 +111,17 @@ impl Service {
                     );
                     return;
                 }
-                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(50))
+                }
                 _ => {
                     let _ = child.kill();
                     let _ = child.wait();
-                    panic!("{} did not stop within {timeout:?}:\n{}", self.name, self.output());
+                    panic!(
+                        "{} did not stop within {timeout:?}:\n{}",
+                        self.name,
+                        self.output()
+                    );
                 }
             }
         }

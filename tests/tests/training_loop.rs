@@ -43,7 +43,13 @@ fn start_games(log_dir: &Path, count: usize) -> Cluster {
     }
 }
 
-fn start_learner(cluster: &Cluster, log_dir: &Path, name: &str, run: &str, run_dir: &Path) -> Service {
+fn start_learner(
+    cluster: &Cluster,
+    log_dir: &Path,
+    name: &str,
+    run: &str,
+    run_dir: &Path,
+) -> Service {
     let mut args = vec![
         "learner",
         "--run",
@@ -62,8 +68,19 @@ fn start_learner(cluster: &Cluster, log_dir: &Path, name: &str, run: &str, run_d
 fn start_actor(cluster: &Cluster, log_dir: &Path, run: &str, workers: usize) -> Service {
     let workers = workers.to_string();
     let mut args = vec![
-        "actor", "--run", run, "--connect", &cluster.endpoint, "--name", "e2e", "--workers", &workers,
-        "--track", "coast", "--seed", "7",
+        "actor",
+        "--run",
+        run,
+        "--connect",
+        &cluster.endpoint,
+        "--name",
+        "e2e",
+        "--workers",
+        &workers,
+        "--track",
+        "coast",
+        "--seed",
+        "7",
     ];
     for game in &cluster.games {
         args.extend(["--game", game.as_str()]);
@@ -73,11 +90,17 @@ fn start_actor(cluster: &Cluster, log_dir: &Path, run: &str, workers: usize) -> 
 }
 
 fn subscribe(session: &zenoh::Session, key: &str) -> Subscriber<FifoChannelHandler<Sample>> {
-    session.declare_subscriber(key).wait().expect("a subscription")
+    session
+        .declare_subscriber(key)
+        .wait()
+        .expect("a subscription")
 }
 
 fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
-    let sample = sub.recv_timeout(Duration::from_millis(200)).ok().flatten()?;
+    let sample = sub
+        .recv_timeout(Duration::from_millis(200))
+        .ok()
+        .flatten()?;
     serde_json::from_slice(&sample.payload().to_bytes()).ok()
 }
 
@@ -117,10 +140,20 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
         })
     });
     assert!(trained["version"].as_u64().unwrap() >= 4, "{trained}");
-    assert!(trained["actors_alive"].as_array().unwrap().iter().any(|a| a == "e2e"), "{trained}");
+    assert!(
+        trained["actors_alive"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|a| a == "e2e"),
+        "{trained}"
+    );
 
     let run = wait_for("the stats of a finished run", PATIENCE, || {
-        let sample = stats.recv_timeout(Duration::from_millis(200)).ok().flatten()?;
+        let sample = stats
+            .recv_timeout(Duration::from_millis(200))
+            .ok()
+            .flatten()?;
         RunStats::decode(sample.payload().to_bytes().as_ref()).ok()
     });
     assert_eq!(run.actor, "e2e");
@@ -146,11 +179,16 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     };
 
     let _resumed = start_learner(&cluster, logs, "learner-resumed", "loop", &run_dir);
-    let after = wait_for("the resumed learner's weights", PATIENCE, || query_weights(&session, "loop"));
+    let after = wait_for("the resumed learner's weights", PATIENCE, || {
+        query_weights(&session, "loop")
+    });
     assert_eq!(after.version, before.version);
     assert_eq!(after.env_steps, before.env_steps);
     assert_eq!(after.model, before.model);
-    assert_eq!(after.tensors, before.tensors, "parameters differ after resuming");
+    assert_eq!(
+        after.tensors, before.tensors,
+        "parameters differ after resuming"
+    );
 }
 
 #[test]
@@ -163,7 +201,9 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
 
     let session = zenoh_session(&cluster.endpoint);
     let status = subscribe(&session, "rally/bad/status");
-    let weights = wait_for("the learner's weights", PATIENCE, || query_weights(&session, "bad"));
+    let weights = wait_for("the learner's weights", PATIENCE, || {
+        query_weights(&session, "bad")
+    });
 
     let poisoned = Gradients {
         base_version: weights.version,
@@ -198,7 +238,10 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
             .wait()
             .expect("a put");
     };
-    put("rally/bad/grads/evil/0", b"\xff\xff\xff\xff not a protobuf".to_vec());
+    put(
+        "rally/bad/grads/evil/0",
+        b"\xff\xff\xff\xff not a protobuf".to_vec(),
+    );
     put("rally/bad/grads/evil/0", poisoned.encode_to_vec());
     put("rally/bad/grads/evil/0", wrong_model.encode_to_vec());
 
@@ -210,11 +253,19 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
         })
     });
     let version = counted["version"].as_u64().unwrap();
-    assert_eq!(count(&counted, "applied_by_worker", "evil/0"), 0, "{counted}");
-    wait_for("training to go on after the bad gradients", PATIENCE, || {
-        next_status(&status).filter(|s| s["version"].as_u64().unwrap_or(0) > version)
+    assert_eq!(
+        count(&counted, "applied_by_worker", "evil/0"),
+        0,
+        "{counted}"
+    );
+    wait_for(
+        "training to go on after the bad gradients",
+        PATIENCE,
+        || next_status(&status).filter(|s| s["version"].as_u64().unwrap_or(0) > version),
+    );
+    let after = wait_for("weights after the drops", PATIENCE, || {
+        query_weights(&session, "bad")
     });
-    let after = wait_for("weights after the drops", PATIENCE, || query_weights(&session, "bad"));
     let finite = after.tensors.iter().all(|t| {
         t.data
             .chunks_exact(4)

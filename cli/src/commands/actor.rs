@@ -86,7 +86,8 @@ pub fn start_local_games(count: usize, stage: &str) -> Result<Vec<ServerHandle>>
                 allow_stage_files: true,
                 ..ServerConfig::default()
             };
-            ServerHandle::spawn(config).with_context(|| format!("cannot start a game server for {stage:?}"))
+            ServerHandle::spawn(config)
+                .with_context(|| format!("cannot start a game server for {stage:?}"))
         })
         .collect()
 }

@@ -194,7 +194,9 @@ fn parse_respawn(name: &str) -> Result<Respawn, String> {
     match name {
         "start" => Ok(Respawn::Start),
         "random-checkpoint" => Ok(Respawn::RandomCheckpoint),
-        _ => Err(format!("unknown respawn {name:?} (start, random-checkpoint)")),
+        _ => Err(format!(
+            "unknown respawn {name:?} (start, random-checkpoint)"
+        )),
     }
 }
 

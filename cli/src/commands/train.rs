@@ -72,13 +72,21 @@ pub fn run(args: Args) -> Result<()> {
         connect: vec![loopback],
         ..config.bus.clone()
     };
-    let learner_session = learner_bus.open().context("cannot open the learner's zenoh session")?;
-    let actor_session = actor_bus.open().context("cannot open the actor's zenoh session")?;
+    let learner_session = learner_bus
+        .open()
+        .context("cannot open the learner's zenoh session")?;
+    let actor_session = actor_bus
+        .open()
+        .context("cannot open the actor's zenoh session")?;
 
     let shutdown = shutdown_on_signals()?;
     let learner_thread = {
-        let (keys, config, run_dir, shutdown) =
-            (keys.clone(), config.clone(), run_dir.clone(), shutdown.clone());
+        let (keys, config, run_dir, shutdown) = (
+            keys.clone(),
+            config.clone(),
+            run_dir.clone(),
+            shutdown.clone(),
+        );
         let session = learner_session.clone();
         std::thread::Builder::new()
             .name("learner".into())
@@ -142,7 +150,10 @@ pub fn run(args: Args) -> Result<()> {
                     eprintln!("{} steps | {}", status.env_steps, summary(&status));
                     last_line = Instant::now();
                 }
-                let budget_spent = config.train.steps.is_some_and(|steps| status.env_steps >= steps);
+                let budget_spent = config
+                    .train
+                    .steps
+                    .is_some_and(|steps| status.env_steps >= steps);
                 last_status = Some(status);
                 if budget_spent {
                     log.line("step budget reached");
@@ -260,7 +271,13 @@ fn newest_run(runs_dir: &Path) -> Result<String> {
     entries
         .filter_map(|entry| {
             let entry = entry.ok()?;
-            let modified = entry.path().join("config.toml").metadata().ok()?.modified().ok()?;
+            let modified = entry
+                .path()
+                .join("config.toml")
+                .metadata()
+                .ok()?
+                .modified()
+                .ok()?;
             Some((modified, entry.file_name().to_str()?.to_string()))
         })
         .max()

@@ -340,8 +340,7 @@ impl Renderer {
         let s_hint = if s_hint_m.is_finite() { s_hint_m } else { 0.0 };
         let eye_height = self.build_samples(scene, &frame, s_hint, &ctx);
         build_lut(&mut self.lut, h, &ctx, zenith, horizon, eye_height);
-        if unsafe { SKIP } & 8 == 0 { fill_background(&self.raster, out_rgb, &frame, &self.lut); }
-        unsafe { NSAMP += self.samples.len() as u64; }
+        fill_background(&self.raster, out_rgb, &frame, &self.lut);
         let s_lo = s_hint - WINDOW_BEHIND_M;
         let s_hi = s_hint + WINDOW_AHEAD_M;
         self.barriers.clear();
@@ -350,21 +349,21 @@ impl Renderer {
                 self.barriers.push(i);
             }
         }
-        if unsafe { SKIP } & 1 == 0 { draw_road(
+        draw_road(
             &mut self.raster,
             out_rgb,
             &self.samples,
             &self.barriers,
             &ctx,
-        ); }
-        if unsafe { SKIP } & 2 == 0 { draw_objects(&mut self.raster, out_rgb, &frame, &ctx, s_lo, s_hi); }
+        );
+        draw_objects(&mut self.raster, out_rgb, &frame, &ctx, s_lo, s_hi);
         if self.skyline_theme != Some(scene.theme) {
             self.skyline.clear();
             self.skyline
                 .extend((0..SKYLINE_SEGMENTS).map(|k| skyline_elevation(&pal, k, SKYLINE_SEGMENTS)));
             self.skyline_theme = Some(scene.theme);
         }
-        if unsafe { SKIP } & 4 == 0 { draw_skyline(
+        draw_skyline(
             &mut self.raster,
             out_rgb,
             &frame,
@@ -372,14 +371,13 @@ impl Renderer {
             haze,
             &self.skyline_dirs,
             &self.skyline,
-        ); }
+        );
 
     }
 
     /// Picks the road samples to draw and moves them to camera space. Returns the eye's height
     /// above the road near the hint (for the far ground plane).
-    #[inline(never)]
-    fn build_samples(&mut self, scene: &Scene, frame: &Frame, s_hint: f64, ctx: &Ctx) -> f32 {
+        fn build_samples(&mut self, scene: &Scene, frame: &Frame, s_hint: f64, ctx: &Ctx) -> f32 {
         self.samples.clear();
         let road = scene.road;
         if road.is_empty() {
@@ -479,7 +477,6 @@ impl Renderer {
     }
 }
 
-#[inline(never)]
 fn draw_road(
     r: &mut Raster,
     out: &mut [u8],
@@ -661,7 +658,6 @@ fn draw_road(
     }
 }
 
-#[inline(never)]
 fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: f64, s_hi: f64) {
     let objects = ctx.scene.objects;
     let first = objects.partition_point(|o| o.s < s_lo);
@@ -838,7 +834,6 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
 }
 
 /// The far ring of hills around the eye (rotation only: it stays at the horizon).
-#[inline(never)]
 fn draw_skyline(
     r: &mut Raster,
     out: &mut [u8],
@@ -908,7 +903,6 @@ fn draw_skyline(
 }
 
 /// Background colours by the sine of the view ray's elevation, from -1 to 1.
-#[inline(never)]
 fn build_lut(lut: &mut Vec<[u8; 3]>, h: usize, ctx: &Ctx, zenith: Rgb, horizon: Rgb, eye_height: f32) {
     let n = (2 * h).clamp(64, 1024);
     lut.clear();
@@ -977,6 +971,3 @@ fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
         }
     }
 }
-
-pub static mut SKIP: u32 = 0;
-pub static mut NSAMP: u64 = 0;
