@@ -16,7 +16,7 @@ fn cameras(stage: &SyntheticStage) -> Vec<(Camera, f64)> {
             let s = 40.0 + i as f64 * 23.0;
             // Every fourth frame the car is sliding.
             let slip = if i % 4 == 3 { 0.5 } else { 0.0 };
-            (stage.camera(s, -1.5, slip, 60.0), s)
+            (stage.camera(s, -1.5, slip, 50.0), s)
         })
         .collect()
 }

@@ -36,7 +36,7 @@ fn main() {
     for (name, theme) in themes {
         let stage = SyntheticStage::new(theme, 2000);
         let s = 225.0;
-        let cam = stage.camera(s, -1.5, 0.0, 60.0);
+        let cam = stage.camera(s, -1.5, 0.0, 50.0);
         renderer.render(&stage.scene(), &cam, &light, s, &mut rgb);
         save(name, &rgb);
     }
@@ -48,7 +48,7 @@ fn main() {
         ("behind", 600.0, 0.0, 2.6),
     ];
     for (name, s, lateral, slip) in views {
-        let cam = stage.camera(s, lateral, slip, 60.0);
+        let cam = stage.camera(s, lateral, slip, 50.0);
         renderer.render(&stage.scene(), &cam, &light, s, &mut rgb);
         save(name, &rgb);
     }

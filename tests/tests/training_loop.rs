@@ -168,6 +168,8 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     // Stop the actor first so that nothing changes the weights after the learner's last word.
     actor.stop(Duration::from_secs(20));
     let weights = subscribe(&session, "rally/loop/weights");
+    // Let the subscription reach the learner before it publishes its last weights.
+    std::thread::sleep(Duration::from_millis(500));
     learner.stop(Duration::from_secs(20));
     let mut last_published = None;
     while let Ok(Some(sample)) = weights.recv_timeout(Duration::from_millis(500)) {

@@ -3,6 +3,7 @@
 use super::run_config::{shutdown_on_signals, CommonArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
+use rally_bus::zenoh::Wait;
 use rally_actor::ActorCounters;
 use rally_game_bridge::{ServerConfig, ServerHandle};
 use std::sync::Arc;
@@ -69,6 +70,9 @@ pub fn run(args: Args) -> Result<()> {
         &shutdown,
     )?;
     drop(local_servers);
+    if let Err(err) = session.close().wait() {
+        tracing::warn!("closing the zenoh session: {err}");
+    }
     println!(
         "actor stopped: {} env steps, {} gradients sent, {} runs, {} game reconnects",
         report.env_steps, report.gradients_sent, report.runs, report.game_reconnects

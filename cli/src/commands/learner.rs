@@ -3,6 +3,7 @@
 use super::run_config::{shutdown_on_signals, CommonArgs};
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
+use rally_bus::zenoh::Wait;
 use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]
@@ -62,6 +63,10 @@ pub fn run(args: Args) -> Result<()> {
         &args.run_dir,
         &shutdown,
     )?;
+    // A graceful close sends what is still queued (the final weights) before the process ends.
+    if let Err(err) = session.close().wait() {
+        tracing::warn!("closing the zenoh session: {err}");
+    }
     println!(
         "learner stopped at version {} ({} updates applied, {} received, dropped {:?}); checkpoint {}",
         report.version,

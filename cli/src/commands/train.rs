@@ -172,6 +172,11 @@ pub fn run(args: Args) -> Result<()> {
     let actor_result = actor_thread.join();
     let learner_result = learner_thread.join();
     drop(games);
+    for session in [actor_session, learner_session] {
+        if let Err(err) = session.close().wait() {
+            tracing::warn!("closing a zenoh session: {err}");
+        }
+    }
     let actor = match actor_result {
         Ok(result) => result.context("the actor failed")?,
         Err(_) => bail!("the actor thread panicked"),

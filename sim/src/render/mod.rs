@@ -30,13 +30,14 @@
 
 mod palette;
 mod raster;
+mod skyline;
 pub mod synthetic;
 #[cfg(test)]
 mod tests;
 
 use crate::math::Vec3;
 use crate::world::{BarrierKind, Camera, Lighting, ObjectKind, Scene, Surface, Theme};
-use palette::{hash, palette, skyline_elevation, surface_colour, Palette, Rgb, LINE};
+use palette::{hash, palette, surface_colour, Palette, Rgb, LINE};
 use raster::{Cull, Raster, Vert, V3};
 
 /// How far behind the hint the road window starts, m.
@@ -56,9 +57,10 @@ const CENTRE_LINE_HALF_M: f32 = 0.06;
 /// Centre-line dashes: `DASH_M` painted in every `DASH_PERIOD_M`.
 const DASH_PERIOD_M: f64 = 12.0;
 const DASH_M: f64 = 4.0;
+/// Where the sea lies on coast stages (world x, y): south, away from the headlands.
+const SEA_DIR: [f32; 2] = [0.0, -1.0];
 /// Radius of the far skyline ring, m.
 const SKYLINE_M: f32 = 5000.0;
-const SKYLINE_SEGMENTS: usize = 32;
 
 /// Renders scenes into RGB8 frames of a fixed size. Holds every buffer it needs, so rendering
 /// allocates nothing after the first frame.
@@ -69,9 +71,8 @@ pub struct Renderer {
     samples: Vec<Sample>,
     barriers: Vec<usize>,
     lut: Vec<[u8; 3]>,
-    /// Unit directions around the horizon and the far skyline's elevation there (per theme).
-    skyline_dirs: Vec<Vec3>,
-    skyline: Vec<f32>,
+    /// The far skyline of the last theme drawn.
+    skyline: Vec<skyline::Placed>,
     skyline_theme: Option<Theme>,
 }
 
@@ -206,7 +207,7 @@ struct Ctx<'a> {
 impl Ctx<'_> {
     /// Whether a sphere (camera space) may be seen.
     fn visible(&self, c: V3, r: f32) -> bool {
-        if !(c.z + r >= self.near) {
+        if (c.z + r).partial_cmp(&self.near).is_none_or(|o| o.is_lt()) {
             return false;
         }
         let nx = (1.0 + self.tan_x * self.tan_x).sqrt();
@@ -233,13 +234,7 @@ impl Renderer {
             samples: Vec::with_capacity(512),
             barriers: Vec::with_capacity(64),
             lut: Vec::with_capacity(1024),
-            skyline_dirs: (0..SKYLINE_SEGMENTS)
-                .map(|k| {
-                    let a = k as f64 / SKYLINE_SEGMENTS as f64 * std::f64::consts::TAU;
-                    Vec3::new(a.cos(), a.sin(), 0.0)
-                })
-                .collect(),
-            skyline: Vec::with_capacity(SKYLINE_SEGMENTS),
+            skyline: Vec::new(),
             skyline_theme: None,
         }
     }
@@ -297,9 +292,13 @@ impl Renderer {
         } else {
             0.2
         };
-        let tint = lighting
-            .sky_tint
-            .map(|t| if t.is_finite() { t.clamp(-0.5, 0.5) } else { 0.0 });
+        let tint = lighting.sky_tint.map(|t| {
+            if t.is_finite() {
+                t.clamp(-0.5, 0.5)
+            } else {
+                0.0
+            }
+        });
         let time = if lighting.time_s.is_finite() {
             // Keep the phase precise over long runs.
             (lighting.time_s as f64).rem_euclid(3600.0) as f32
@@ -358,26 +357,15 @@ impl Renderer {
         );
         draw_objects(&mut self.raster, out_rgb, &frame, &ctx, s_lo, s_hi);
         if self.skyline_theme != Some(scene.theme) {
-            self.skyline.clear();
-            self.skyline
-                .extend((0..SKYLINE_SEGMENTS).map(|k| skyline_elevation(&pal, k, SKYLINE_SEGMENTS)));
+            self.skyline = skyline::place(&skyline::shapes(&pal), SKYLINE_M as f64);
             self.skyline_theme = Some(scene.theme);
         }
-        draw_skyline(
-            &mut self.raster,
-            out_rgb,
-            &frame,
-            &ctx,
-            haze,
-            &self.skyline_dirs,
-            &self.skyline,
-        );
-
+        draw_skyline(&mut self.raster, out_rgb, &frame, &ctx, haze, &self.skyline);
     }
 
     /// Picks the road samples to draw and moves them to camera space. Returns the eye's height
     /// above the road near the hint (for the far ground plane).
-        fn build_samples(&mut self, scene: &Scene, frame: &Frame, s_hint: f64, ctx: &Ctx) -> f32 {
+    fn build_samples(&mut self, scene: &Scene, frame: &Frame, s_hint: f64, ctx: &Ctx) -> f32 {
         self.samples.clear();
         let road = scene.road;
         if road.is_empty() {
@@ -418,6 +406,12 @@ impl Renderer {
             let hw = (rs.half_width as f32).clamp(0.5, 50.0);
             let mut ground_l = (20.0 + 0.25 * dist).min(120.0);
             let mut ground_r = ground_l;
+            if ctx.pal.sea {
+                // The beach is narrow on the sea side: the water comes close to the road.
+                let toward = left.x as f32 * SEA_DIR[0] + left.y as f32 * SEA_DIR[1];
+                ground_l *= 1.0 - 0.85 * toward.clamp(0.0, 1.0);
+                ground_r *= 1.0 - 0.85 * (-toward).clamp(0.0, 1.0);
+            }
             let k = rs.curvature as f32;
             if k.abs() > 1e-4 {
                 // Keep the inner ground strip from folding over itself in tight bends.
@@ -477,13 +471,7 @@ impl Renderer {
     }
 }
 
-fn draw_road(
-    r: &mut Raster,
-    out: &mut [u8],
-    samples: &[Sample],
-    barriers: &[usize],
-    ctx: &Ctx,
-) {
+fn draw_road(r: &mut Raster, out: &mut [u8], samples: &[Sample], barriers: &[usize], ctx: &Ctx) {
     if samples.len() < 2 {
         return;
     }
@@ -499,7 +487,12 @@ fn draw_road(
             continue;
         }
         let mid = (a.c + b.c) * 0.5;
-        let extent = (a.c - b.c).length() * 0.5 + 0.5 * (a.x[X_GROUND_L].c - a.x[X_GROUND_R].c).length().max((b.x[X_GROUND_L].c - b.x[X_GROUND_R].c).length()) + 6.0;
+        let extent = (a.c - b.c).length() * 0.5
+            + 0.5
+                * (a.x[X_GROUND_L].c - a.x[X_GROUND_R].c)
+                    .length()
+                    .max((b.x[X_GROUND_L].c - b.x[X_GROUND_R].c).length())
+            + 6.0;
         if !ctx.visible(mid, extent) {
             continue;
         }
@@ -640,7 +633,9 @@ fn draw_road(
                     );
                 }
                 BarrierKind::SnowBank => {
-                    let col = ctx.shader.col([0.94, 0.96, 1.0], light * (0.98 + 0.02 * patch), fog);
+                    let col = ctx
+                        .shader
+                        .col([0.94, 0.96, 1.0], light * (0.98 + 0.02 * patch), fog);
                     let top = up * (sink + height);
                     let out_a = a.lf * (sign * 0.6 * height);
                     let out_b = b.lf * (sign * 0.6 * height);
@@ -693,7 +688,7 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
         }
         let fog = ctx.shader.fog(dist);
         let bits = hash((o.s * 8.0) as i64 as u32 ^ o.kind as u32);
-        let phase = (bits & 0xffff) as f32 / 65535.0 * 6.283;
+        let phase = (bits & 0xffff) as f32 / 65535.0 * std::f32::consts::TAU;
         let shade = 0.9 + 0.2 * ((bits >> 16) & 0xff) as f32 / 255.0;
         let at = |u: f32, v: f32| p + right * u + up * v;
         match o.kind {
@@ -704,7 +699,11 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
                 if pal.conifer {
                     r.poly(
                         out,
-                        &[at(-crown, 0.1 * height), at(crown, 0.1 * height), at(0.0, height)],
+                        &[
+                            at(-crown, 0.1 * height),
+                            at(crown, 0.1 * height),
+                            at(0.0, height),
+                        ],
                         canopy,
                         Cull::None,
                     );
@@ -733,26 +732,44 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
                 if pal.conifer {
                     r.poly(
                         out,
-                        &[at(-trunk_w, 0.0), at(trunk_w, 0.0), at(trunk_w, 0.3 * height), at(-trunk_w, 0.3 * height)],
+                        &[
+                            at(-trunk_w, 0.0),
+                            at(trunk_w, 0.0),
+                            at(trunk_w, 0.3 * height),
+                            at(-trunk_w, 0.3 * height),
+                        ],
                         trunk,
                         Cull::None,
                     );
                     r.poly(
                         out,
-                        &[at(-crown, 0.18 * height), at(crown, 0.18 * height), at(0.5 * sway, 0.7 * height)],
+                        &[
+                            at(-crown, 0.18 * height),
+                            at(crown, 0.18 * height),
+                            at(0.5 * sway, 0.7 * height),
+                        ],
                         canopy,
                         Cull::None,
                     );
                     r.poly(
                         out,
-                        &[at(-0.72 * crown, 0.45 * height), at(0.72 * crown, 0.45 * height), at(sway, height)],
+                        &[
+                            at(-0.72 * crown, 0.45 * height),
+                            at(0.72 * crown, 0.45 * height),
+                            at(sway, height),
+                        ],
                         canopy,
                         Cull::None,
                     );
                 } else {
                     r.poly(
                         out,
-                        &[at(-trunk_w, 0.0), at(trunk_w, 0.0), at(trunk_w, 0.5 * height), at(-trunk_w, 0.5 * height)],
+                        &[
+                            at(-trunk_w, 0.0),
+                            at(trunk_w, 0.0),
+                            at(trunk_w, 0.5 * height),
+                            at(-trunk_w, 0.5 * height),
+                        ],
                         trunk,
                         Cull::None,
                     );
@@ -833,77 +850,47 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
     }
 }
 
-/// The far ring of hills around the eye (rotation only: it stays at the horizon).
+/// The far skyline around the eye (rotation only: it stays at the horizon).
 fn draw_skyline(
     r: &mut Raster,
     out: &mut [u8],
     frame: &Frame,
     ctx: &Ctx,
     haze: f32,
-    dirs: &[Vec3],
-    elevation: &[f32],
+    shapes: &[skyline::Placed],
 ) {
     let pal = &ctx.pal;
-    let n = dirs.len().min(elevation.len());
-    if n == 0 {
-        return;
-    }
     let fog = 0.3 + 0.45 * haze;
-    let rock = [
-        ctx.shader.col(pal.hills, 0.92, fog),
-        ctx.shader.col(pal.hills, 1.04, fog),
+    let cols = [
+        ctx.shader.col(pal.hills, 1.0, fog),
+        ctx.shader.col(pal.hills_near, 1.0, fog * 0.85),
+        ctx.shader.col(pal.hill_caps, 1.0, fog * 0.85),
     ];
-    let caps = [
-        ctx.shader.col(pal.hill_caps, 0.95, fog),
-        ctx.shader.col(pal.hill_caps, 1.02, fog),
-    ];
-    let up = ctx.up;
-    let base = -0.012 * SKYLINE_M;
-    let hs = pal.snowline;
-    // A direction is outside the view sideways (with room for the hills' height).
-    let side = |d: V3| {
-        let m = 0.4 * d.z.abs() + 0.4 * SKYLINE_M;
-        if d.x > ctx.tan_x * d.z + m {
-            1
-        } else if d.x < -ctx.tan_x * d.z - m {
-            -1
-        } else {
-            0
+    for s in shapes {
+        let mut pts = [V3::default(); 4];
+        let (mut ahead, mut left, mut right) = (false, true, true);
+        for (p, w) in pts.iter_mut().zip(&s.pts[..s.n]) {
+            let c = frame.dir(*w);
+            ahead |= c.z > 0.0;
+            left &= c.x < -ctx.tan_x * c.z;
+            right &= c.x > ctx.tan_x * c.z;
+            *p = c;
         }
-    };
-    let mut pd = frame.dir(dirs[n - 1]) * SKYLINE_M;
-    let mut pe = elevation[n - 1];
-    for k in 0..n {
-        let d = frame.dir(dirs[k]) * SKYLINE_M;
-        let e = elevation[k];
-        let (sp, sd) = (side(pd), side(d));
-        let visible = (pd.z > 0.0 || d.z > 0.0) && (pe > 0.0 || e > 0.0) && !(sp != 0 && sp == sd);
-        if visible {
-            let lit = (e > pe) as usize;
-            let t0 = pe.min(hs) * SKYLINE_M;
-            let t1 = e.min(hs) * SKYLINE_M;
-            r.poly(
-                out,
-                &[pd + up * base, d + up * base, d + up * t1, pd + up * t0],
-                rock[lit],
-                Cull::None,
-            );
-            if pe > hs || e > hs {
-                r.poly(
-                    out,
-                    &[pd + up * t0, d + up * t1, d + up * (e * SKYLINE_M), pd + up * (pe * SKYLINE_M)],
-                    caps[lit],
-                    Cull::None,
-                );
-            }
+        if ahead && !left && !right {
+            r.poly(out, &pts[..s.n], cols[s.colour.min(2)], Cull::None);
         }
-        pd = d;
-        pe = e;
     }
 }
 
 /// Background colours by the sine of the view ray's elevation, from -1 to 1.
-fn build_lut(lut: &mut Vec<[u8; 3]>, h: usize, ctx: &Ctx, zenith: Rgb, horizon: Rgb, eye_height: f32) {
+fn build_lut(
+    lut: &mut Vec<[u8; 3]>,
+    h: usize,
+    ctx: &Ctx,
+    zenith: Rgb,
+    horizon: Rgb,
+    eye_height: f32,
+) {
     let n = (2 * h).clamp(64, 1024);
     lut.clear();
     let pal = &ctx.pal;

@@ -32,9 +32,11 @@ pub(crate) struct Palette {
     pub skyline: Skyline,
     /// Elevation of the highest far hills, rad.
     pub skyline_height: f32,
+    /// Far hills: the farther range, the nearer one, and snow caps.
     pub hills: Rgb,
+    pub hills_near: Rgb,
     pub hill_caps: Rgb,
-    /// Elevation above which far hills are capped, rad.
+    /// Elevation above which far peaks are capped, rad.
     pub snowline: f32,
     /// Trees: conifers (triangles) or broadleaf (round crowns).
     pub conifer: bool,
@@ -58,6 +60,7 @@ pub(crate) fn palette(theme: Theme) -> Palette {
             skyline: Skyline::Headlands,
             skyline_height: 0.035,
             hills: [0.42, 0.52, 0.36],
+            hills_near: [0.34, 0.44, 0.28],
             hill_caps: [0.42, 0.52, 0.36],
             snowline: 1.0,
             conifer: false,
@@ -78,6 +81,7 @@ pub(crate) fn palette(theme: Theme) -> Palette {
             skyline: Skyline::Peaks,
             skyline_height: 0.12,
             hills: [0.46, 0.47, 0.52],
+            hills_near: [0.36, 0.38, 0.42],
             hill_caps: [0.95, 0.96, 0.98],
             snowline: 0.075,
             conifer: true,
@@ -98,6 +102,7 @@ pub(crate) fn palette(theme: Theme) -> Palette {
             skyline: Skyline::Peaks,
             skyline_height: 0.10,
             hills: [0.62, 0.66, 0.76],
+            hills_near: [0.50, 0.55, 0.66],
             hill_caps: [0.97, 0.98, 1.0],
             snowline: 0.04,
             conifer: true,
@@ -118,6 +123,7 @@ pub(crate) fn palette(theme: Theme) -> Palette {
             skyline: Skyline::Mesas,
             skyline_height: 0.05,
             hills: [0.62, 0.32, 0.18],
+            hills_near: [0.52, 0.26, 0.14],
             hill_caps: [0.62, 0.32, 0.18],
             snowline: 1.0,
             conifer: false,
@@ -138,6 +144,7 @@ pub(crate) fn palette(theme: Theme) -> Palette {
             skyline: Skyline::Woods,
             skyline_height: 0.06,
             hills: [0.09, 0.20, 0.10],
+            hills_near: [0.06, 0.15, 0.07],
             hill_caps: [0.09, 0.20, 0.10],
             snowline: 1.0,
             conifer: true,
@@ -155,37 +162,13 @@ pub(crate) fn surface_colour(surface: Surface, p: &Palette) -> Rgb {
     match surface {
         Surface::Tarmac => [0.30, 0.30, 0.32],
         Surface::Gravel => [0.56, 0.46, 0.34],
-        Surface::Snow => [0.76, 0.81, 0.90],
-        Surface::Ice => [0.62, 0.74, 0.88],
+        Surface::Snow => [0.70, 0.75, 0.86],
+        Surface::Ice => [0.56, 0.69, 0.86],
         Surface::OffRoad => p.shoulder,
     }
 }
 
 pub(crate) const LINE: Rgb = [0.93, 0.93, 0.90];
-
-/// Elevation (rad) of the far skyline at azimuth index `k` of `n` around the horizon.
-pub(crate) fn skyline_elevation(p: &Palette, k: usize, n: usize) -> f32 {
-    let a = k as f32 / n as f32 * std::f32::consts::TAU;
-    let noise = (hash(k as u32 ^ 0x5bd1) & 0xffff) as f32 / 65535.0;
-    let h = p.skyline_height;
-    let e = match p.skyline {
-        Skyline::Peaks => {
-            let base = 0.45 + 0.25 * (a * 3.0).sin() + 0.15 * (a * 7.0 + 1.0).sin();
-            base + 0.35 * noise * noise
-        }
-        Skyline::Headlands => {
-            // Land on one half of the horizon only: the sea is open elsewhere.
-            let land = (a.sin() * 1.6 - 0.2).clamp(0.0, 1.0);
-            land * (0.6 + 0.25 * (a * 5.0).sin() + 0.15 * noise)
-        }
-        Skyline::Mesas => {
-            let step = ((a * 4.0).sin() + 0.6 * (a * 9.0 + 2.0).sin()).max(0.0);
-            (step * 2.0).floor() * 0.35 + 0.1 * noise
-        }
-        Skyline::Woods => 0.5 + 0.2 * (a * 2.0).sin() + 0.15 * (a * 5.0).sin() + 0.25 * noise,
-    };
-    (e.max(0.0) * h).min(0.35)
-}
 
 /// Integer hash (lowbias32), for deterministic patchwork and per-object phases.
 pub(crate) fn hash(mut x: u32) -> u32 {

@@ -267,10 +267,11 @@ impl Raster {
             }
         }
         // Screen y points down: counter-clockwise seen by the viewer is negative here.
-        if cull == Cull::Back && !(area2 < 0.0) {
+        // (NaN areas fail too.)
+        if cull == Cull::Back && area2.partial_cmp(&0.0) != Some(std::cmp::Ordering::Less) {
             return;
         }
-        if !(best > 1e-6) {
+        if best.partial_cmp(&1e-6) != Some(std::cmp::Ordering::Greater) {
             return;
         }
         let (b, c) = (v[bi & MASK], v[(bi + 1) & MASK]);

@@ -67,7 +67,11 @@ impl SyntheticStage {
                 side: if left { Side::Left } else { Side::Right },
                 s_start: s0,
                 s_end: (s0 + 160.0).min(n as f64 - 1.0),
-                offset: if kind == BarrierKind::GuardRail { 0.6 } else { 1.5 },
+                offset: if kind == BarrierKind::GuardRail {
+                    0.6
+                } else {
+                    1.5
+                },
                 height: match kind {
                     BarrierKind::GuardRail => 0.75,
                     BarrierKind::RockWall => 4.0,

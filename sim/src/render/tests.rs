@@ -103,19 +103,31 @@ fn straight_view_has_road_below_and_sky_above() {
 #[test]
 fn surfaces_have_their_colours() {
     let mut seen = Vec::new();
-    for surface in [Surface::Tarmac, Surface::Gravel, Surface::Snow, Surface::Ice] {
+    for surface in [
+        Surface::Tarmac,
+        Surface::Gravel,
+        Surface::Snow,
+        Surface::Ice,
+    ] {
         let road = straight_road(surface);
         let sc = scene(&road, Theme::Mountain);
         let img = render(&sc, &camera(100.0, -1.75, 1.2, 0.0, 0.0, 0.0), 100.0);
         let c = block(&img, W / 2 - 4, H - 8, W / 2 + 4, H);
         for other in &seen {
-            assert!(dist(c, *other) > 15.0, "{surface:?} {c:?} looks like {other:?}");
+            assert!(
+                dist(c, *other) > 15.0,
+                "{surface:?} {c:?} looks like {other:?}"
+            );
         }
         seen.push(c);
     }
     // Gravel is brown (red above blue), snow is whitish-blue.
     assert!(seen[1][0] > seen[1][2] + 20.0, "gravel {:?}", seen[1]);
-    assert!(seen[2][2] > 200.0 && seen[2][2] >= seen[2][0], "snow {:?}", seen[2]);
+    assert!(
+        seen[2][2] > 200.0 && seen[2][2] >= seen[2][0],
+        "snow {:?}",
+        seen[2]
+    );
 }
 
 #[test]
@@ -214,7 +226,10 @@ fn lighting_changes_the_picture() {
     r.render(&sc, &cam, &dusk, 100.0, &mut b);
     let ma = block(&a, 0, 0, W, H);
     let mb = block(&b, 0, 0, W, H);
-    assert!(ma.iter().sum::<f32>() > mb.iter().sum::<f32>() + 60.0, "{ma:?} vs {mb:?}");
+    assert!(
+        ma.iter().sum::<f32>() > mb.iter().sum::<f32>() + 60.0,
+        "{ma:?} vs {mb:?}"
+    );
 }
 
 fn check_no_panic(sc: &Scene, cam: &Camera, light: &Lighting, s: f64) {
@@ -241,7 +256,12 @@ fn odd_cameras_and_scenes_do_not_panic() {
     let objects: Vec<SideObject> = (60..300)
         .step_by(7)
         .map(|i| SideObject {
-            kind: [ObjectKind::Tree, ObjectKind::Pole, ObjectKind::Rock, ObjectKind::Bush][i % 4],
+            kind: [
+                ObjectKind::Tree,
+                ObjectKind::Pole,
+                ObjectKind::Rock,
+                ObjectKind::Bush,
+            ][i % 4],
             s: i as f64,
             position: Vec3::new(i as f64, 6.0, 0.0),
             radius: 0.5,
@@ -258,9 +278,9 @@ fn odd_cameras_and_scenes_do_not_panic() {
     let light = Lighting::default();
     let pi = std::f64::consts::PI;
     let cams = [
-        camera(100.0, 0.0, -5.0, 0.0, 0.3, 0.0),   // under the road, looking up
-        camera(100.0, 0.0, 0.0, 0.0, 0.0, 0.0),    // eye in the road plane
-        camera(100.0, 0.0, 0.05, 0.0, -1.5, 0.0),  // nose on the road
+        camera(100.0, 0.0, -5.0, 0.0, 0.3, 0.0), // under the road, looking up
+        camera(100.0, 0.0, 0.0, 0.0, 0.0, 0.0),  // eye in the road plane
+        camera(100.0, 0.0, 0.05, 0.0, -1.5, 0.0), // nose on the road
         camera(1.0e6, -3.0e5, 50.0, 1.0, 0.0, 0.0), // far away
         camera(100.0, 0.0, 1.2, 0.0, pi / 2.0, 0.0),
         camera(100.0, 0.0, 1.2, 0.0, -pi / 2.0, 0.0),
@@ -354,7 +374,13 @@ fn zero_sized_renderer_is_fine() {
     let road = straight_road(Surface::Tarmac);
     let sc = scene(&road, Theme::Mountain);
     let mut r = Renderer::new(0, 0);
-    r.render(&sc, &camera(100.0, 0.0, 1.2, 0.0, 0.0, 0.0), &Lighting::default(), 100.0, &mut []);
+    r.render(
+        &sc,
+        &camera(100.0, 0.0, 1.2, 0.0, 0.0, 0.0),
+        &Lighting::default(),
+        100.0,
+        &mut [],
+    );
 }
 
 #[test]
@@ -364,7 +390,13 @@ fn wrong_buffer_size_is_an_error() {
     let sc = scene(&road, Theme::Mountain);
     let mut r = Renderer::new(W, H);
     let mut out = vec![0u8; 10];
-    r.render(&sc, &camera(100.0, 0.0, 1.2, 0.0, 0.0, 0.0), &Lighting::default(), 100.0, &mut out);
+    r.render(
+        &sc,
+        &camera(100.0, 0.0, 1.2, 0.0, 0.0, 0.0),
+        &Lighting::default(),
+        100.0,
+        &mut out,
+    );
 }
 
 #[test]
@@ -384,7 +416,13 @@ fn same_inputs_give_the_same_bytes() {
     for s in [20.0, 300.0, 510.0, 900.0] {
         let cam = stage.camera(s, -1.5, 0.4, 60.0);
         // A renderer that drew something else before gives the same picture as a fresh one.
-        r1.render(&sc, &stage.camera(s + 50.0, 1.0, -0.2, 45.0), &light, s + 50.0, &mut a);
+        r1.render(
+            &sc,
+            &stage.camera(s + 50.0, 1.0, -0.2, 45.0),
+            &light,
+            s + 50.0,
+            &mut a,
+        );
         r1.render(&sc, &cam, &light, s, &mut a);
         r2.render(&sc, &cam, &light, s, &mut b);
         assert_eq!(a, b, "s = {s}");
@@ -395,7 +433,13 @@ fn same_inputs_give_the_same_bytes() {
 fn synthetic_stage_is_mostly_road_and_scenery() {
     // Along the whole synthetic stage the camera sees road at the bottom centre and sky at the
     // top: the projection, the level of detail and the culling hold up on curves and hills.
-    for theme in [Theme::Coast, Theme::Mountain, Theme::Snow, Theme::Desert, Theme::Forest] {
+    for theme in [
+        Theme::Coast,
+        Theme::Mountain,
+        Theme::Snow,
+        Theme::Desert,
+        Theme::Forest,
+    ] {
         let stage = synthetic::SyntheticStage::new(theme, 2000);
         let sc = stage.scene();
         let pal = palette(theme);
@@ -410,6 +454,55 @@ fn synthetic_stage_is_mostly_road_and_scenery() {
             assert!(
                 dist(bottom, want) < 40.0 || dist(bottom, LINE.map(|c| c * 255.0)) < 40.0,
                 "{theme:?} s = {s}: bottom {bottom:?}, road {want:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_road_has_no_cracks() {
+    // Looking straight down on the road from 3 m: every pixel is covered by some polygon (the
+    // strips of the road and its markings share edges exactly), none shows the background.
+    for (surface, x) in [
+        (Surface::Tarmac, 100.3),
+        (Surface::Tarmac, 103.0),
+        (Surface::Gravel, 250.5),
+    ] {
+        let road = straight_road(surface);
+        let sc = scene(&road, Theme::Coast);
+        for yaw in [0.0, 0.3, 1.2] {
+            let mut r = Renderer::new(W, H);
+            let mut out = vec![0u8; (W * H * 3) as usize];
+            let cam = Camera {
+                fov_y_deg: 50.0,
+                ..camera(x, -0.4, 3.0, yaw, -std::f64::consts::FRAC_PI_2 + 0.01, 0.0)
+            };
+            r.render(&sc, &cam, &Lighting::default(), x, &mut out);
+            let holes = r.raster.zbuf.iter().filter(|&&z| z <= 0.0).count();
+            assert_eq!(holes, 0, "{surface:?} at x = {x}, yaw {yaw}");
+        }
+    }
+}
+
+#[test]
+fn the_road_under_the_camera_is_drawn() {
+    // The road passes under the camera: near-plane clipping keeps the bottom rows covered.
+    let road = straight_road(Surface::Tarmac);
+    let sc = scene(&road, Theme::Mountain);
+    let mut r = Renderer::new(W, H);
+    let mut out = vec![0u8; (W * H * 3) as usize];
+    r.render(
+        &sc,
+        &camera(100.0, -1.75, 1.2, 0.0, -0.5, 0.0),
+        &Lighting::default(),
+        100.0,
+        &mut out,
+    );
+    for y in H / 2..H {
+        for x in 0..W {
+            assert!(
+                r.raster.zbuf[(y * W + x) as usize] > 0.0,
+                "pixel ({x}, {y}) not covered"
             );
         }
     }
