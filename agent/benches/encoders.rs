@@ -3,8 +3,13 @@
 //! (forward over 5 frames, the bootstrap frame, backward, gradient copies and clipping); then the
 //! codecs and RMSProp on the full parameter set, which sit on the same hot path.
 //!
-//! `cargo bench -p rally-agent --bench encoders`; figures in docs/agent.md.
+//! Each benchmark runs twice: with the wall clock (`wall/...`) and with the calling thread's CPU
+//! time (`cpu/...`, Linux; libtorch runs on the calling thread with one intra-op thread), which
+//! is what one core costs even on a machine shared with other work.
+//!
+//! `cargo bench -p rally-agent --bench encoders [-- FILTER]`; figures in docs/agent.md.
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
 use rally_agent::codec::{
@@ -44,9 +49,9 @@ fn setup(encoder: EncoderKind) -> (ActorCritic, Rollout, ChaCha8Rng) {
     (model, rollout, ChaCha8Rng::seed_from_u64(1))
 }
 
-fn encoders(c: &mut Criterion) {
+fn encoders<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
     tch::set_num_threads(1);
-    let mut g = c.benchmark_group("encoder");
+    let mut g = c.benchmark_group(format!("{clock}/encoder"));
     g.sample_size(20)
         .measurement_time(Duration::from_secs(6))
         .warm_up_time(Duration::from_secs(2));
@@ -68,9 +73,9 @@ fn encoders(c: &mut Criterion) {
     g.finish();
 }
 
-fn codecs(c: &mut Criterion) {
+fn codecs<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
     tch::set_num_threads(1);
-    let mut g = c.benchmark_group("codec");
+    let mut g = c.benchmark_group(format!("{clock}/codec"));
     g.sample_size(30)
         .measurement_time(Duration::from_secs(4))
         .warm_up_time(Duration::from_secs(1));
@@ -127,5 +132,73 @@ fn codecs(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, encoders, codecs);
-criterion_main!(benches);
+/// The calling thread's CPU time (CLOCK_THREAD_CPUTIME_ID), in nanoseconds.
+struct ThreadCpu;
+
+#[cfg(target_os = "linux")]
+fn thread_cpu_ns() -> u64 {
+    #[repr(C)]
+    struct Timespec {
+        sec: i64,
+        nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec { sec: 0, nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec (two longs on 64-bit Linux) into `ts`.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime");
+    ts.sec as u64 * 1_000_000_000 + ts.nsec as u64
+}
+
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_ns() -> u64 {
+    use std::sync::OnceLock;
+    static START: OnceLock<std::time::Instant> = OnceLock::new();
+    START.get_or_init(std::time::Instant::now).elapsed().as_nanos() as u64
+}
+
+static WALL: WallTime = WallTime;
+
+impl Measurement for ThreadCpu {
+    type Intermediate = u64;
+    type Value = Duration;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> Duration {
+        Duration::from_nanos(thread_cpu_ns() - start)
+    }
+    fn add(&self, a: &Duration, b: &Duration) -> Duration {
+        *a + *b
+    }
+    fn zero(&self) -> Duration {
+        Duration::ZERO
+    }
+    fn to_f64(&self, v: &Duration) -> f64 {
+        v.as_nanos() as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        WALL.formatter()
+    }
+}
+
+fn wall(c: &mut Criterion) {
+    encoders(c, "wall");
+    codecs(c, "wall");
+}
+
+fn cpu(c: &mut Criterion<ThreadCpu>) {
+    encoders(c, "cpu");
+    codecs(c, "cpu");
+}
+
+criterion_group!(wall_clock, wall);
+criterion_group! {
+    name = cpu_time;
+    config = Criterion::default().with_measurement(ThreadCpu);
+    targets = cpu
+}
+criterion_main!(wall_clock, cpu_time);

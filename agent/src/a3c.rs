@@ -157,7 +157,7 @@ impl Gradients {
         let sq: f64 = self
             .tensors
             .iter()
-            .map(|t| t.square().sum(Kind::Double).double_value(&[]))
+            .map(|t| t.norm().double_value(&[]).powi(2))
             .sum();
         sq.sqrt()
     }

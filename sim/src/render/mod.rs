@@ -38,7 +38,7 @@ mod tests;
 use crate::math::Vec3;
 use crate::world::{BarrierKind, Camera, Lighting, ObjectKind, Scene, Surface, Theme};
 use palette::{hash, palette, surface_colour, Palette, Rgb, LINE};
-use raster::{Cull, Raster, Vert, V3};
+use raster::{ceil_clamp, Cull, Raster, Vert, V3};
 
 /// How far behind the hint the road window starts, m.
 pub const WINDOW_BEHIND_M: f64 = 30.0;
@@ -197,6 +197,9 @@ struct Ctx<'a> {
     /// Frustum: tangents of the half angles.
     tan_x: f32,
     tan_y: f32,
+    /// Lengths of the side planes' normals (1, 0, tan): a sphere's radius scales by them.
+    norm_x: f32,
+    norm_y: f32,
     near: f32,
     /// Painted lines are drawn nearer than this, m.
     line_cutoff: f32,
@@ -210,10 +213,8 @@ impl Ctx<'_> {
         if (c.z + r).partial_cmp(&self.near).is_none_or(|o| o.is_lt()) {
             return false;
         }
-        let nx = (1.0 + self.tan_x * self.tan_x).sqrt();
-        let ny = (1.0 + self.tan_y * self.tan_y).sqrt();
-        let rx = r * nx;
-        let ry = r * ny;
+        let rx = r * self.norm_x;
+        let ry = r * self.norm_y;
         self.tan_x * c.z - c.x >= -rx
             && self.tan_x * c.z + c.x >= -rx
             && self.tan_y * c.z - c.y >= -ry
@@ -330,6 +331,8 @@ impl Renderer {
             sun_xy: sun,
             tan_x: w as f32 * 0.5 / focal,
             tan_y: h as f32 * 0.5 / focal,
+            norm_x: (1.0 + (w as f32 * 0.5 / focal).powi(2)).sqrt(),
+            norm_y: (1.0 + (h as f32 * 0.5 / focal).powi(2)).sqrt(),
             near: self.raster.near,
             line_cutoff: EDGE_LINE_M * focal / 0.6,
             time,
@@ -692,7 +695,7 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
         let shade = 0.9 + 0.2 * ((bits >> 16) & 0xff) as f32 / 255.0;
         let at = |u: f32, v: f32| p + right * u + up * v;
         match o.kind {
-            ObjectKind::Tree if px < 6.0 => {
+            ObjectKind::Tree if px < 14.0 => {
                 // A far tree: just its crown.
                 let crown = reach;
                 let canopy = ctx.shader.col(pal.canopy, shade, fog);
@@ -917,6 +920,18 @@ fn build_lut(
     }
 }
 
+/// Paints `run` (whole pixels) with one colour, four pixels per 12-byte store.
+fn fill_run(run: &mut [u8], c: [u8; 3]) {
+    let pat = [c[0], c[1], c[2], c[0], c[1], c[2], c[0], c[1], c[2], c[0], c[1], c[2]];
+    let mut quads = run.chunks_exact_mut(12);
+    for q in &mut quads {
+        q.copy_from_slice(&pat);
+    }
+    for o in quads.into_remainder().chunks_exact_mut(3) {
+        o.copy_from_slice(&c);
+    }
+}
+
 /// Paints the whole frame with the background, before any geometry.
 fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
     let (w, h) = (r.w, r.h);
@@ -933,6 +948,7 @@ fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
     // The table index is affine along a row: step it in 16.16 fixed point.
     const ONE: f32 = 65536.0;
     let lim = 4.0 * n as f32;
+    let wf = w as f32;
     for (row, orow) in out.chunks_exact_mut(w * 3).take(h).enumerate() {
         let b = (r.cy - (row as f32 + 0.5)) / f;
         let inv_len = 1.0 / (1.0 + b * b).sqrt();
@@ -941,20 +957,25 @@ fn fill_background(r: &Raster, out: &mut [u8], frame: &Frame, lut: &[[u8; 3]]) {
         // Clamped in float first, so the fixed-point sums cannot overflow (NaN gives 0).
         let i0 = (((t0 + 1.0) * scale + 0.5).clamp(-lim, lim) * ONE) as i32;
         let di = ((dt * scale).clamp(-lim / w as f32, lim / w as f32) * ONE) as i32;
-        let i_end = i0.wrapping_add(di.wrapping_mul(w as i32 - 1));
-        let (c0, c1) = ((i0 >> 16).clamp(0, top), (i_end >> 16).clamp(0, top));
-        if c0 == c1 {
-            // One colour along the whole row (a level horizon, or far from it).
-            let c = lut[c0 as usize];
-            for o in orow.chunks_exact_mut(3) {
-                o.copy_from_slice(&c);
-            }
-            continue;
-        }
-        let mut fi = i0;
-        for o in orow.chunks_exact_mut(3) {
-            o.copy_from_slice(&lut[(fi >> 16).clamp(0, top) as usize]);
-            fi = fi.wrapping_add(di);
+        // Runs of one colour: the index changes every 65536 / |di| pixels at most.
+        let (i0, di) = (i0 as i64, di as i64);
+        let inv_di = if di != 0 { 1.0 / di as f32 } else { 0.0 };
+        let mut x = 0usize;
+        while x < w {
+            let fi = i0 + di * x as i64;
+            let c = (fi >> 16).clamp(0, top as i64);
+            // Pixels until the index leaves c (near enough: each run recomputes its colour).
+            let steps = if di > 0 && c < top as i64 {
+                ceil_clamp((((c + 1) << 16) - fi) as f32 * inv_di, wf)
+            } else if di < 0 && c > 0 {
+                ceil_clamp(((c << 16) - 1 - fi) as f32 * inv_di, wf)
+            } else {
+                w
+            };
+            let next = (x + steps) as i64;
+            let end = (next.max(x as i64 + 1) as usize).min(w);
+            fill_run(&mut orow[x * 3..end * 3], lut[c as usize]);
+            x = end;
         }
     }
 }

@@ -344,7 +344,7 @@ impl Raster {
 
 /// `ceil(x)` clamped to `[0, max]`, as an index (NaN gives 0). Avoids the libm call.
 #[inline]
-fn ceil_clamp(x: f32, max: f32) -> usize {
+pub(crate) fn ceil_clamp(x: f32, max: f32) -> usize {
     // `max`/`min` return the other operand for NaN, so `x` ends up in [0, max].
     let x = x.max(0.0).min(max);
     // SAFETY: x is finite and within [0, max], max being a frame size.
