@@ -650,15 +650,18 @@ impl ActorCritic {
         let features = self.encode(&self.images_tensor(&images)?);
         let inputs = Tensor::cat(&[features, self.extras_tensor(obs)], 1);
         let state = state.to(self.device);
-        let (hs, state) = if obs.len() == 1 || std::env::var_os("TMP_CELL").is_some() {
-            if obs.len() > 1 { let mut st = state; let mut hs = vec![]; for t in 0..obs.len() as i64 { st = self.lstm_step(&inputs.narrow(0, t, 1), &st); hs.push(st.h.shallow_clone()); } (Tensor::cat(&hs, 0), st) } else {
+        let (hs, state) = if obs.len() == 1 {
             let next = self.lstm_step(&inputs, &state);
-            (next.h.shallow_clone(), next) }
+            (next.h.shallow_clone(), next)
         } else {
             // The whole sequence in one call: on the CPU libtorch computes the input projection
             // of all steps in one matrix product, then steps the recurrence.
-            let params =
-                [&self.lstm.weight_ih, &self.lstm.weight_hh, &self.lstm.bias_ih, &self.lstm.bias_hh];
+            let params = [
+                &self.lstm.weight_ih,
+                &self.lstm.weight_hh,
+                &self.lstm.bias_ih,
+                &self.lstm.bias_hh,
+            ];
             let (out, h, c) = inputs.unsqueeze(1).lstm(
                 &[&state.h.unsqueeze(0), &state.c.unsqueeze(0)],
                 &params,
@@ -669,7 +672,13 @@ impl ActorCritic {
                 false,
                 false,
             );
-            (out.squeeze_dim(1), LstmState { h: h.squeeze_dim(0), c: c.squeeze_dim(0) })
+            (
+                out.squeeze_dim(1),
+                LstmState {
+                    h: h.squeeze_dim(0),
+                    c: c.squeeze_dim(0),
+                },
+            )
         };
         let (policy, values) = self.heads(&hs);
         Ok(Unrolled {

@@ -50,9 +50,13 @@ fn steps(c: &mut Criterion) {
     group.throughput(Throughput::Elements(1));
     for stage in ["coast", "mountain", "snow"] {
         let mut driven = Driven::new(stage, 84, 84, true);
-        group.bench_function(format!("{stage}/84x84_rendered"), |b| b.iter(|| driven.step()));
+        group.bench_function(format!("{stage}/84x84_rendered"), |b| {
+            b.iter(|| driven.step())
+        });
         let mut driven = Driven::new(stage, 84, 84, false);
-        group.bench_function(format!("{stage}/physics_only"), |b| b.iter(|| driven.step()));
+        group.bench_function(format!("{stage}/physics_only"), |b| {
+            b.iter(|| driven.step())
+        });
     }
     let mut driven = Driven::new("mountain", 320, 240, true);
     group.bench_function("mountain/320x240_rendered", |b| b.iter(|| driven.step()));

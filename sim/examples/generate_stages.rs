@@ -94,7 +94,7 @@ fn mountain_sides(rng: &mut ChaCha8Rng, corner: bool) -> (String, String) {
 }
 
 fn snow_sides(rng: &mut ChaCha8Rng, _corner: bool) -> (String, String) {
-    let mut side = |rng: &mut ChaCha8Rng| {
+    let side = |rng: &mut ChaCha8Rng| {
         pick(
             rng,
             &[
@@ -144,7 +144,7 @@ const RECIPES: [Recipe; 5] = [
         name: "coast",
         theme: "coast",
         description: "Training stage 1, the easiest: a wide tarmac road along the sea, fast \
-                      sweeping curves, two hairpins, gentle hills.",
+                      sweeping curves, four hairpins, gentle hills.",
         length_m: 8_000.0,
         seed: 11,
         width: (7.5, 9.0),

@@ -636,9 +636,9 @@ fn draw_road(r: &mut Raster, out: &mut [u8], samples: &[Sample], barriers: &[usi
                     );
                 }
                 BarrierKind::SnowBank => {
-                    let col = ctx
-                        .shader
-                        .col([0.94, 0.96, 1.0], light * (0.98 + 0.02 * patch), fog);
+                    let col =
+                        ctx.shader
+                            .col([0.94, 0.96, 1.0], 0.6 + 0.4 * light + 0.02 * patch, fog);
                     let top = up * (sink + height);
                     let out_a = a.lf * (sign * 0.6 * height);
                     let out_b = b.lf * (sign * 0.6 * height);
@@ -728,7 +728,7 @@ fn draw_objects(r: &mut Raster, out: &mut [u8], frame: &Frame, ctx: &Ctx, s_lo: 
             }
             ObjectKind::Tree => {
                 let sway = (ctx.time * 1.3 + phase).sin() * 0.03 * height;
-                let trunk_w = (radius * 0.5).max(0.08);
+                let trunk_w = (0.025 * height).min(radius * 0.5).max(0.08);
                 let crown = reach;
                 let trunk = ctx.shader.col(pal.trunk, 1.0, fog);
                 let canopy = ctx.shader.col(pal.canopy, shade, fog);
@@ -922,7 +922,9 @@ fn build_lut(
 
 /// Paints `run` (whole pixels) with one colour, four pixels per 12-byte store.
 fn fill_run(run: &mut [u8], c: [u8; 3]) {
-    let pat = [c[0], c[1], c[2], c[0], c[1], c[2], c[0], c[1], c[2], c[0], c[1], c[2]];
+    let pat = [
+        c[0], c[1], c[2], c[0], c[1], c[2], c[0], c[1], c[2], c[0], c[1], c[2],
+    ];
     let mut quads = run.chunks_exact_mut(12);
     for q in &mut quads {
         q.copy_from_slice(&pat);
