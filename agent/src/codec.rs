@@ -317,7 +317,16 @@ mod tests {
     #[test]
     fn bf16_rounding_matches_half() {
         let mut v: Vec<f32> = vec![
-            0.0, -0.0, 1.0, -1.5, 1e-30, 3.0e38, 1.00390625, 1.01171875, 65504.0,
+            0.0,
+            -0.0,
+            1.0,
+            -1.5,
+            1e-30,
+            3.0e38,
+            65504.0,
+            // Exact ties between two bf16 values: rounded to the even one.
+            f32::from_bits(0x3f80_8000),
+            f32::from_bits(0x3f81_8000),
         ];
         v.extend((0..10_000).map(|i| ((i as f32) * 0.7123).sin() * 10f32.powi(i % 20 - 10)));
         let t = Tensor::from_slice(&v);
