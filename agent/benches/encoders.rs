@@ -103,12 +103,12 @@ fn codecs<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
             g.bench_function(BenchmarkId::new("decode_gradients", &tag), |b| {
                 b.iter(|| decode_gradients(&model, &msg).unwrap())
             });
-            g.bench_function(BenchmarkId::new("gradients_to_bytes_and_back", &tag), |b| {
-                b.iter(|| {
-                    let bytes = encode_gradients(&grads, dtype, &meta).encode_to_vec();
-                    let msg = rally_proto::bus::Gradients::decode(bytes.as_slice()).unwrap();
-                    decode_gradients(&model, &msg).unwrap()
-                })
+            g.bench_function(BenchmarkId::new("protobuf_encode", &tag), |b| {
+                b.iter(|| msg.encode_to_vec())
+            });
+            let bytes = msg.encode_to_vec();
+            g.bench_function(BenchmarkId::new("protobuf_decode", &tag), |b| {
+                b.iter(|| rally_proto::bus::Gradients::decode(bytes.as_slice()).unwrap())
             });
             g.bench_function(BenchmarkId::new("encode_weights", &tag), |b| {
                 b.iter(|| encode_weights(&model, 1, 0, dtype))

@@ -178,25 +178,48 @@ pub fn decode_values(t: &bus::Tensor, numel: usize) -> Result<Vec<f32>, CodecErr
     }
 }
 
-/// Decodes one checked tensor into an f32 tensor of `shape` on `device`.
-fn to_tensor(t: &bus::Tensor, width: usize, shape: &[i64], device: Device) -> Tensor {
-    let kind = if width == 4 {
-        Kind::Float
+/// Writes one checked tensor's values into `dst` (as many values as the tensor has).
+fn write_values(t: &bus::Tensor, width: usize, dst: &mut [f32]) {
+    if width == 4 {
+        for (o, b) in dst.iter_mut().zip(t.data.chunks_exact(4)) {
+            *o = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        }
     } else {
-        Kind::BFloat16
-    };
-    let out = if cfg!(target_endian = "big") {
-        let mut swapped = t.data.to_vec();
-        swapped.chunks_exact_mut(width).for_each(<[u8]>::reverse);
-        Tensor::from_data_size(&swapped, shape, kind)
-    } else {
-        Tensor::from_data_size(&t.data, shape, kind)
-    };
-    out.to_device(device).to_kind(Kind::Float)
+        for (o, b) in dst.iter_mut().zip(t.data.chunks_exact(2)) {
+            *o = f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16);
+        }
+    }
 }
 
-/// Checks `tensors` against the model's parameters and decodes them, in the model's order.
-fn decode_named(model: &ActorCritic, tensors: &[bus::Tensor]) -> Result<Vec<Tensor>, CodecError> {
+/// The values of a contiguous f32 CPU tensor, to write into; `None` for any other tensor.
+///
+/// SAFETY (of the callers): the tensor must not be read or written through another handle
+/// while the slice lives, and no autograd graph may depend on its old values.
+// A tensor handle is a shared reference to mutable storage, hence &Tensor -> &mut [f32].
+#[allow(clippy::mut_from_ref)]
+unsafe fn cpu_f32_mut(t: &Tensor) -> Option<&mut [f32]> {
+    let ok = t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous();
+    (ok && t.numel() > 0)
+        .then(|| std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel()))
+}
+
+/// One checked tensor as a new f32 tensor of `shape` on `device`.
+fn to_tensor(t: &bus::Tensor, width: usize, shape: &[i64], device: Device) -> Tensor {
+    let out = Tensor::empty(shape, (Kind::Float, Device::Cpu));
+    // SAFETY: `out` is new, contiguous, f32, on the CPU, and only written here.
+    match unsafe { cpu_f32_mut(&out) } {
+        Some(dst) => write_values(t, width, dst),
+        None => return out.to_device(device), // no elements
+    }
+    out.to_device(device)
+}
+
+/// Checks `tensors` against the model's parameters; returns each parameter's message tensor and
+/// element width, in the model's order.
+fn check_named<'a>(
+    model: &ActorCritic,
+    tensors: &'a [bus::Tensor],
+) -> Result<Vec<(&'a bus::Tensor, usize)>, CodecError> {
     let params = model.parameters();
     let mut slots: Vec<Option<&bus::Tensor>> = vec![None; params.len()];
     for (k, t) in tensors.iter().enumerate() {
@@ -212,7 +235,6 @@ fn decode_named(model: &ActorCritic, tensors: &[bus::Tensor]) -> Result<Vec<Tens
             return Err(CodecError::Duplicate(t.name.clone()));
         }
     }
-    let device = model.device();
     params
         .iter()
         .zip(slots)
@@ -226,8 +248,7 @@ fn decode_named(model: &ActorCritic, tensors: &[bus::Tensor]) -> Result<Vec<Tens
                     got: t.shape.clone(),
                 });
             }
-            let width = check_data(t, p.numel())?;
-            Ok(to_tensor(t, width, &shape, device))
+            Ok((t, check_data(t, p.numel())?))
         })
         .collect()
 }
@@ -265,10 +286,18 @@ pub fn encode_weights(
 /// Loads a weights message into `model`; on error the model is left unchanged.
 pub fn load_weights(model: &mut ActorCritic, weights: &bus::Weights) -> Result<(), CodecError> {
     check_model(model, &weights.model)?;
-    let values = decode_named(model, &weights.tensors)?;
+    let checked = check_named(model, &weights.tensors)?;
     tch::no_grad(|| {
-        for ((_, p), v) in model.parameters().iter().zip(&values) {
-            p.shallow_clone().copy_(v);
+        for ((_, p), (t, width)) in model.parameters().iter().zip(checked) {
+            // SAFETY: the model is borrowed mutably (nobody else uses its parameters) and has no
+            // live graph; acting copies of a model only ever run under no_grad.
+            match unsafe { cpu_f32_mut(p) } {
+                Some(dst) => write_values(t, width, dst),
+                _ => {
+                    p.shallow_clone()
+                        .copy_(&to_tensor(t, width, &p.size(), Device::Cpu));
+                }
+            }
         }
     });
     Ok(())
@@ -299,12 +328,13 @@ pub fn decode_gradients(
     msg: &bus::Gradients,
 ) -> Result<Gradients, CodecError> {
     check_model(model, &msg.model)?;
-    let tensors = decode_named(model, &msg.tensors)?;
+    let device = model.device();
+    let checked = check_named(model, &msg.tensors)?;
     let named = model
         .parameters()
         .iter()
-        .map(|(n, _)| n.clone())
-        .zip(tensors)
+        .zip(checked)
+        .map(|((n, p), (t, width))| (n.clone(), to_tensor(t, width, &p.size(), device)))
         .collect();
     Ok(Gradients::new(named).expect("model parameter names are unique"))
 }

@@ -136,15 +136,20 @@ impl RmsProp {
                 .zip(grads.tensors())
             {
                 if !fused_step(p, ms, g, lr, alpha, eps) {
-                    let _ = ms.g_mul_scalar_(alpha);
-                    let _ = ms.addcmul_(&(g * (1.0 - alpha)), g);
-                    let step = g / (&*ms + eps).sqrt() * lr;
-                    let _ = p.shallow_clone().g_sub_(&step);
+                    tensor_step(p, ms, g, lr, alpha, eps);
                 }
             }
         });
         Ok(())
     }
+}
+
+/// The update as tensor operations (any device, any layout).
+fn tensor_step(p: &Tensor, ms: &mut Tensor, g: &Tensor, lr: f64, alpha: f64, eps: f64) {
+    let _ = ms.g_mul_scalar_(alpha);
+    let _ = ms.addcmul_(&(g * (1.0 - alpha)), g);
+    let step = g / (&*ms + eps).sqrt() * lr;
+    let _ = p.shallow_clone().g_sub_(&step);
 }
 
 /// The update in one pass over the three arrays, for contiguous f32 tensors on the CPU (the
@@ -185,7 +190,6 @@ fn fused_step(p: &Tensor, ms: &mut Tensor, g: &Tensor, lr: f64, alpha: f64, eps:
 mod tests {
     use super::*;
     use crate::model::{EncoderKind, HeadKind, ModelConfig};
-    use tch::{Device, Kind};
 
     #[test]
     fn annealing() {
@@ -243,5 +247,23 @@ mod tests {
                 .sum::<f64>() as f32,
             ms2 as f32
         );
+    }
+
+    #[test]
+    fn fused_and_tensor_paths_agree() {
+        tch::manual_seed(9);
+        let opts = (Kind::Float, Device::Cpu);
+        let p = Tensor::randn([64, 33], opts);
+        let ms = Tensor::rand([64, 33], opts);
+        // A transposed (non-contiguous) gradient takes the tensor path.
+        let g = Tensor::randn([33, 64], opts).transpose(0, 1);
+        let (p1, mut ms1) = (p.copy(), ms.copy());
+        let (p2, mut ms2) = (p.copy(), ms.copy());
+        assert!(!fused_step(&p1, &mut ms1, &g, 0.01, 0.99, 0.1));
+        tensor_step(&p1, &mut ms1, &g, 0.01, 0.99, 0.1);
+        assert!(fused_step(&p2, &mut ms2, &g.contiguous(), 0.01, 0.99, 0.1));
+        let diff = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+        assert!(diff(&ms1, &ms2) < 1e-6 && diff(&p1, &p2) < 1e-6);
+        assert!(diff(&p1, &p) > 1e-3, "the parameters moved");
     }
 }

@@ -50,6 +50,16 @@ fn act_and_the_loss_see_the_same_network() {
                 steps,
                 bootstrap: Some(observation(&cfg, &mut rng, prev)),
             };
+            // The batched unroll (the loss's path) gives the values act gave step by step.
+            let obs: Vec<&Observation> = rollout.steps.iter().map(|s| &s.observation).collect();
+            let unrolled = tch::no_grad(|| model.unroll(&obs, &rollout.initial_state)).unwrap();
+            let batched = Vec::<f32>::try_from(unrolled.values).unwrap();
+            for (a, b) in values.iter().zip(&batched) {
+                assert!(
+                    (a - b).abs() < 1e-5 * (1.0 + b.abs()),
+                    "{head}: value {a} vs {b}"
+                );
+            }
             let (grads, stats, final_state) =
                 compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
             assert_eq!(stats.steps, 5);
@@ -62,15 +72,6 @@ fn act_and_the_loss_see_the_same_network() {
             assert!(!g.defined() || g.abs().sum(tch::Kind::Float).double_value(&[]) == 0.0);
             state = final_state;
         }
-        // The values act reported for the last rollout are those the loss used: check one.
-        let _ = model
-            .act(
-                &observation(&cfg, &mut rng, prev),
-                &state,
-                Sampling::Greedy,
-                &mut rng,
-            )
-            .unwrap();
     }
 }
 

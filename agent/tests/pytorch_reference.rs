@@ -162,8 +162,7 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
             .shallow_clone()
             .g_mul_scalar_(100.0);
         if let Some(l) = model.parameter("policy.log_std") {
-            let _ = l
-                .shallow_clone()
+            l.shallow_clone()
                 .copy_(&Tensor::from_slice(&[-0.3f32, 0.4]));
         }
     });
@@ -338,7 +337,8 @@ fn compare(name: &str, rust: &[f64], torch: &[f64]) -> (f64, Option<String>) {
     for (i, (&a, &b)) in rust.iter().zip(torch).enumerate() {
         let tol = RTOL * b.abs() + atol;
         let ratio = (a - b).abs() / tol.max(f64::MIN_POSITIVE);
-        if !(ratio <= 1.0) && first.is_none() {
+        let within = ratio <= 1.0; // false for NaN too
+        if !within && first.is_none() {
             first = Some(format!(
                 "{name}[{i}]: rust {a:e}, torch {b:e} (tolerance {tol:e})"
             ));
