@@ -53,7 +53,7 @@ fn put_throughput(c: &mut Criterion) {
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(5));
-    // Bytes of the Mnih (about 0.6 M params) and paper networks' gradients, bf16 and f32.
+    // From a small network's bf16 gradients up to a 1.2 M-parameter network's f32 ones.
     for size in [256 << 10, 1 << 20, 2_500_000, 5_000_000] {
         let payload = vec![1u8; size];
         group.throughput(Throughput::Bytes(size as u64));

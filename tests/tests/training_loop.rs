@@ -162,9 +162,15 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     assert!(!run.end_reason.is_empty(), "{run:?}");
 
     let checkpoint = wait_for("a periodic checkpoint", PATIENCE, || {
-        std::fs::read_dir(run_dir.join("checkpoints")).ok()?.flatten().next()
+        std::fs::read_dir(run_dir.join("checkpoints"))
+            .ok()?
+            .flatten()
+            .next()
     });
-    assert!(checkpoint.file_name().to_string_lossy().ends_with(".safetensors"));
+    assert!(checkpoint
+        .file_name()
+        .to_string_lossy()
+        .ends_with(".safetensors"));
 
     // Stop the actor first so that nothing changes the weights after the learner's last word.
     actor.stop(Duration::from_secs(20));

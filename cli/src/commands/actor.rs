@@ -3,8 +3,8 @@
 use super::run_config::{shutdown_on_signals, CommonArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
-use rally_bus::zenoh::Wait;
 use rally_actor::ActorCounters;
+use rally_bus::zenoh::Wait;
 use rally_game_bridge::{ServerConfig, ServerHandle};
 use std::sync::Arc;
 
