@@ -42,7 +42,7 @@ pub enum BusError {
 }
 
 /// How to join the bus. Shared by the learner, the actors and the monitor.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BusConfig {
     /// Endpoints this peer listens on, e.g. `tcp/0.0.0.0:7447`. Empty: zenoh picks a random port.
@@ -53,17 +53,6 @@ pub struct BusConfig {
     pub scouting: bool,
     /// A zenoh config file (json5) used as the base; the fields above override it.
     pub zenoh_config: Option<PathBuf>,
-}
-
-impl Default for BusConfig {
-    fn default() -> Self {
-        BusConfig {
-            listen: Vec::new(),
-            connect: Vec::new(),
-            scouting: false,
-            zenoh_config: None,
-        }
-    }
 }
 
 impl BusConfig {

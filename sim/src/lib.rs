@@ -2,13 +2,13 @@
 //! and an expert driver, stepped in lock-step at a fixed 30 Hz game clock.
 
 pub mod controls;
+pub mod expert;
+pub mod game;
 pub mod math;
-pub mod world;
+pub mod physics;
 pub mod render;
 pub mod stage;
-pub mod physics;
-pub mod game;
-pub mod expert;
+pub mod world;
 
 pub use expert::Expert;
 pub use game::{
