@@ -14,9 +14,10 @@ build: setup
 train: build
 	./target/release/rally train $(ARGS)
 
-# The whole test suite (debug build of the rally binary first: the end-to-end tests run it).
+# The whole test suite. The end-to-end tests run the debug `rally` binary, so build every target
+# first (all targets: the same feature set as the tests, so nothing is compiled twice).
 test: setup
-	$(CARGO) build -p rally
+	$(CARGO) build --workspace --all-targets
 	$(CARGO) nextest run --workspace --no-fail-fast
 
 lint:
