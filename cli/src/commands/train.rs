@@ -69,7 +69,7 @@ pub fn run(args: Args) -> Result<()> {
     learner_bus.listen.push(loopback.clone());
     let actor_bus = BusConfig {
         listen: vec!["tcp/127.0.0.1:0".into()],
-        connect: vec![loopback],
+        connect: vec![loopback.clone()],
         ..config.bus.clone()
     };
     let learner_session = learner_bus
@@ -127,6 +127,10 @@ pub fn run(args: Args) -> Result<()> {
     };
 
     println!("training; run folder {}", run_dir.display());
+    println!(
+        "bus: learner at {loopback}; watch it with `rally monitor --run {} --connect {loopback}`",
+        config.run
+    );
     let status_sub = actor_session
         .declare_subscriber(keys.status())
         .with(RingChannel::new(1))
