@@ -1,39 +1,57 @@
 #!/usr/bin/env bash
-# Trains with the defaults on `coast` for a fixed time and prints, from the run's metrics.csv,
-# the driving figures of the first finished runs (the untrained policy) and of the last ones.
-# Not a CI test: it takes MINUTES minutes (default 30).
+# The learning benchmark (not a CI test): trains with the defaults on `coast` for MINUTES minutes
+# (default 30), then evaluates the untrained network (same architecture, fresh weights) and the
+# final checkpoint over the same evaluation runs, and prints both with the targets of issue 6:
+# final mean distance per run >= 4x the untrained one's, and final mean speed >= 30 km/h.
 #
 #   scripts/bench-learning.sh [MINUTES] [extra rally train flags...]
 #
-# Both figures average the learner's rolling window of finished training runs
-# (learner.stats_window, 50 runs): the first full window is the untrained policy, the last
-# window the trained one. Runs sample from the policy, as in training.
+# RALLY_BIN picks the binary (default: target/release/rally, built first). EVAL_RUNS (20) and
+# EVAL_MAX_STEPS (3000, 100 s of game time) size the evaluation. Writes the plots of the run
+# to runs/<name>/plots/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 minutes="${1:-30}"
 shift || true
+if [[ -z "${RALLY_BIN:-}" ]]; then
+    cargo build --release -p rally
+    RALLY_BIN=target/release/rally
+fi
+runs="${EVAL_RUNS:-20}"
+max_steps="${EVAL_MAX_STEPS:-3000}"
 name="bench-coast-$(date -u +%Y%m%d-%H%M%S)"
-cargo build --release -p rally
-./target/release/rally train --track coast --minutes "$minutes" --name "$name" --no-progress "$@"
-csv="runs/$name/metrics.csv"
-python3 - "$csv" <<'PY'
-import csv, sys
-rows = list(csv.DictReader(open(sys.argv[1])))
-if not rows:
-    sys.exit(f"{sys.argv[1]}: no status rows")
-window = 50
-first = next((r for r in rows if int(r["runs_total"]) >= window), None)
-last = rows[-1]
-def show(label, r):
-    print(f"{label:>10}: {float(r['mean_distance_m']):8.1f} m/run {float(r['mean_speed_kmh']):6.1f} km/h "
-          f"{float(r['hits_per_km']):6.2f} hits/km  (runs so far {r['runs_total']}, env steps {r['env_steps']}, version {r['version']})")
-if first is None:
-    sys.exit(f"fewer than {window} runs finished; train longer")
-show("untrained", first)
-show("final", last)
-d0, d1 = float(first["mean_distance_m"]), float(last["mean_distance_m"])
-if d0 > 0:
-    print(f"distance ratio final/untrained: {d1 / d0:.2f}")
-rates = [float(r["env_steps_per_s"]) for r in rows[len(rows)//2:]]
-print(f"env steps/s (second half mean): {sum(rates)/len(rates):.1f}")
+run="runs/$name"
+
+"$RALLY_BIN" train --track coast --minutes "$minutes" --name "$name" --no-progress "$@"
+for which in untrained final; do
+    flag=()
+    [[ "$which" == untrained ]] && flag=(--untrained)
+    "$RALLY_BIN" eval --checkpoint "$run" --track coast --runs "$runs" --respawn random \
+        --max-steps "$max_steps" --seed 1 --out "$run/eval/$which" "${flag[@]}"
+done
+if "$RALLY_BIN" help plot > /dev/null 2>&1; then
+    "$RALLY_BIN" plot "$run"
+fi
+
+python3 - "$run" <<'PY'
+import csv, json, sys
+run = sys.argv[1]
+def figures(which):
+    return json.load(open(f"{run}/eval/{which}/summary.json"))["figures"]
+u, f = figures("untrained"), figures("final")
+def show(label, x):
+    hits = "n/a" if x["hits_per_km"] is None else f'{x["hits_per_km"]:.2f}'
+    print(f'{label:>10}: {x["mean_distance_m"]:8.1f} m/run  {x["mean_speed_kmh"]:6.1f} km/h  '
+          f'{hits:>6} hits/km  {x["crashes"]:3d} crashes in {x["runs"]} runs')
+show("untrained", u)
+show("final", f)
+ratio = f["mean_distance_m"] / u["mean_distance_m"] if u["mean_distance_m"] > 0 else float("inf")
+print(f'distance ratio final/untrained: {ratio:.2f} (target >= 4): {"PASS" if ratio >= 4 else "FAIL"}')
+print(f'final mean speed {f["mean_speed_kmh"]:.1f} km/h (target >= 30): '
+      f'{"PASS" if f["mean_speed_kmh"] >= 30 else "FAIL"}')
+rows = list(csv.DictReader(open(f"{run}/metrics.csv")))
+rates = [float(r["env_steps_per_s"]) for r in rows[len(rows) // 2:]]
+if rates:
+    print(f"training: {rows[-1]['env_steps']} env steps, version {rows[-1]['version']}, "
+          f"{sum(rates) / len(rates):.1f} env steps/s (second half)")
 PY

@@ -115,6 +115,33 @@ pub struct ActorCounters {
     pub gradients_sent: AtomicU64,
     pub runs: AtomicU64,
     pub game_reconnects: AtomicU64,
+    /// Weights messages taken from the subscription, and their delivery latency (publish to
+    /// decoded here; same-host clocks, or synchronised ones, make it meaningful).
+    pub weights_received: AtomicU64,
+    pub weights_latency_us_sum: AtomicU64,
+    pub weights_latency_us_max: AtomicU64,
+}
+
+impl ActorCounters {
+    fn record_weights_latency(&self, published_unix_ns: u64) {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        if published_unix_ns == 0 || now < published_unix_ns {
+            return;
+        }
+        let us = (now - published_unix_ns) / 1000;
+        self.weights_received.fetch_add(1, Ordering::Relaxed);
+        self.weights_latency_us_sum.fetch_add(us, Ordering::Relaxed);
+        self.weights_latency_us_max.fetch_max(us, Ordering::Relaxed);
+    }
+
+    /// Mean weights delivery latency so far, ms.
+    pub fn mean_weights_latency_ms(&self) -> Option<f64> {
+        let n = self.weights_received.load(Ordering::Relaxed);
+        (n > 0)
+            .then(|| self.weights_latency_us_sum.load(Ordering::Relaxed) as f64 / n as f64 / 1000.0)
+    }
 }
 
 /// Totals when an actor stops.
@@ -167,6 +194,7 @@ pub fn run(
     let subscribed = latest.clone();
     let weights_key = keys.weights();
     let model_for_sub = expected_model.clone();
+    let pump_counters = counters.clone();
     let _weights_sub = session
         .declare_subscriber(&weights_key)
         .with(RingChannel::new(1))
@@ -185,6 +213,7 @@ pub fn run(
                         Ok(Some(sample)) => {
                             let bytes = sample.payload().to_bytes();
                             if let Some(weights) = decode_weights(&bytes, &model_for_sub) {
+                                pump_counters.record_weights_latency(weights.published_unix_ns);
                                 subscribed.publish(weights);
                             }
                         }

@@ -332,6 +332,7 @@ impl RunTracker {
             steps: self.steps,
             weights_version: version.unwrap_or(0),
             total_reward: self.total_reward,
+            stage_length_m: welcome.stage_length_m,
             ..Default::default()
         }
     }

@@ -280,6 +280,8 @@ pub fn encode_weights(
             .map(|(n, t)| encode_tensor(n, t, dtype))
             .collect(),
         env_steps,
+        // Stamped by the learner as it publishes.
+        published_unix_ns: 0,
     }
 }
 

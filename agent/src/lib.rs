@@ -9,6 +9,7 @@
 //! - [`optim`]: RMSProp with shared statistics and a linearly annealed learning rate.
 //! - [`codec`]: weights and gradients to and from the bus messages (f32 or bf16).
 //! - [`checkpoint`]: safetensors checkpoints that PyTorch loads.
+//! - [`saliency`]: guided backpropagation of a policy output to the input image.
 //!
 //! A model is one [`tch::nn::VarStore`]: keep one per thread and move bytes (the codecs) between
 //! threads, not tensors. Set `tch::set_num_threads(1)` in each worker thread.
@@ -22,6 +23,7 @@ pub mod error;
 pub mod model;
 pub mod optim;
 pub mod reward;
+pub mod saliency;
 
 pub use a3c::{compute_gradients, A3cConfig, Gradients, LossStats, Rollout, RolloutStep};
 pub use actions::{Action, Controls, CONTROL_CLASSES, NUM_CLASSES};

@@ -388,8 +388,8 @@ pub struct ActorCritic {
     config: ModelConfig,
     device: Device,
     vs: nn::VarStore,
-    convs: Vec<(nn::Conv2D, ConvLayer)>,
-    fc: nn::Linear,
+    pub(crate) convs: Vec<(nn::Conv2D, ConvLayer)>,
+    pub(crate) fc: nn::Linear,
     lstm: Lstm,
     policy: nn::Linear,
     /// `[2]`, continuous head only: log standard deviations of steering and gas (pre-squash).

@@ -32,6 +32,18 @@ enum Command {
     Track(commands::track::Args),
     /// Drives one run of a stage (the expert driver), optionally recorded as a GIF.
     Drive(commands::drive::Args),
+    /// Drives a checkpoint's policy on a stage: speed, distance per run, hits per km, crashes.
+    Eval(commands::eval::Args),
+    /// Draws a run folder's pictures: training curves, crash maps, exploration, rewards.
+    Plot(commands::plot::Args),
+    /// Shows what a policy looks at along one run (guided backpropagation pictures).
+    Explain(commands::explain::Args),
+    /// Runs a policy open-loop on a folder of images: predictions.csv and a contact sheet.
+    Predict(commands::predict::Args),
+    /// Trains and compares variants of one factor, or sweeps speed caps (the paper's studies).
+    Experiment(commands::experiment::Args),
+    /// Measures the compute limit of training on this machine.
+    Bench(commands::bench::Args),
     /// Prints the learner's live status from the bus.
     Monitor(commands::monitor::Args),
     /// Serves one rally game over TCP for actors (the game bridge).
@@ -48,6 +60,12 @@ fn main() -> ExitCode {
         Command::Train(args) => commands::train::run(args),
         Command::Learner(args) => commands::learner::run(args),
         Command::Actor(args) => commands::actor::run(args),
+        Command::Eval(args) => commands::eval::run(args),
+        Command::Plot(args) => commands::plot::run(args),
+        Command::Explain(args) => commands::explain::run(args),
+        Command::Predict(args) => commands::predict::run(args),
+        Command::Bench(args) => commands::bench::run(args),
+        Command::Experiment(args) => commands::experiment::run(args),
         Command::Monitor(args) => commands::monitor::run(args),
         Command::Game(args) => commands::game::run(args),
     };

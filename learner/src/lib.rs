@@ -5,6 +5,7 @@
 //! not `Sync`). Everything else reaches it as bytes from zenoh. See docs/bus.md for the keys.
 
 mod metrics;
+pub mod runs;
 mod service;
 pub mod tensorboard;
 pub mod trainer;
@@ -35,6 +36,8 @@ pub struct LearnerConfig {
     pub gradient_queue: usize,
     /// Finished runs over which the status's driving figures are averaged.
     pub stats_window: usize,
+    /// Seeds the initial network of a fresh run (experiments compare variants from one seed).
+    pub seed: u64,
 }
 
 impl Default for LearnerConfig {
@@ -47,6 +50,7 @@ impl Default for LearnerConfig {
             keep_checkpoints: 3,
             gradient_queue: 8,
             stats_window: 50,
+            seed: 0,
         }
     }
 }

@@ -1,5 +1,6 @@
 //! The run folder's learning curves: `metrics.csv` (one row per status) and TensorBoard events.
 
+use crate::runs::TrainingRuns;
 use crate::tensorboard::EventWriter;
 use rally_bus::Status;
 use std::fs::{File, OpenOptions};
@@ -8,7 +9,8 @@ use std::path::Path;
 
 const HEADER: &str = "uptime_s,version,env_steps,updates_per_s,env_steps_per_s,bytes_per_update,\
 mean_staleness,actors_alive,dropped_total,runs_total,mean_distance_m,mean_speed_kmh,hits_per_km,\
-mean_reward";
+mean_reward,gradients_received,updates_applied,rolling_runs,rolling_speed_mean_kmh,\
+rolling_speed_std_kmh,rolling_distance_mean_m,rolling_distance_std_m,exploration";
 
 /// Appends each status to `metrics.csv` and to a TensorBoard event file under `tensorboard/`.
 pub struct MetricsWriter {
@@ -33,11 +35,20 @@ impl MetricsWriter {
         Ok(MetricsWriter { csv, events })
     }
 
-    pub fn write(&mut self, status: &Status) -> std::io::Result<()> {
+    /// One row and one event per status; `runs` adds the rolling figures and exploration.
+    pub fn write(&mut self, status: &Status, runs: &TrainingRuns) -> std::io::Result<()> {
         let r = &status.recent;
+        let rolling = runs.rolling();
+        let exploration = runs.exploration();
+        // Several stages: their mean (each is in TensorBoard on its own).
+        let mean_exploration = if exploration.is_empty() {
+            0.0
+        } else {
+            exploration.values().sum::<f64>() / exploration.len() as f64
+        };
         writeln!(
             self.csv,
-            "{:.1},{},{},{:.2},{:.1},{:.0},{:.2},{},{},{},{:.1},{:.2},{:.3},{:.3}",
+            "{:.1},{},{},{:.2},{:.1},{:.0},{:.2},{},{},{},{:.1},{:.2},{:.3},{:.3},{},{},{},{:.2},{:.2},{:.1},{:.1},{:.4}",
             status.uptime_s,
             status.version,
             status.env_steps,
@@ -51,10 +62,18 @@ impl MetricsWriter {
             r.mean_distance_m,
             r.mean_speed_kmh,
             r.hits_per_km,
-            r.mean_reward
+            r.mean_reward,
+            status.gradients_received,
+            status.updates_applied,
+            rolling.runs,
+            rolling.speed_mean_kmh,
+            rolling.speed_std_kmh,
+            rolling.distance_mean_m,
+            rolling.distance_std_m,
+            mean_exploration
         )?;
         self.csv.flush()?;
-        let mut scalars = vec![
+        let mut scalars: Vec<(&str, f64)> = vec![
             ("learner/updates_per_s", status.updates_per_s),
             ("learner/env_steps_per_s", status.env_steps_per_s),
             ("learner/mean_staleness", status.mean_staleness),
@@ -69,6 +88,19 @@ impl MetricsWriter {
                 ("driving/mean_reward", r.mean_reward),
             ]);
         }
+        if rolling.runs > 0 {
+            scalars.extend([
+                ("rolling/speed_mean_kmh", rolling.speed_mean_kmh),
+                ("rolling/speed_std_kmh", rolling.speed_std_kmh),
+                ("rolling/distance_mean_m", rolling.distance_mean_m),
+                ("rolling/distance_std_m", rolling.distance_std_m),
+            ]);
+        }
+        let names: Vec<(String, f64)> = exploration
+            .iter()
+            .map(|(stage, share)| (format!("exploration/{stage}"), *share))
+            .collect();
+        scalars.extend(names.iter().map(|(name, v)| (name.as_str(), *v)));
         self.events.scalars(status.env_steps, &scalars)
     }
 }
@@ -85,13 +117,14 @@ mod tests {
             env_steps: 15,
             ..Default::default()
         };
+        let runs = TrainingRuns::open(dir.path()).unwrap();
         MetricsWriter::open(dir.path())
             .unwrap()
-            .write(&status)
+            .write(&status, &runs)
             .unwrap();
         MetricsWriter::open(dir.path())
             .unwrap()
-            .write(&status)
+            .write(&status, &runs)
             .unwrap();
         let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
         let lines: Vec<&str> = csv.lines().collect();

@@ -1,6 +1,7 @@
 //! The learner's loop: one OS thread owns the network; zenoh hands it raw gradient bytes.
 
 use crate::metrics::MetricsWriter;
+use crate::runs::TrainingRuns;
 use crate::trainer::{self, ApplyError, Trainer};
 use crate::validate::{check_finite, DropLog, DropReason};
 use crate::{LearnerConfig, LearnerError};
@@ -57,7 +58,10 @@ pub fn run(
             );
             trainer
         }
-        None => Trainer::new(model_cfg, optim_cfg).map_err(LearnerError::Agent)?,
+        None => {
+            tch::manual_seed(config.seed as i64);
+            Trainer::new(model_cfg, optim_cfg).map_err(LearnerError::Agent)?
+        }
     };
     tracing::info!(
         model = trainer.model_id(),
@@ -157,10 +161,12 @@ pub fn run(
         .wait()
         .map_err(|err| zenoh_error("declare liveliness token", &keys.alive_learner(), err))?;
 
-    let mut metrics = MetricsWriter::open(run_dir).map_err(|source| LearnerError::Io {
+    let io_error = |source| LearnerError::Io {
         path: run_dir.to_path_buf(),
         source,
-    })?;
+    };
+    let mut metrics = MetricsWriter::open(run_dir).map_err(io_error)?;
+    let mut training_runs = TrainingRuns::open(run_dir).map_err(io_error)?;
 
     let mut drops = DropLog::new(Duration::from_secs(5));
     let started = Instant::now();
@@ -218,7 +224,21 @@ pub fn run(
             if let Err(err) = put_lossy(session, &keys.status(), status.to_json()) {
                 tracing::warn!("cannot publish the status: {err}");
             }
-            if let Err(err) = metrics.write(&status) {
+            let finished = recent_runs
+                .lock()
+                .map(|mut runs| std::mem::take(&mut runs.pending))
+                .unwrap_or_default();
+            for run in &finished {
+                let recorded =
+                    training_runs.record(run, status.uptime_s, status.version, status.env_steps);
+                if let Err(err) = recorded {
+                    tracing::warn!("cannot write runs.csv: {err}");
+                }
+            }
+            if let Err(err) = training_runs.flush() {
+                tracing::warn!("cannot write runs.csv: {err}");
+            }
+            if let Err(err) = metrics.write(&status, &training_runs) {
                 tracing::warn!("cannot write metrics: {err}");
             }
             last_status = Instant::now();
@@ -294,13 +314,21 @@ fn publish_weights(
     trainer: &Trainer,
     latest: &Mutex<Vec<u8>>,
 ) -> Result<(), LearnerError> {
-    let weights = trainer.weights();
+    let mut weights = trainer.weights();
+    weights.published_unix_ns = unix_ns();
     let bytes = weights.encode_to_vec();
     if let Ok(mut slot) = latest.lock() {
         slot.clone_from(&bytes);
     }
     put_reliable(session, &keys.weights(), bytes)?;
     Ok(())
+}
+
+/// Now as Unix time in ns (0 if the clock is before 1970).
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 fn save_checkpoint(
@@ -330,6 +358,8 @@ fn save_checkpoint(
 /// The last finished runs reported on the bus.
 struct RecentRuns {
     runs: VecDeque<RunStats>,
+    /// Runs not yet written to runs.csv.
+    pending: Vec<RunStats>,
     capacity: usize,
     total: u64,
 }
@@ -338,6 +368,7 @@ impl RecentRuns {
     fn new(capacity: usize) -> RecentRuns {
         RecentRuns {
             runs: VecDeque::with_capacity(capacity),
+            pending: Vec::new(),
             capacity,
             total: 0,
         }
@@ -347,7 +378,8 @@ impl RecentRuns {
         if self.runs.len() == self.capacity {
             self.runs.pop_front();
         }
-        self.runs.push_back(run);
+        self.runs.push_back(run.clone());
+        self.pending.push(run);
         self.total += 1;
     }
 

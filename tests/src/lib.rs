@@ -156,3 +156,31 @@ pub fn zenoh_session(endpoint: &str) -> zenoh::Session {
         .expect("listen endpoint");
     zenoh::open(config).wait().expect("a zenoh session")
 }
+
+impl Service {
+    /// Starts `rally <args>` inside the network namespace `netns` (as a process on another
+    /// host). `ip netns exec` execs rally, so the child is rally itself and stopping it works.
+    pub fn start_in_netns(netns: &str, name: &str, log_dir: &Path, args: &[&str]) -> Service {
+        let log = log_dir.join(format!("{name}.log"));
+        let out = File::create(&log).expect("a log file");
+        let err = out.try_clone().expect("a log file handle");
+        let child = Command::new("ip")
+            .args(["netns", "exec", netns])
+            .arg(rally_binary())
+            .args(args)
+            .env(
+                "RUST_LOG",
+                "warn,rally=info,rally_learner=info,rally_actor=info",
+            )
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start rally {name} in netns {netns}: {e}"));
+        Service {
+            name: name.into(),
+            child: Some(child),
+            log,
+        }
+    }
+}

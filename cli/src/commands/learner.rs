@@ -44,6 +44,9 @@ pub fn run(args: Args) -> Result<()> {
     if !config_path.exists() {
         config.save(&config_path)?;
     }
+    let log_path = args.run_dir.join("learner.log");
+    crate::logging::also_to_file(&log_path)
+        .with_context(|| format!("cannot open {}", log_path.display()))?;
 
     let shutdown = shutdown_on_signals()?;
     let session = config.bus.open().context("cannot join the bus")?;

@@ -31,7 +31,10 @@ impl Default for RunConfig {
         RunConfig {
             run: "default".into(),
             bus: BusConfig::default(),
-            model: ModelConfig::default(),
+            // Mnih et al.'s encoder by default: on a 2-core machine it trains ~3x faster than the
+            // paper's (155 vs 55 env steps/s), which decides what a short run can learn.
+            // `--encoder paper` (or `[model] encoder = "paper"`) is the paper's network.
+            model: ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
             a3c: A3cConfig::default(),
             optimizer: RmsPropConfig::default(),
             learner: LearnerConfig::default(),
@@ -126,7 +129,7 @@ pub struct CommonArgs {
     /// Stage (built-in name or file) the games are asked for.
     #[arg(long)]
     pub track: Option<String>,
-    /// Seed of the workers' policies and games.
+    /// Seed of the initial network, the workers' policies and the games.
     #[arg(long)]
     pub seed: Option<u64>,
 }
@@ -179,6 +182,7 @@ impl CommonArgs {
         }
         if let Some(seed) = self.seed {
             config.actor.seed = seed;
+            config.learner.seed = seed;
         }
     }
 }

@@ -12,6 +12,7 @@ use rally_bus::zenoh::Wait;
 use rally_bus::{BusConfig, Status};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -47,7 +48,10 @@ pub fn run(args: Args) -> Result<()> {
     config.validate()?;
     let keys = config.keys()?;
     config.save(&run_dir.join("config.toml"))?;
-    let mut log = RunLog::open(&run_dir.join("train.log"))?;
+    let log_path = run_dir.join("train.log");
+    let mut log = RunLog::open(&log_path)?;
+    crate::logging::also_to_file(&log_path)
+        .with_context(|| format!("cannot open {}", log_path.display()))?;
     log.line(&format!(
         "start: run {} model {} workers {} track {:?} steps {:?} minutes {:?}",
         config.run,
@@ -204,6 +208,18 @@ pub fn run(args: Args) -> Result<()> {
     );
     log.line(&end);
     println!("{end}");
+    let bus = format!(
+        "bus: {} gradients received, {} applied; {} weights messages taken by the workers, delivery latency mean {} ms, max {:.1} ms",
+        learner.gradients_received,
+        learner.updates_applied,
+        counters.weights_received.load(Ordering::Relaxed),
+        counters
+            .mean_weights_latency_ms()
+            .map_or_else(|| "n/a".to_string(), |ms| format!("{ms:.1}")),
+        counters.weights_latency_us_max.load(Ordering::Relaxed) as f64 / 1000.0
+    );
+    log.line(&bus);
+    println!("{bus}");
     if let Some(status) = last_status {
         println!("last status: {}", summary(&status));
     }

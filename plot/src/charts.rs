@@ -1,0 +1,352 @@
+//! Line charts (with translucent bands) and bar charts, each with a legend panel on the right.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use crate::canvas::{draw_err, png, text, Area};
+use crate::{colour, Chart, PlotError};
+
+pub(crate) const CHART_SIZE: (u32, u32) = (1200, 700);
+const LEGEND_WIDTH: u32 = 290;
+
+/// Draws `chart` as a 1200x700 PNG: the lines over their bands, a grid, the legend on the right.
+pub fn line_chart(path: &Path, chart: &Chart) -> Result<(), PlotError> {
+    let finite = |&(x, y): &(f64, f64)| x.is_finite() && y.is_finite();
+    let mut xs = Vec::new();
+    let mut ys = Vec::new();
+    for s in &chart.series {
+        for &(x, y) in s.points.iter().filter(|p| finite(p)) {
+            xs.push(x);
+            ys.push(y);
+        }
+        for &(x, lo, hi) in s.band.iter().flatten() {
+            if x.is_finite() && lo.is_finite() && hi.is_finite() {
+                xs.extend([x, x]);
+                ys.extend([lo, hi]);
+            }
+        }
+    }
+    if xs.is_empty() {
+        return Err(PlotError::Data {
+            path: path.to_path_buf(),
+            message: format!("{:?}: no finite points to draw", chart.title),
+        });
+    }
+    let x_range = padded(&xs, 0.0, false);
+    let y_range = padded(&ys, 0.05, true);
+    png(path, CHART_SIZE, |root| {
+        let err = draw_err(path);
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let (plot_area, legend_area) = root.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
+        let mut ctx = ChartBuilder::on(&plot_area)
+            .caption(&chart.title, text(26.0))
+            .margin(16)
+            .x_label_area_size(56)
+            .y_label_area_size(86)
+            .build_cartesian_2d(x_range.clone(), y_range.clone())
+            .map_err(|e| err(&e))?;
+        ctx.configure_mesh()
+            .x_desc(&chart.x_label)
+            .y_desc(&chart.y_label)
+            .label_style(text(15.0))
+            .axis_desc_style(text(18.0))
+            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(200, 200, 200))
+            .x_label_formatter(&|v| axis_number(*v))
+            .y_label_formatter(&|v| axis_number(*v))
+            .draw()
+            .map_err(|e| err(&e))?;
+        for (i, s) in chart.series.iter().enumerate() {
+            let c = colour::series(i);
+            if let Some(band) = &s.band {
+                let band: Vec<_> = band
+                    .iter()
+                    .copied()
+                    .filter(|(x, lo, hi)| x.is_finite() && lo.is_finite() && hi.is_finite())
+                    .collect();
+                if band.len() >= 2 {
+                    let mut outline: Vec<(f64, f64)> =
+                        band.iter().map(|&(x, _, hi)| (x, hi)).collect();
+                    outline.extend(band.iter().rev().map(|&(x, lo, _)| (x, lo)));
+                    ctx.draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))
+                        .map_err(|e| err(&e))?;
+                }
+            }
+        }
+        for (i, s) in chart.series.iter().enumerate() {
+            let c = colour::series(i);
+            let points: Vec<_> = s.points.iter().copied().filter(|p| finite(p)).collect();
+            if points.len() == 1 {
+                ctx.draw_series(std::iter::once(Circle::new(points[0], 4, c.filled())))
+                    .map_err(|e| err(&e))?;
+            } else {
+                ctx.draw_series(LineSeries::new(points, c.stroke_width(2)))
+                    .map_err(|e| err(&e))?;
+            }
+        }
+        let entries: Vec<LegendEntry> = chart
+            .series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| LegendEntry {
+                label: s.label.clone(),
+                colour: colour::series(i),
+                band: s.band.as_ref().is_some_and(|b| b.len() >= 2),
+                bar: false,
+            })
+            .collect();
+        legend(path, &legend_area, &entries)
+    })
+}
+
+/// Draws one bar per `(name, value)` with its value written above it, 1200x700.
+pub fn bar_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    bars: &[(String, f64)],
+) -> Result<(), PlotError> {
+    if bars.is_empty() || bars.iter().any(|(_, v)| !v.is_finite()) {
+        return Err(PlotError::Data {
+            path: path.to_path_buf(),
+            message: format!("{title:?}: needs at least one bar, all finite"),
+        });
+    }
+    let values: Vec<f64> = bars.iter().map(|(_, v)| *v).chain([0.0]).collect();
+    let y_range = padded(&values, 0.12, true);
+    let n = bars.len();
+    png(path, CHART_SIZE, |root| {
+        let err = draw_err(path);
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let (plot_area, legend_area) = root.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
+        let mut ctx = ChartBuilder::on(&plot_area)
+            .caption(title, text(26.0))
+            .margin(16)
+            .x_label_area_size(56)
+            .y_label_area_size(86)
+            .build_cartesian_2d((0..n as u32).into_segmented(), y_range.clone())
+            .map_err(|e| err(&e))?;
+        ctx.configure_mesh()
+            .disable_x_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .x_labels(n)
+            .label_style(text(15.0))
+            .axis_desc_style(text(18.0))
+            .bold_line_style(RGBColor(200, 200, 200))
+            .light_line_style(RGBColor(235, 235, 235))
+            .x_label_formatter(&|v| match v {
+                SegmentValue::CenterOf(i) => bars
+                    .get(*i as usize)
+                    .map(|b| b.0.clone())
+                    .unwrap_or_default(),
+                _ => String::new(),
+            })
+            .y_label_formatter(&|v| axis_number(*v))
+            .draw()
+            .map_err(|e| err(&e))?;
+        let c = colour::series(0);
+        ctx.draw_series(bars.iter().enumerate().map(|(i, (_, v))| {
+            let i = i as u32;
+            let mut bar = Rectangle::new(
+                [
+                    (SegmentValue::Exact(i), 0.0),
+                    (SegmentValue::Exact(i + 1), *v),
+                ],
+                c.filled(),
+            );
+            bar.set_margin(0, 0, 12, 12);
+            bar
+        }))
+        .map_err(|e| err(&e))?;
+        let label_style = text(15.0).pos(plotters::style::text_anchor::Pos::new(
+            plotters::style::text_anchor::HPos::Center,
+            plotters::style::text_anchor::VPos::Bottom,
+        ));
+        ctx.draw_series(bars.iter().enumerate().map(|(i, (_, v))| {
+            Text::new(
+                value_label(*v),
+                (SegmentValue::CenterOf(i as u32), v.max(0.0)),
+                label_style.clone(),
+            )
+        }))
+        .map_err(|e| err(&e))?;
+        legend(
+            path,
+            &legend_area,
+            &[LegendEntry {
+                label: y_label.to_string(),
+                colour: c,
+                band: false,
+                bar: true,
+            }],
+        )
+    })
+}
+
+/// `lo..hi` around `values`, `pad` of the span on each side; from 0 when `from_zero` and every
+/// value is non-negative and the smallest under half the largest.
+pub(crate) fn padded(values: &[f64], pad: f64, from_zero: bool) -> std::ops::Range<f64> {
+    let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lo = if from_zero && lo >= 0.0 && lo <= 0.5 * hi {
+        0.0
+    } else {
+        lo
+    };
+    let span = hi - lo;
+    if span <= 1e-12 * hi.abs().max(1.0) {
+        let half = (hi.abs() * 0.1).max(1.0);
+        return (lo - half)..(hi + half);
+    }
+    let lo_pad = if lo == 0.0 && from_zero {
+        0.0
+    } else {
+        span * pad
+    };
+    (lo - lo_pad)..(hi + span * pad)
+}
+
+/// Tick labels: no trailing zeros, thousands as k and millions as M.
+pub(crate) fn axis_number(v: f64) -> String {
+    let a = v.abs();
+    let trim = |s: String| {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
+    };
+    if a >= 1e6 {
+        format!("{}M", trim(format!("{:.2}", v / 1e6)))
+    } else if a >= 1e4 {
+        format!("{}k", trim(format!("{:.1}", v / 1e3)))
+    } else if a >= 100.0 || a == 0.0 {
+        format!("{v:.0}")
+    } else {
+        trim(format!("{v:.3}"))
+    }
+}
+
+fn value_label(v: f64) -> String {
+    if v.abs() >= 100.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+pub(crate) struct LegendEntry {
+    pub label: String,
+    pub colour: RGBColor,
+    /// Draw a translucent band swatch behind the line sample.
+    pub band: bool,
+    /// Draw a filled box instead of a line.
+    pub bar: bool,
+}
+
+/// The legend panel: a framed box of entries, each a colour sample and its wrapped label.
+pub(crate) fn legend(path: &Path, area: &Area, entries: &[LegendEntry]) -> Result<(), PlotError> {
+    let err = draw_err(path);
+    let style = text(15.0);
+    let line_h = 19;
+    let (x0, mut y) = (8, 70);
+    let width = area.dim_in_pixel().0 as i32 - 20;
+    let mut rows = Vec::new();
+    for entry in entries {
+        rows.push(wrap(&entry.label, 28));
+    }
+    let height: i32 = 40
+        + rows
+            .iter()
+            .map(|r| r.len() as i32 * line_h + 10)
+            .sum::<i32>();
+    area.draw(&Rectangle::new(
+        [(x0, y - 10), (x0 + width, y - 10 + height)],
+        RGBColor(120, 120, 120).stroke_width(1),
+    ))
+    .map_err(|e| err(&e))?;
+    area.draw(&Text::new("Legend", (x0 + 10, y), text(16.0)))
+        .map_err(|e| err(&e))?;
+    y += 28;
+    for (entry, lines) in entries.iter().zip(&rows) {
+        let mid = y + 8;
+        if entry.band || entry.bar {
+            let fill = if entry.bar {
+                entry.colour.filled()
+            } else {
+                entry.colour.mix(0.18).filled()
+            };
+            area.draw(&Rectangle::new(
+                [(x0 + 10, mid - 7), (x0 + 44, mid + 7)],
+                fill,
+            ))
+            .map_err(|e| err(&e))?;
+        }
+        if !entry.bar {
+            area.draw(&PathElement::new(
+                vec![(x0 + 10, mid), (x0 + 44, mid)],
+                entry.colour.stroke_width(3),
+            ))
+            .map_err(|e| err(&e))?;
+        }
+        for (k, line) in lines.iter().enumerate() {
+            area.draw(&Text::new(
+                line.clone(),
+                (x0 + 52, y + k as i32 * line_h),
+                style.clone(),
+            ))
+            .map_err(|e| err(&e))?;
+        }
+        y += lines.len() as i32 * line_h + 10;
+    }
+    Ok(())
+}
+
+/// Splits `s` into lines of at most `width` characters at spaces (longer words stay whole).
+pub(crate) fn wrap(s: &str, width: usize) -> Vec<String> {
+    let mut lines = Vec::new();
+    let mut line = String::new();
+    for word in s.split_whitespace() {
+        if !line.is_empty() && line.chars().count() + 1 + word.chars().count() > width {
+            lines.push(std::mem::take(&mut line));
+        }
+        if !line.is_empty() {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    if !line.is_empty() || lines.is_empty() {
+        lines.push(line);
+    }
+    lines
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_pad_and_start_at_zero_when_sensible() {
+        let r = padded(&[10.0, 100.0], 0.05, true);
+        assert_eq!(r.start, 0.0);
+        assert!((r.end - 105.0).abs() < 1e-9);
+        let r = padded(&[90.0, 100.0], 0.05, true);
+        assert!((r.start - 89.5).abs() < 1e-9);
+        let flat = padded(&[3.0, 3.0], 0.05, false);
+        assert!(flat.start < 3.0 && flat.end > 3.0);
+    }
+
+    #[test]
+    fn numbers_and_wrapping() {
+        assert_eq!(axis_number(2_500_000.0), "2.5M");
+        assert_eq!(axis_number(15_000.0), "15k");
+        assert_eq!(axis_number(250.0), "250");
+        assert_eq!(axis_number(0.25), "0.25");
+        assert_eq!(axis_number(0.0), "0");
+        assert_eq!(wrap("a bb ccc dddd", 6), vec!["a bb", "ccc", "dddd"]);
+        assert_eq!(wrap("", 6), vec![""]);
+    }
+}

@@ -1,0 +1,180 @@
+//! deploy/docker-compose.yml for real: builds the image (deploy/build-images.sh, which builds
+//! the release binary when it is missing), brings the cluster up under a project name of its
+//! own, waits until the weights version advances with gradients from both actor containers,
+//! then takes it down with its volume.
+//!
+//! Ignored by default: building the image and starting 12 containers takes minutes. Run it
+//! where a Docker engine is available with
+//! `cargo nextest run --workspace --run-ignored ignored-only -E 'test(compose)'`;
+//! without an engine it says so and is skipped.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+/// Starting 12 containers on a small machine, then the first gradients of 9 workers.
+const PATIENCE: Duration = Duration::from_secs(300);
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ lives in the workspace")
+        .to_path_buf()
+}
+
+fn output(command: &mut Command) -> Output {
+    command
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {command:?}: {e}"))
+}
+
+/// `docker compose` (v2 plugin) where there is one, else `docker-compose` (v1).
+fn compose_program() -> Option<Vec<&'static str>> {
+    let works = |program: &[&str]| {
+        Command::new(program[0])
+            .args(&program[1..])
+            .arg("version")
+            .output()
+            .is_ok_and(|out| out.status.success())
+    };
+    [vec!["docker", "compose"], vec!["docker-compose"]]
+        .into_iter()
+        .find(|program| works(program))
+}
+
+/// The cluster of one test, taken down (with its volume) when dropped.
+struct Cluster {
+    program: Vec<&'static str>,
+    project: String,
+}
+
+impl Cluster {
+    fn command(&self) -> Command {
+        let mut command = Command::new(self.program[0]);
+        command.args(&self.program[1..]).args([
+            "-p",
+            &self.project,
+            "-f",
+            repo_root()
+                .join("deploy/docker-compose.yml")
+                .to_str()
+                .unwrap(),
+        ]);
+        command
+    }
+
+    fn run(&self, args: &[&str]) -> Output {
+        let out = output(self.command().args(args));
+        assert!(
+            out.status.success(),
+            "compose {args:?} failed: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    }
+
+    /// The learner's status, read by `rally monitor` inside the learner's container.
+    fn status(&self) -> Option<Value> {
+        let out = output(self.command().args([
+            "exec",
+            "-T",
+            "learner",
+            "rally",
+            "monitor",
+            "--config=/etc/rally/run.toml",
+            "--connect=tcp/127.0.0.1:7447",
+            "--json",
+            "--once",
+            "--timeout-s=10",
+        ]));
+        let text = String::from_utf8_lossy(&out.stdout);
+        text.lines()
+            .find_map(|line| serde_json::from_str(line).ok())
+    }
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            let logs = output(self.command().args(["logs", "--tail=30"]));
+            eprintln!(
+                "--- compose logs ---\n{}",
+                String::from_utf8_lossy(&logs.stdout)
+            );
+        }
+        let _ = output(
+            self.command()
+                .args(["down", "--volumes", "--timeout", "30"]),
+        );
+    }
+}
+
+fn applied_by(status: &Value, actor: &str) -> u64 {
+    status["applied_by_worker"]
+        .as_object()
+        .map(|workers| {
+            workers
+                .iter()
+                .filter(|(worker, _)| worker.starts_with(&format!("{actor}/")))
+                .filter_map(|(_, n)| n.as_u64())
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+#[test]
+#[ignore = "builds the Docker image and starts 12 containers: minutes"]
+fn compose_cluster_trains_with_both_actor_machines() {
+    let engine = Command::new("docker").arg("info").output();
+    if !engine.is_ok_and(|out| out.status.success()) {
+        eprintln!("skipped: no Docker engine here (`docker info` fails)");
+        return;
+    }
+    let Some(program) = compose_program() else {
+        eprintln!("skipped: neither `docker compose` nor `docker-compose` is installed");
+        return;
+    };
+    let started = Instant::now();
+    let build = output(Command::new(repo_root().join("deploy/build-images.sh")));
+    assert!(
+        build.status.success(),
+        "deploy/build-images.sh failed:\n{}{}",
+        String::from_utf8_lossy(&build.stdout),
+        String::from_utf8_lossy(&build.stderr)
+    );
+    eprintln!("image built in {:?}", started.elapsed());
+
+    let cluster = Cluster {
+        program,
+        project: format!("rally-test-{}", std::process::id()),
+    };
+    cluster.run(&["up", "-d"]);
+    eprintln!("cluster up in {:?}", started.elapsed());
+
+    let deadline = Instant::now() + PATIENCE;
+    let mut first: Option<Value> = None;
+    loop {
+        let status = cluster.status();
+        if let Some(status) = status {
+            let both = applied_by(&status, "machine-a") > 0 && applied_by(&status, "machine-b") > 0;
+            match &first {
+                None if both => first = Some(status),
+                Some(earlier) if status["version"].as_u64() > earlier["version"].as_u64() => {
+                    eprintln!(
+                        "trained in {:?}: {earlier}\nthen {status}",
+                        started.elapsed()
+                    );
+                    break;
+                }
+                _ => {}
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no advancing version with gradients of both actor machines within {PATIENCE:?}"
+        );
+        std::thread::sleep(Duration::from_secs(2));
+    }
+}

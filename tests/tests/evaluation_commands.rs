@@ -1,0 +1,215 @@
+//! `rally eval`, `rally experiment ...` and `rally bench compute` on tiny budgets, as a user
+//! runs them: real processes, their files checked for sane values.
+
+use rally_tests::rally_binary;
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+/// Small images and the small encoder keep the networks fast.
+const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
+
+/// Runs `rally <args>` to completion; panics with its output unless it succeeds.
+fn rally(args: &[&str]) -> String {
+    let output = Command::new(rally_binary())
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("rally runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(output.status.success(), "rally {args:?} failed:\n{text}");
+    text
+}
+
+fn read_json(path: &Path) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+/// A tiny trained run to evaluate.
+fn tiny_run(runs_dir: &Path) -> std::path::PathBuf {
+    let mut args = vec![
+        "train",
+        "--name",
+        "tiny",
+        "--runs-dir",
+        runs_dir.to_str().unwrap(),
+        "--minutes",
+        "0.15",
+        "--workers",
+        "1",
+        "--no-progress",
+    ];
+    args.extend(MODEL);
+    rally(&args);
+    runs_dir.join("tiny")
+}
+
+#[test]
+fn eval_and_speed_limit_study_report_consistent_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    assert!(run.join("runs.csv").is_file(), "training runs are logged");
+
+    let out = dir.path().join("eval");
+    let printed = rally(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--track",
+        "forest",
+        "--runs",
+        "3",
+        "--respawn",
+        "random",
+        "--max-steps",
+        "120",
+        "--speed-limit",
+        "design",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(printed.contains("| forest |"), "{printed}");
+    let report = read_json(&out.join("summary.json"));
+    let figures = &report["figures"];
+    assert_eq!(figures["runs"], 3);
+    let runs = report["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 3);
+    let crashed = runs.iter().filter(|r| r["crashed"] == true).count() as u64;
+    assert_eq!(figures["crashes"].as_u64(), Some(crashed));
+    let map_total: u64 = report["segments"]["crashes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(map_total, crashed, "the crash map adds up to the crashes");
+    for r in runs {
+        let steps = r["steps"].as_u64().unwrap();
+        assert!((1..=120).contains(&steps), "{r}");
+        assert!(r["distance_m"].as_f64().unwrap() >= 0.0);
+    }
+    let csv = std::fs::read_to_string(out.join("runs.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
+
+    let study = dir.path().join("limits");
+    rally(&[
+        "experiment",
+        "speed-limit",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--tracks",
+        "coast",
+        "--limits",
+        "20,60",
+        "--runs",
+        "1",
+        "--max-steps",
+        "90",
+        "--out",
+        study.to_str().unwrap(),
+    ]);
+    let csv = std::fs::read_to_string(study.join("speed-limit.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert_eq!(rows.len(), 4, "header + 2 caps + design:\n{csv}");
+    assert!(rows[1].starts_with("coast,20,1,") && rows[3].starts_with("coast,design,1,"));
+    for png in ["speed-limit.png", "design-speed.png"] {
+        assert!(
+            std::fs::metadata(study.join(png)).unwrap().len() > 1000,
+            "{png}"
+        );
+    }
+}
+
+#[test]
+fn untrained_eval_and_a_bad_speed_limit_are_told_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let bad = Command::new(rally_binary())
+        .args(["eval", "--checkpoint", run.to_str().unwrap()])
+        .args(["--speed-limit", "fast"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let message = String::from_utf8_lossy(&bad.stderr);
+    assert!(message.contains("\"fast\""), "{message}");
+    let out = dir.path().join("untrained");
+    rally(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--untrained",
+        "--runs",
+        "1",
+        "--max-steps",
+        "60",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(read_json(&out.join("summary.json"))["figures"]["runs"], 1);
+}
+
+#[test]
+fn experiment_trains_each_variant_and_writes_a_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "experiment",
+        "respawn",
+        "--minutes",
+        "0.1",
+        "--eval-runs",
+        "1",
+        "--eval-max-steps",
+        "60",
+        "--out",
+        dir.path().to_str().unwrap(),
+        "--",
+        "--workers",
+        "1",
+    ];
+    args.extend(MODEL);
+    rally(&args);
+    let experiment = std::fs::read_dir(dir.path())
+        .unwrap()
+        .next()
+        .expect("an experiment folder")
+        .unwrap()
+        .path();
+    let report = std::fs::read_to_string(experiment.join("report.md")).unwrap();
+    for variant in ["| start | coast |", "| random-checkpoint | coast |"] {
+        assert!(report.contains(variant), "{report}");
+    }
+    for png in [
+        "training-speed.png",
+        "training-distance.png",
+        "eval-distance.png",
+    ] {
+        assert!(experiment.join(png).is_file(), "{png}");
+    }
+    for variant in ["respawn-start", "respawn-random-checkpoint"] {
+        let config =
+            std::fs::read_to_string(experiment.join("runs").join(variant).join("config.toml"))
+                .unwrap();
+        assert!(config.contains("seed = 0"), "same seed for every variant");
+    }
+}
+
+#[test]
+fn bench_compute_prints_a_positive_limit() {
+    let printed = rally(&["bench", "compute", "--updates", "2"]);
+    let line = printed
+        .lines()
+        .find(|l| l.starts_with('='))
+        .unwrap_or_else(|| panic!("{printed}"));
+    let per_core: f64 = line[2..]
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(per_core > 1.0, "{line}");
+}
