@@ -2,10 +2,10 @@
 # Builds the CPU image `rally:latest` from the host's release binary (building it first when it
 # is missing) and the libtorch libraries it loads, without compiling anything inside Docker.
 #
-# The PyPI torch that rally links is a CUDA build: the binary and libtorch.so list
-# libtorch_cuda.so as needed although no symbol is taken from it (see scripts/torch-rpath.rs).
-# The image's copies drop that entry (patchelf), so libtorch_cuda.so and the nvidia/* libraries
-# (GBs) stay out; libtorch_cpu.so itself needs only libcudart and libcupti (5 MB) of CUDA.
+# The PyPI torch that rally links is a CUDA build: libtorch.so lists libtorch_cuda.so as needed
+# although rally takes no symbol from it (see scripts/torch-rpath.rs). The image's copies drop
+# that entry (patchelf), so libtorch_cuda.so and the nvidia/* libraries (GBs) stay out;
+# libtorch_cpu.so itself needs only libcudart and libcupti (5 MB) of CUDA.
 # `rally doctor` then reports "CUDA available: false". The Dockerfile checks with ldd that
 # nothing is missing.
 #
@@ -58,9 +58,14 @@ for lib in "${CUDA_RUNTIME[@]}"; do
 done
 for file in "$CONTEXT/rally" "$CONTEXT/lib/libtorch.so"; do
     for lib in "${CUDA_ONLY[@]}"; do
-        patchelf --remove-needed "$lib" "$file"
+        if patchelf --print-needed "$file" | grep -qx "$lib"; then
+            patchelf --remove-needed "$lib" "$file"
+        fi
     done
 done
+# Their static symbol tables (about 90 MB of libtorch_cpu.so) are of no use to the loader;
+# --strip-unneeded keeps the dynamic symbols.
+strip --strip-unneeded "$CONTEXT"/lib/*
 # The host's rpath (this checkout's .venv) means nothing in the image.
 patchelf --set-rpath /opt/rally/lib "$CONTEXT/rally"
 

@@ -49,7 +49,7 @@ services:
       test: ["CMD", "rally", "monitor", "--config=/etc/rally/run.toml",
              "--connect=tcp/127.0.0.1:7447", "--once", "--timeout-s=10"]
       interval: 15s
-      timeout: 15s
+      timeout: 45s
       retries: 3
       start_period: 20s
     # SIGTERM makes the learner write a checkpoint; give it time to.
@@ -82,7 +82,7 @@ services:
       # Healthy while the learner lists this actor as alive.
       test: ["CMD-SHELL", "rally monitor --config=/etc/rally/run.toml --connect=tcp/learner:7447 --json --once --timeout-s=10 | grep -q '\"actors_alive\":\\[[^]]*\"'$$(cat /etc/hostname)'\"'"]
       interval: 30s
-      timeout: 15s
+      timeout: 45s
       retries: 3
       start_period: 30s
     stop_grace_period: 30s

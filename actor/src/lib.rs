@@ -80,6 +80,10 @@ pub struct ActorConfig {
     pub seed: u64,
     /// Timeout of every game request, ms.
     pub game_timeout_ms: u64,
+    /// Game frames each action is held for (Mnih et al.'s action repeat): the policy decides at
+    /// 30 / action_repeat Hz and its rewards are summed over the frames. One env step is one
+    /// decision.
+    pub action_repeat: u32,
 }
 
 impl Default for ActorConfig {
@@ -94,6 +98,7 @@ impl Default for ActorConfig {
             grad_dtype: GradDtype::default(),
             seed: 0,
             game_timeout_ms: 10_000,
+            action_repeat: 4,
         }
     }
 }
@@ -179,6 +184,9 @@ pub fn run(
     }
     if config.workers == 0 {
         return Err(ActorError::Config("workers must be at least 1".into()));
+    }
+    if config.action_repeat == 0 {
+        return Err(ActorError::Config("action_repeat must be at least 1".into()));
     }
     if !rally_bus::is_key_chunk(&config.name) {
         return Err(ActorError::Config(format!(

@@ -169,22 +169,31 @@ impl Worker {
                             return Interrupt::Game(ClientError::Broken);
                         }
                     };
-                let stepped = match action {
-                    Action::Class(class) => client.step_class(class),
-                    Action::Continuous(controls) => client.step(controls),
-                };
-                frame = match stepped {
-                    Ok(next) => next,
-                    Err(err) => return Interrupt::Game(err),
-                };
-                let t = &frame.telemetry;
-                let reward = self.config.reward.reward(
-                    t.speed_mps,
-                    t.heading_error_rad,
-                    t.lateral_offset_m,
-                    t.road_width_m,
-                );
-                run.step(t, reward);
+                // The action holds for action_repeat frames (fewer if the run ends); the
+                // rewards of those frames add up to the step's.
+                let mut reward = 0.0;
+                for _ in 0..self.config.action_repeat.max(1) {
+                    let stepped = match action {
+                        Action::Class(class) => client.step_class(class),
+                        Action::Continuous(controls) => client.step(controls),
+                    };
+                    frame = match stepped {
+                        Ok(next) => next,
+                        Err(err) => return Interrupt::Game(err),
+                    };
+                    let t = &frame.telemetry;
+                    let frame_reward = self.config.reward.reward(
+                        t.speed_mps,
+                        t.heading_error_rad,
+                        t.lateral_offset_m,
+                        t.road_width_m,
+                    );
+                    run.step(t, frame_reward);
+                    reward += frame_reward;
+                    if frame.done {
+                        break;
+                    }
+                }
                 steps.push(RolloutStep {
                     observation,
                     action,

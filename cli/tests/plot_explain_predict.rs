@@ -220,6 +220,31 @@ fn explain_writes_guided_backprop_pictures_along_one_run() {
     assert!(std::fs::read_to_string(out.join("index.md"))
         .unwrap()
         .contains("| 2 |"));
+
+    // Again with fewer frames into the same folder: only the new pictures are left.
+    rally(&[
+        "explain",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--max-steps",
+        "40",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let pictures = std::fs::read_dir(&out)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "png")
+        })
+        .count();
+    assert_eq!(pictures, 2);
+    assert_eq!(csv_rows(&out.join("index.csv")).len(), 2);
 }
 
 #[test]

@@ -125,8 +125,10 @@ pub struct EvalConfig {
     pub seed: u64,
     pub speed_limit: SpeedLimit,
     pub sampling: Sampling,
-    /// A run stops (not a crash) after this many steps; 0: only the game's own time limit.
+    /// A run stops (not a crash) after this many game frames; 0: only the game's own time limit.
     pub max_steps_per_run: u32,
+    /// Game frames each action is held for: the value the policy was trained with.
+    pub action_repeat: u32,
 }
 
 impl Default for EvalConfig {
@@ -140,6 +142,7 @@ impl Default for EvalConfig {
             // one class (an untrained one does).
             sampling: Sampling::Sample,
             max_steps_per_run: 0,
+            action_repeat: 4,
         }
     }
 }
@@ -152,6 +155,7 @@ pub struct RunRecord {
     pub end_m: f64,
     /// Progress along the stage, m (0 for a car that went backwards).
     pub distance_m: f64,
+    /// Game frames (30 per second).
     pub steps: u32,
     pub time_s: f64,
     /// Time average of the speed, km/h.
@@ -319,6 +323,9 @@ pub fn evaluate(
     if config.runs == 0 {
         return Err(EvalError::Config("runs must be at least 1".into()));
     }
+    if config.action_repeat == 0 {
+        return Err(EvalError::Config("action_repeat must be at least 1".into()));
+    }
     let model_cfg = model.config();
     let game_config = GameConfig {
         image_width: model_cfg.image_width as u32,
@@ -372,21 +379,30 @@ fn drive_one(
             prev_action,
         };
         let (action, _value, next) = model.act(&observation, &state, config.sampling, rng)?;
-        let controls = config
-            .speed_limit
-            .apply(action_controls(action), &frame.telemetry);
-        frame = game.step(controls)?;
         state = next;
         prev_action = Some(action);
-        steps += 1;
-        let kmh = f64::from(frame.telemetry.speed_mps.abs()) * 3.6;
-        speed_sum += kmh;
-        max_speed = max_speed.max(kmh);
-        if let Some(end) = frame.end {
-            break end.as_str();
+        let mut ended = None;
+        for _ in 0..config.action_repeat {
+            // The limiter acts on every frame, on the speed of that frame.
+            let controls = config
+                .speed_limit
+                .apply(action_controls(action), &frame.telemetry);
+            frame = game.step(controls)?;
+            steps += 1;
+            let kmh = f64::from(frame.telemetry.speed_mps.abs()) * 3.6;
+            speed_sum += kmh;
+            max_speed = max_speed.max(kmh);
+            if let Some(end) = frame.end {
+                ended = Some(end.as_str());
+                break;
+            }
+            if config.max_steps_per_run > 0 && steps >= config.max_steps_per_run {
+                ended = Some("step_limit");
+                break;
+            }
         }
-        if config.max_steps_per_run > 0 && steps >= config.max_steps_per_run {
-            break "step_limit";
+        if let Some(reason) = ended {
+            break reason;
         }
     };
     let t = &frame.telemetry;

@@ -20,6 +20,7 @@ fn report_figures_add_up_over_real_runs() {
         speed_limit: SpeedLimit::Kmh(40.0),
         sampling: Sampling::Sample,
         max_steps_per_run: 200,
+        action_repeat: 3,
     };
     let mut seen = 0;
     let report = evaluate(&model, stage.clone(), &config, |_| seen += 1).unwrap();

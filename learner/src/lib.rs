@@ -36,6 +36,9 @@ pub struct LearnerConfig {
     pub gradient_queue: usize,
     /// Finished runs over which the status's driving figures are averaged.
     pub stats_window: usize,
+    /// Anneal the learning rate linearly to 0 over this many minutes of this learner process
+    /// (0: off). `rally train --minutes M` sets it to M, as `--steps` sets the env-step horizon.
+    pub anneal_minutes: f64,
     /// Seeds the initial network of a fresh run (experiments compare variants from one seed).
     pub seed: u64,
 }
@@ -50,6 +53,7 @@ impl Default for LearnerConfig {
             keep_checkpoints: 3,
             gradient_queue: 8,
             stats_window: 50,
+            anneal_minutes: 0.0,
             seed: 0,
         }
     }

@@ -12,10 +12,10 @@ pub const RUNS_HEADER: &str = "uptime_s,version,env_steps,actor,worker,stage,sta
 start_m,end_m,distance_m,avg_speed_kmh,hits,end_reason,end_x_m,end_y_m,steps,weights_version,\
 total_reward";
 
-/// The rolling figures cover the runs of about this many env steps (the paper's smoothing).
+/// The rolling figures cover the runs recorded over the last this many env steps of training.
 pub const ROLLING_STEPS: u64 = 1000;
 
-/// Mean and standard deviation of the runs of the last [`ROLLING_STEPS`] env steps.
+/// Mean and standard deviation of the runs recorded in the last [`ROLLING_STEPS`] env steps.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Rolling {
     pub runs: usize,
@@ -29,8 +29,8 @@ pub struct Rolling {
 pub struct TrainingRuns {
     csv: BufWriter<File>,
     stages: BTreeMap<String, StageSegments>,
-    recent: VecDeque<RunStats>,
-    recent_steps: u64,
+    /// Runs with the learner's env steps when they were recorded, oldest first.
+    recent: VecDeque<(u64, RunStats)>,
 }
 
 impl TrainingRuns {
@@ -48,7 +48,6 @@ impl TrainingRuns {
             csv,
             stages: BTreeMap::new(),
             recent: VecDeque::new(),
-            recent_steps: 0,
         })
     }
 
@@ -87,14 +86,12 @@ impl TrainingRuns {
                 .or_insert_with(|| StageSegments::new(run.stage_length_m))
                 .add_span(run.start_m, run.end_m);
         }
-        self.recent_steps += u64::from(run.steps);
-        self.recent.push_back(run.clone());
-        while let Some(front) = self.recent.front() {
-            let without = self.recent_steps - u64::from(front.steps);
-            if without < ROLLING_STEPS {
-                break;
-            }
-            self.recent_steps = without;
+        self.recent.push_back((env_steps, run.clone()));
+        while self
+            .recent
+            .front()
+            .is_some_and(|(at, _)| at + ROLLING_STEPS < env_steps)
+        {
             self.recent.pop_front();
         }
         Ok(())
@@ -118,11 +115,11 @@ impl TrainingRuns {
             return Rolling::default();
         }
         let mean_std = |value: fn(&RunStats) -> f64| {
-            let mean = self.recent.iter().map(value).sum::<f64>() / n as f64;
+            let mean = self.recent.iter().map(|(_, r)| value(r)).sum::<f64>() / n as f64;
             let var = self
                 .recent
                 .iter()
-                .map(|r| (value(r) - mean).powi(2))
+                .map(|(_, r)| (value(r) - mean).powi(2))
                 .sum::<f64>()
                 / n as f64;
             (mean, var.sqrt())
@@ -164,13 +161,13 @@ mod tests {
         let mut runs = TrainingRuns::open(dir.path()).unwrap();
         runs.record(&run(900, 20.0, 10.0), 1.0, 1, 900).unwrap();
         runs.record(&run(200, 40.0, 30.0), 2.0, 2, 1100).unwrap();
-        // Together 1100 steps: both stay (without the first, 200 < 1000).
+        // Recorded 200 env steps apart: both in the window.
         let rolling = runs.rolling();
         assert_eq!(rolling.runs, 2);
         assert!((rolling.speed_mean_kmh - 20.0).abs() < 1e-9);
         assert!((rolling.speed_std_kmh - 10.0).abs() < 1e-9);
         runs.record(&run(900, 60.0, 50.0), 3.0, 3, 2000).unwrap();
-        // 2000 steps: dropping the first leaves 1100 >= 1000, so it goes.
+        // At 2000 the first (900) is more than 1000 steps old; the second (1100) is not.
         assert_eq!(runs.rolling().runs, 2);
         assert!((runs.rolling().distance_mean_m - 50.0).abs() < 1e-9);
         // Spans 10..70 of a 100 m stage: segments 2..=14 of 20.

@@ -187,6 +187,10 @@ pub fn run(
         let sample = grads_sub
             .recv_timeout(poll)
             .map_err(|err| zenoh_error("receive", &keys.all_grads(), err))?;
+        if config.anneal_minutes > 0.0 {
+            let spent = started.elapsed().as_secs_f64() / (config.anneal_minutes * 60.0);
+            trainer.set_lr_scale(1.0 - spent);
+        }
         if let Some(sample) = sample {
             gradients_received += 1;
             let bytes = sample.payload().to_bytes();

@@ -13,6 +13,9 @@ pub struct Trainer {
     optimizer: RmsProp,
     counters: Counters,
     model_id: String,
+    /// The configured optimizer settings; the learning rate in use is `base.lr * lr_scale`.
+    base: RmsPropConfig,
+    lr_scale: f64,
 }
 
 impl Trainer {
@@ -25,7 +28,26 @@ impl Trainer {
             model,
             optimizer,
             counters: Counters::default(),
+            base: optim_cfg.clone(),
+            lr_scale: 1.0,
         })
+    }
+
+    /// Scales the learning rate from now on (time-based annealing: 1 at the start of a budget,
+    /// 0 at its end), on top of the env-step annealing of the optimizer's own config.
+    pub fn set_lr_scale(&mut self, scale: f64) {
+        let scale = if scale.is_finite() { scale.clamp(0.0, 1.0) } else { 1.0 };
+        if scale != self.lr_scale {
+            self.lr_scale = scale;
+            self.optimizer.set_config(RmsPropConfig {
+                lr: self.base.lr * scale,
+                ..self.base.clone()
+            });
+        }
+    }
+
+    pub fn lr_scale(&self) -> f64 {
+        self.lr_scale
     }
 
     /// The network, optimizer state and counters saved in `path`.

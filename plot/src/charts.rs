@@ -38,9 +38,9 @@ pub fn line_chart(path: &Path, chart: &Chart) -> Result<(), PlotError> {
     png(path, CHART_SIZE, |root| {
         let err = draw_err(path);
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let (plot_area, legend_area) = root.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
+        let body = title(path, root, &chart.title)?;
+        let (plot_area, legend_area) = body.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
         let mut ctx = ChartBuilder::on(&plot_area)
-            .caption(&chart.title, text(26.0))
             .margin(16)
             .x_label_area_size(56)
             .y_label_area_size(86)
@@ -120,9 +120,9 @@ pub fn bar_chart(
     png(path, CHART_SIZE, |root| {
         let err = draw_err(path);
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let (plot_area, legend_area) = root.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
+        let body = self::title(path, root, title)?;
+        let (plot_area, legend_area) = body.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
         let mut ctx = ChartBuilder::on(&plot_area)
-            .caption(title, text(26.0))
             .margin(16)
             .x_label_area_size(56)
             .y_label_area_size(86)
@@ -186,6 +186,20 @@ pub fn bar_chart(
     })
 }
 
+/// Height of the title band of every picture.
+pub(crate) const TITLE_HEIGHT: u32 = 50;
+
+/// Writes `title` left-aligned in the top band of `root` (smaller when it would not fit) and
+/// returns the area below it.
+pub(crate) fn title<'a>(path: &Path, root: &Area<'a>, title: &str) -> Result<Area<'a>, PlotError> {
+    let width = f64::from(root.dim_in_pixel().0) - 32.0;
+    // DejaVu Sans averages about 0.58 em per character.
+    let size = (width / (0.58 * title.chars().count().max(1) as f64)).clamp(14.0, 26.0);
+    root.draw_text(title, &text(size), (16, 14))
+        .map_err(|e| draw_err(path)(&e))?;
+    Ok(root.split_vertically(TITLE_HEIGHT).1)
+}
+
 /// `lo..hi` around `values`, `pad` of the span on each side; from 0 when `from_zero` and every
 /// value is non-negative and the smallest under half the largest.
 pub(crate) fn padded(values: &[f64], pad: f64, from_zero: bool) -> std::ops::Range<f64> {
@@ -226,7 +240,12 @@ pub(crate) fn axis_number(v: f64) -> String {
     } else if a >= 100.0 || a == 0.0 {
         format!("{v:.0}")
     } else {
-        trim(format!("{v:.3}"))
+        let s = trim(format!("{v:.3}"));
+        if s == "-0" {
+            "0".to_string()
+        } else {
+            s
+        }
     }
 }
 
@@ -346,6 +365,7 @@ mod tests {
         assert_eq!(axis_number(250.0), "250");
         assert_eq!(axis_number(0.25), "0.25");
         assert_eq!(axis_number(0.0), "0");
+        assert_eq!(axis_number(-1e-17), "0");
         assert_eq!(wrap("a bb ccc dddd", 6), vec!["a bb", "ccc", "dddd"]);
         assert_eq!(wrap("", 6), vec![""]);
     }

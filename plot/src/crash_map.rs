@@ -6,11 +6,10 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use crate::canvas::{draw_err, png, text, Area};
-use crate::charts::{axis_number, legend, LegendEntry};
+use crate::charts::{axis_number, legend, title as draw_title, LegendEntry, TITLE_HEIGHT};
 use crate::{colour, PlotError};
 
 const SIZE: (u32, u32) = (1200, 900);
-const TITLE_HEIGHT: u32 = 50;
 const PANEL_WIDTH: u32 = 270;
 const MARGIN: u32 = 16;
 const X_LABELS: u32 = 50;
@@ -49,10 +48,7 @@ pub fn crash_map(
     png(path, SIZE, |root| {
         let err = draw_err(path);
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let (title_area, body) = root.split_vertically(TITLE_HEIGHT);
-        title_area
-            .draw_text(title, &text(26.0), (MARGIN as i32, 14))
-            .map_err(|e| err(&e))?;
+        let body = draw_title(path, root, title)?;
         let (map_area, panel) = body.split_horizontally(SIZE.0 - PANEL_WIDTH);
         let mut ctx = ChartBuilder::on(&map_area)
             .margin(MARGIN)
@@ -73,13 +69,6 @@ pub fn crash_map(
             .map_err(|e| err(&e))?;
         ctx.draw_series(LineSeries::new(road.iter().copied(), ROAD.stroke_width(5)))
             .map_err(|e| err(&e))?;
-        let mut sorted: Vec<_> = crashes.iter().filter(|c| c.2 > 0).copied().collect();
-        sorted.sort_by_key(|c| c.2);
-        ctx.draw_series(sorted.iter().map(|&(x, y, n)| {
-            let t = f64::from(n) / f64::from(max_count.max(1));
-            Circle::new((x, y), 6, colour::heat(t).filled())
-        }))
-        .map_err(|e| err(&e))?;
         let (start, finish) = (road[0], road[road.len() - 1]);
         for (p, c) in [(start, START), (finish, FINISH)] {
             ctx.draw_series(std::iter::once(
@@ -87,6 +76,13 @@ pub fn crash_map(
             ))
             .map_err(|e| err(&e))?;
         }
+        let mut sorted: Vec<_> = crashes.iter().filter(|c| c.2 > 0).copied().collect();
+        sorted.sort_by_key(|c| c.2);
+        ctx.draw_series(sorted.iter().map(|&(x, y, n)| {
+            let t = f64::from(n) / f64::from(max_count.max(1));
+            Circle::new((x, y), 6, colour::heat(t).filled())
+        }))
+        .map_err(|e| err(&e))?;
         let (bar_area, legend_area) = panel.split_vertically(SIZE.1 - TITLE_HEIGHT - 330);
         colour_bar(path, &bar_area, max_count)?;
         let entries = [

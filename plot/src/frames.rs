@@ -261,8 +261,8 @@ pub fn contact_sheet(
                         .map_err(|e| err(&e))?;
                 }
                 let short = |s: &str| {
-                    if s.chars().count() > 26 {
-                        format!("{}…", s.chars().take(25).collect::<String>())
+                    if s.chars().count() > 30 {
+                        format!("{}…", s.chars().take(29).collect::<String>())
                     } else {
                         s.to_string()
                     }
@@ -292,6 +292,10 @@ pub fn contact_sheet(
                     BLACK,
                 ))
                 .map_err(|e| err(&e))?;
+                root.draw_text("L", &text(12.0), (x + 52, ty))
+                    .map_err(|e| err(&e))?;
+                root.draw_text("R", &text(12.0), (x + w - 10, ty))
+                    .map_err(|e| err(&e))?;
                 // Gas, then brake when pressed.
                 for (k, (name, value, fill)) in [
                     ("gas", c.gas, colour::series(2)),
@@ -318,12 +322,14 @@ pub fn contact_sheet(
                     }
                 }
             }
-            root.draw_text(
-                "steer: blue bar from the centre tick towards the side the car steers (left or right, full length = full lock); gas and brake: 0 to 1",
-                &text(14.0),
-                (pad as i32, (size.1 - FOOTER + 12) as i32),
-            )
-            .map_err(|e| err(&e))?;
+            let note = "steer: blue bar from the centre tick towards the side the car steers \
+                        (L left, R right; full length = full lock); gas and brake: 0 to 1";
+            let chars = (size.0 as usize - 2 * pad as usize) / 8;
+            for (k, line) in wrap(note, chars).iter().enumerate() {
+                let y = (size.1 - FOOTER + 4) as i32 + 18 * k as i32;
+                root.draw_text(line, &text(14.0), (pad as i32, y))
+                    .map_err(|e| err(&e))?;
+            }
             Ok(())
         },
     )

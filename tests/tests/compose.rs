@@ -137,7 +137,9 @@ fn compose_cluster_trains_with_both_actor_machines() {
         return;
     };
     let started = Instant::now();
-    let build = output(Command::new(repo_root().join("deploy/build-images.sh")));
+    let build = output(&mut Command::new(
+        repo_root().join("deploy/build-images.sh"),
+    ));
     assert!(
         build.status.success(),
         "deploy/build-images.sh failed:\n{}{}",

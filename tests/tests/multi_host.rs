@@ -5,7 +5,7 @@
 //!
 //! Needs root (or CAP_NET_ADMIN) for `ip netns`; without it the test says so and is skipped.
 
-use rally_tests::{wait_for, zenoh_session, Service};
+use rally_tests::{free_port, wait_for, zenoh_session, Service};
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
@@ -38,106 +38,90 @@ fn ip(args: &[&str]) -> Result<(), String> {
     }
 }
 
-/// The three namespaces and their links; deleted on drop, even when the test fails.
+/// Network namespaces ("hosts") and veth links between them; deleted on drop, even when the
+/// test fails. Link `n` joins two namespaces (or one and this test's), on subnet 10.<base>.n.0/24.
 struct NetLab {
+    id: u32,
     namespaces: Vec<String>,
-    /// 10.<a>.<b>.0/24 subnets are 10.<base>.{1,2,3}.0: one per link.
     base: u32,
-}
-
-/// One host's side of a link to the learner.
-struct Host {
-    netns: String,
-    /// The learner's address on this host's link.
-    learner_ip: String,
+    /// The namespace of each link's first end, by link number (1-based).
+    link_owners: Vec<String>,
 }
 
 impl NetLab {
-    /// Namespaces `<prefix>-learner`, `<prefix>-a`, `<prefix>-b` and the links, or why not.
-    fn create() -> Result<NetLab, String> {
+    /// Namespaces `rally<id>-<name>` with their loopback up, or why they cannot be made.
+    /// `base` picks the subnets; concurrent tests use different ones.
+    fn new(names: &[&str], base: u32) -> Result<NetLab, String> {
         let id = std::process::id();
-        let prefix = format!("rally{}", id % 100_000);
         let mut lab = NetLab {
+            id,
             namespaces: Vec::new(),
-            // A subnet per test process, so concurrent runs do not collide.
-            base: 100 + id % 100,
+            base,
+            link_owners: Vec::new(),
         };
-        for name in ["learner", "a", "b"] {
-            let netns = format!("{prefix}-{name}");
+        for name in names {
+            let netns = format!("rally{}-{name}", id % 100_000);
             let _ = ip(&["netns", "del", &netns]);
             ip(&["netns", "add", &netns])?;
             lab.namespaces.push(netns.clone());
             ip(&["-n", &netns, "link", "set", "lo", "up"])?;
         }
-        let learner = lab.namespaces[0].clone();
-        // Link 1: learner <-> a, link 2: learner <-> b, link 3: learner <-> this namespace.
-        for (link, other) in [
-            (1, Some(&lab.namespaces[1])),
-            (2, Some(&lab.namespaces[2])),
-            (3, None),
-        ] {
-            let learner_end = format!("l{link}-{id}");
-            let other_end = format!("h{link}-{id}");
-            let (learner_ip, other_ip) = (lab.address(link, 1), lab.address(link, 2));
-            ip(&[
-                "link",
-                "add",
-                &learner_end,
-                "type",
-                "veth",
-                "peer",
-                "name",
-                &other_end,
-            ])?;
-            ip(&["link", "set", &learner_end, "netns", &learner])?;
-            ip(&[
-                "-n",
-                &learner,
-                "addr",
-                "add",
-                &format!("{learner_ip}/24"),
-                "dev",
-                &learner_end,
-            ])?;
-            ip(&["-n", &learner, "link", "set", &learner_end, "up"])?;
-            let mut in_other = Vec::new();
-            if let Some(netns) = other {
-                ip(&["link", "set", &other_end, "netns", netns])?;
-                in_other = vec!["-n", netns.as_str()];
-            }
-            let run = |args: &[&str]| ip(&[in_other.as_slice(), args].concat());
-            run(&["addr", "add", &format!("{other_ip}/24"), "dev", &other_end])?;
-            run(&["link", "set", &other_end, "up"])?;
-        }
         Ok(lab)
     }
 
+    /// The next link, from namespace `first` (address .1) to namespace `second` or, when
+    /// `None`, to this test's own namespace (address .2). No routes beyond the link: hosts
+    /// not linked directly cannot reach each other.
+    fn link(&mut self, first: usize, second: Option<usize>) -> Result<(), String> {
+        let n = self.link_owners.len() as u32 + 1;
+        let (first_end, second_end) = (self.device(n, 1), self.device(n, 2));
+        let first_ns = self.namespaces[first].clone();
+        ip(&[
+            "link",
+            "add",
+            &first_end,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &second_end,
+        ])?;
+        self.link_owners.push(first_ns.clone());
+        ip(&["link", "set", &first_end, "netns", &first_ns])?;
+        let mut second_ns = Vec::new();
+        if let Some(index) = second {
+            ip(&["link", "set", &second_end, "netns", &self.namespaces[index]])?;
+            second_ns = vec!["-n", self.namespaces[index].as_str()];
+        }
+        for (netns, dev, host) in [
+            (vec!["-n", first_ns.as_str()], &first_end, 1),
+            (second_ns, &second_end, 2),
+        ] {
+            let address = format!("{}/24", self.address(n, host));
+            ip(&[netns.as_slice(), &["addr", "add", &address, "dev", dev]].concat())?;
+            ip(&[netns.as_slice(), &["link", "set", dev, "up"]].concat())?;
+        }
+        Ok(())
+    }
+
+    fn device(&self, link: u32, end: u32) -> String {
+        format!("v{link}{end}-{}", self.id)
+    }
+
+    /// The address of end `host` (1 or 2) of link `link`.
     fn address(&self, link: u32, host: u32) -> String {
         format!("10.{}.{link}.{host}", self.base)
     }
 
-    fn learner_netns(&self) -> &str {
-        &self.namespaces[0]
+    fn netns(&self, index: usize) -> &str {
+        &self.namespaces[index]
     }
 
-    fn host(&self, index: usize) -> Host {
-        Host {
-            netns: self.namespaces[index + 1].clone(),
-            learner_ip: self.address(index as u32 + 1, 1),
-        }
-    }
-
-    /// The learner's zenoh endpoint as this test (link 3) reaches it.
-    fn learner_endpoint_from_here(&self) -> String {
-        format!("tcp/{}:7447", self.address(3, 1))
-    }
-
-    /// Takes actor host `index`'s link down or up (its cable, as far as TCP can tell).
-    fn set_link(&self, index: usize, up: bool) {
-        let netns = &self.namespaces[index + 1];
-        let dev = format!("h{}-{}", index + 1, std::process::id());
+    /// Takes link `link` down or up at its first end (a pulled cable, as far as TCP can tell).
+    fn set_link(&self, link: u32, up: bool) {
+        let netns = &self.link_owners[link as usize - 1];
         let state = if up { "up" } else { "down" };
-        ip(&["-n", netns, "link", "set", &dev, state]).unwrap();
+        ip(&["-n", netns, "link", "set", &self.device(link, 1), state]).unwrap();
     }
 }
 
@@ -152,21 +136,19 @@ impl Drop for NetLab {
     }
 }
 
-/// A game server on the host's loopback and an actor named `name` connected to the learner.
-fn start_actor_host(host: &Host, name: &str, logs: &Path) -> [Service; 2] {
+/// A game server on the host's loopback and an actor named `name` joining the bus with the
+/// flags `bus`.
+fn start_actor_host(netns: &str, bus: &[&str], name: &str, logs: &Path) -> [Service; 2] {
     let game = Service::start_in_netns(
-        &host.netns,
+        netns,
         &format!("game-{name}"),
         logs,
         &["game", "--listen", "127.0.0.1:9000", "--track", "coast"],
     );
-    let endpoint = format!("tcp/{}:7447", host.learner_ip);
     let mut args = vec![
         "actor",
         "--run",
         RUN,
-        "--connect",
-        &endpoint,
         "--name",
         name,
         "--workers",
@@ -176,9 +158,21 @@ fn start_actor_host(host: &Host, name: &str, logs: &Path) -> [Service; 2] {
         "--track",
         "coast",
     ];
+    args.extend(bus);
     args.extend(MODEL);
-    let actor = Service::start_in_netns(&host.netns, &format!("actor-{name}"), logs, &args);
+    let actor = Service::start_in_netns(netns, &format!("actor-{name}"), logs, &args);
     [game, actor]
+}
+
+/// The lab, or `None` after saying why the test is skipped.
+fn lab_or_skip(names: &[&str], base: u32) -> Option<NetLab> {
+    match NetLab::new(names, base) {
+        Ok(lab) => Some(lab),
+        Err(why) => {
+            eprintln!("skipped: cannot make network namespaces (needs root): {why}");
+            None
+        }
+    }
 }
 
 fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
@@ -202,13 +196,13 @@ fn alive(status: &Value, actor: &str) -> bool {
 
 #[test]
 fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
-    let lab = match NetLab::create() {
-        Ok(lab) => lab,
-        Err(why) => {
-            eprintln!("skipped: cannot make network namespaces (needs root): {why}");
-            return;
-        }
+    // Hosts 0 learner, 1 a, 2 b. Links 1: learner-a, 2: learner-b, 3: learner-this test.
+    let Some(mut lab) = lab_or_skip(&["learner", "a", "b"], 100 + std::process::id() % 50) else {
+        return;
     };
+    lab.link(0, Some(1)).unwrap();
+    lab.link(0, Some(2)).unwrap();
+    lab.link(0, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let logs = dir.path();
     let run_dir = logs.join("run");
@@ -222,11 +216,12 @@ fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
         "tcp/0.0.0.0:7447",
     ];
     learner_args.extend(MODEL);
-    let _learner = Service::start_in_netns(lab.learner_netns(), "learner", logs, &learner_args);
-    let _host_a = start_actor_host(&lab.host(0), "a", logs);
-    let _host_b = start_actor_host(&lab.host(1), "b", logs);
+    let _learner = Service::start_in_netns(lab.netns(0), "learner", logs, &learner_args);
+    let to_learner = |link| format!("tcp/{}:7447", lab.address(link, 1));
+    let _host_a = start_actor_host(lab.netns(1), &["--connect", &to_learner(1)], "a", logs);
+    let _host_b = start_actor_host(lab.netns(2), &["--connect", &to_learner(2)], "b", logs);
 
-    let session = zenoh_session(&lab.learner_endpoint_from_here());
+    let session = zenoh_session(&to_learner(3));
     let status = session
         .declare_subscriber(format!("rally/{RUN}/status"))
         .wait()
@@ -239,13 +234,20 @@ fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
 
     // Cut b off. The learner must notice (b's liveliness goes after the lease) and go on
     // applying a's gradients.
-    lab.set_link(1, false);
+    lab.set_link(2, false);
     let cut_at = Instant::now();
     let at_cut = both;
     let gone = wait_for("b to be declared gone", LEASE + PATIENCE, || {
         next_status(&status).filter(|s| !alive(s, "b"))
     });
-    eprintln!("b gone after {:?}", cut_at.elapsed());
+    eprintln!(
+        "b gone after {:?}; meanwhile version {} -> {}, a/0 {} -> {}",
+        cut_at.elapsed(),
+        version(&at_cut),
+        version(&gone),
+        applied(&at_cut, "a/0"),
+        applied(&gone, "a/0")
+    );
     let b_while_cut = applied(&gone, "b/0");
     let advanced = wait_for("training to go on without b", PATIENCE, || {
         next_status(&status).filter(|s| {
@@ -264,10 +266,70 @@ fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
     assert!(version(&advanced) > version(&at_cut));
 
     // Reconnect b: it rejoins and its gradients are applied again.
-    lab.set_link(1, true);
+    lab.set_link(2, true);
     let back_at = Instant::now();
     let rejoined = wait_for("b to rejoin and train", PATIENCE, || {
         next_status(&status).filter(|s| alive(s, "b") && applied(s, "b/0") >= b_while_cut + 2)
     });
     eprintln!("b rejoined after {:?}: {rejoined}", back_at.elapsed());
+}
+
+/// deploy/zenohd.json5's router (here, in this test's namespace) joins a learner and an actor
+/// that have no route to each other: each host is linked to the router's host only.
+#[test]
+fn a_router_joins_a_learner_and_an_actor_that_cannot_reach_each_other() {
+    // Hosts 0 learner, 1 a. Links 1: learner-router, 2: a-router.
+    let Some(mut lab) = lab_or_skip(&["learner", "a"], 150 + std::process::id() % 50) else {
+        return;
+    };
+    lab.link(0, None).unwrap();
+    lab.link(1, None).unwrap();
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenohd.json5");
+    let mut config = zenoh::Config::from_file(&file)
+        .unwrap_or_else(|e| panic!("{} is not a zenoh config: {e}", file.display()));
+    // The file's port 7447 may be taken on this machine; the rest of it is what is tested.
+    let port = free_port();
+    config
+        .insert_json5("listen/endpoints", &format!("[\"tcp/0.0.0.0:{port}\"]"))
+        .unwrap();
+    let router = zenoh::open(config).wait().expect("the router");
+
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path();
+    let to_router = |link| format!("tcp/{}:{port}", lab.address(link, 2));
+    let run_dir = logs.join("run");
+    let mut learner_args = vec![
+        "learner",
+        "--run",
+        RUN,
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+        "--connect",
+    ];
+    let learner_connect = to_router(1);
+    learner_args.push(&learner_connect);
+    learner_args.extend(MODEL);
+    let region = |name: &str| {
+        let path = logs.join(format!("{name}.json5"));
+        std::fs::write(&path, format!("{{ region_name: \"{name}\" }}")).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let (learner_region, actor_region) = (region("learner"), region("actors"));
+    learner_args.extend(["--zenoh-config", &learner_region]);
+    let _learner = Service::start_in_netns(lab.netns(0), "learner", logs, &learner_args);
+    let _host_a = start_actor_host(
+        lab.netns(1),
+        &["--connect", &to_router(2), "--zenoh-config", &actor_region],
+        "a",
+        logs,
+    );
+
+    let status = router
+        .declare_subscriber(format!("rally/{RUN}/status"))
+        .wait()
+        .unwrap();
+    let trained = wait_for("a's gradients applied through the router", PATIENCE, || {
+        next_status(&status).filter(|s| applied(s, "a/0") >= 2 && alive(s, "a"))
+    });
+    eprintln!("trained through the router: {trained}");
 }

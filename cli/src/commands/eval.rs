@@ -36,7 +36,7 @@ pub struct Args {
     /// Pick the likeliest action instead of sampling from the policy.
     #[arg(long)]
     pub greedy: bool,
-    /// End a run (not as a crash) after this many steps; 0: the game's 20-minute limit.
+    /// End a run (not as a crash) after this many game frames; 0: the game's 20-minute limit.
     #[arg(long, default_value_t = 0)]
     pub max_steps: u32,
     #[arg(long, default_value_t = 0)]
@@ -45,13 +45,21 @@ pub struct Args {
     /// the baseline that training must beat.
     #[arg(long)]
     pub untrained: bool,
+    /// Game frames each action is held for (default: the run's config.toml, else 4).
+    #[arg(long, value_name = "FRAMES")]
+    pub action_repeat: Option<u32>,
     /// Where summary.json and runs.csv go (default: <run folder>/eval/<track>-v<version>).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    let (model, version, path) = load_policy(&args.checkpoint, args.untrained, args.seed)?;
     let config = EvalConfig {
+        action_repeat: match args.action_repeat {
+            Some(frames) => frames,
+            None => trained_action_repeat(&path)?,
+        },
         runs: args.runs,
         start: match args.respawn {
             Respawn::Start => EvalStart::Start,
@@ -66,7 +74,6 @@ pub fn run(args: Args) -> Result<()> {
         },
         max_steps_per_run: args.max_steps,
     };
-    let (model, version, path) = load_policy(&args.checkpoint, args.untrained, args.seed)?;
     let stage = Arc::new(
         Stage::load(&args.track).with_context(|| format!("cannot load stage {:?}", args.track))?,
     );
@@ -76,9 +83,10 @@ pub fn run(args: Args) -> Result<()> {
         format!("v{version}")
     };
     println!(
-        "evaluating {} ({label}, {}) on {} ({:.2} km): {} runs, start {:?}, speed limit {}",
+        "evaluating {} ({label}, {}, action repeat {}) on {} ({:.2} km): {} runs, start {:?}, speed limit {}",
         path.display(),
         model.id(),
+        config.action_repeat,
         stage.name(),
         stage.length_m() / 1000.0,
         config.runs,
@@ -146,6 +154,18 @@ pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<(ActorCrit
     let counters = checkpoint::load(&file, &mut model, None)
         .with_context(|| format!("cannot load the checkpoint {}", file.display()))?;
     Ok((model, counters.version, file))
+}
+
+/// The action repeat the checkpoint was trained with: its run folder's config.toml, else the
+/// default.
+pub fn trained_action_repeat(checkpoint: &Path) -> Result<u32> {
+    let config = run_folder_of(checkpoint).join("config.toml");
+    if !config.is_file() {
+        return Ok(rally_actor::ActorConfig::default().action_repeat);
+    }
+    Ok(super::run_config::RunConfig::load(Some(&config))?
+        .actor
+        .action_repeat)
 }
 
 /// `<run>/checkpoints/x.safetensors` -> `<run>`; any other file: its own folder.

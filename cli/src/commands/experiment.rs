@@ -3,7 +3,7 @@
 //! them the same way, and writes a report (markdown table and plots); `speed-limit` sweeps
 //! speed caps over a trained policy (the paper's Fig. 7a).
 
-use super::eval::{evaluate_with_progress, load_policy};
+use super::eval::{evaluate_with_progress, load_policy, trained_action_repeat};
 use anyhow::{bail, Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
 use rally_eval::{EvalConfig, EvalReport, EvalStart, SpeedLimit};
@@ -195,7 +195,11 @@ fn run_compare(factor: Factor, args: CompareArgs) -> Result<()> {
         let run_dir = runs_dir.join(&name);
         let mut evals = Vec::new();
         for track in &eval_tracks {
-            let (model, version, _) = load_policy(&run_dir, false, args.seed)?;
+            let (model, version, file) = load_policy(&run_dir, false, args.seed)?;
+            let eval_config = EvalConfig {
+                action_repeat: trained_action_repeat(&file)?,
+                ..eval_config.clone()
+            };
             let stage = Arc::new(Stage::load(track).with_context(|| format!("stage {track:?}"))?);
             println!("== evaluating {name} (v{version}) on {track}");
             let report = evaluate_with_progress(&model, stage, &eval_config)?;
@@ -404,6 +408,7 @@ fn run_speed_limit(args: SpeedLimitArgs) -> Result<()> {
         bail!("--limits: {bad} is not a positive speed in km/h");
     }
     let (model, version, file) = load_policy(&args.checkpoint, false, args.seed)?;
+    let action_repeat = trained_action_repeat(&file)?;
     let out = args.out.clone().unwrap_or_else(|| {
         let dir = file
             .parent()
@@ -430,6 +435,7 @@ fn run_speed_limit(args: SpeedLimitArgs) -> Result<()> {
                 seed: args.seed,
                 speed_limit: limit,
                 max_steps_per_run: args.max_steps,
+                action_repeat,
                 ..EvalConfig::default()
             };
             println!("== {track}, speed limit {limit}");

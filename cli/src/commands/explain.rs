@@ -54,7 +54,7 @@ struct Kept {
 }
 
 /// Keeps every `every`-th step, halving what it holds (and doubling `every`) whenever it holds
-/// more than `2 * wanted`: memory stays bounded and the kept steps stay evenly spread.
+/// more than `4 * wanted`: memory stays bounded and the kept steps stay evenly spread.
 struct Spread {
     wanted: usize,
     every: u32,
@@ -76,7 +76,7 @@ impl Spread {
 
     fn push(&mut self, kept: Kept) {
         self.kept.push(kept);
-        if self.kept.len() > 2 * self.wanted {
+        if self.kept.len() > 4 * self.wanted {
             self.every *= 2;
             let every = self.every;
             self.kept.retain(|k| k.step % every == 0);
@@ -94,7 +94,7 @@ impl Spread {
                 if self.wanted == 1 {
                     0
                 } else {
-                    i * (n - 1) / (self.wanted - 1)
+                    (i * (n - 1) + (self.wanted - 1) / 2) / (self.wanted - 1)
                 }
             })
             .collect();
@@ -122,6 +122,7 @@ pub fn run(args: Args) -> Result<()> {
             .join(format!("{}-v{version}", stage.name()))
     });
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    remove_old_frames(&out)?;
     println!(
         "explaining {} (v{version}, {}) on {}: one run, {} frames",
         path.display(),
@@ -290,6 +291,22 @@ fn explain_frames(
     Ok(written)
 }
 
+/// Removes the frame pictures of an earlier explanation in `out` (so that the folder matches its
+/// index); nothing else.
+fn remove_old_frames(out: &Path) -> Result<()> {
+    let entries =
+        std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().to_string();
+        if name.starts_with("frame-") && name.contains("-step") && name.ends_with(".png") {
+            let path = entry.path();
+            std::fs::remove_file(&path)
+                .with_context(|| format!("cannot remove the old {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
 /// `<run>/checkpoints/x.safetensors` -> `<run>`; any other file: its own folder.
 fn run_folder_of(checkpoint: &Path) -> PathBuf {
     let dir = checkpoint.parent().unwrap_or(Path::new("."));
@@ -323,18 +340,10 @@ mod tests {
                     distance_m: 0.0,
                 });
             }
-            assert!(spread.kept.len() <= 8);
+            assert!(spread.kept.len() <= 16);
         }
         let steps: Vec<u32> = spread.pick().iter().map(|k| k.step).collect();
-        assert_eq!(steps.len(), 4);
-        assert_eq!(steps[0], 0);
-        assert!(steps[3] >= 800, "{steps:?}");
-        // Kept steps are 128 apart at the end; the four picked ones split the run in three.
-        assert!(
-            steps
-                .windows(2)
-                .all(|w| (200..=400).contains(&(w[1] - w[0]))),
-            "{steps:?}"
-        );
+        // At the end every 64th step is kept (0..=960); the four picked split that in three.
+        assert_eq!(steps, [0, 320, 640, 960]);
     }
 }

@@ -96,7 +96,8 @@ fn training_curves(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<Vec<P
         band: Some(
             rolling
                 .iter()
-                .map(|(x, r)| (*x, mean(r) - std(r), mean(r) + std(r)))
+                // Distances and speeds are never negative: the band stops at 0.
+                .map(|(x, r)| (*x, (mean(r) - std(r)).max(0.0), mean(r) + std(r)))
                 .collect(),
         ),
     };
@@ -252,8 +253,8 @@ pub fn reward_shapes() -> Chart {
     let offsets: Vec<f32> = (0..=320).map(|i| -8.0 + i as f32 * 0.05).collect();
     Chart {
         title: format!(
-            "Rewards against lateral position ({REWARD_SPEED_KMH} km/h, heading along the road, \
-             road {REWARD_ROAD_WIDTH_M} m wide)"
+            "Rewards against lateral position ({REWARD_SPEED_KMH} km/h along a road \
+             {REWARD_ROAD_WIDTH_M} m wide)"
         ),
         x_label: "lateral offset from the centre line (m; road edges at ±4 m)".into(),
         y_label: "reward per frame".into(),

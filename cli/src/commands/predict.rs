@@ -117,8 +117,8 @@ pub fn run(args: Args) -> Result<()> {
                 },
                 caption: format!("{}. {}", i + 1, p.file),
                 detail: match p.probability {
-                    Some(pr) => format!("class {} (p {pr:.2}), value {:.2}", p.class, p.value),
-                    None => format!("near class {}, value {:.2}", p.class, p.value),
+                    Some(pr) => format!("class {}, p {pr:.2}, value {:.1}", p.class, p.value),
+                    None => format!("near class {}, value {:.1}", p.class, p.value),
                 },
                 steering: p.steering,
                 gas: p.gas,

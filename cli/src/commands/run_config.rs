@@ -35,7 +35,13 @@ impl Default for RunConfig {
             // paper's (155 vs 55 env steps/s), which decides what a short run can learn.
             // `--encoder paper` (or `[model] encoder = "paper"`) is the paper's network.
             model: ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
-            a3c: A3cConfig::default(),
+            // 20-step rollouts rather than A3C's usual 5: a quarter of the updates, so the one
+            // learner thread of a 2-core machine keeps up (with 5, the mean staleness reached 20-25
+            // versions and training collapsed and recovered by turns; docs/training.md).
+            a3c: A3cConfig {
+                t_max: 20,
+                ..A3cConfig::default()
+            },
             optimizer: RmsPropConfig::default(),
             learner: LearnerConfig::default(),
             actor: ActorConfig::default(),
@@ -80,6 +86,9 @@ impl RunConfig {
         self.model
             .validate()
             .context("the network does not fit the image size")?;
+        if self.actor.action_repeat == 0 {
+            bail!("actor.action_repeat must be at least 1");
+        }
         if self.a3c.t_max == 0 {
             bail!("a3c.t_max must be at least 1");
         }
@@ -129,6 +138,9 @@ pub struct CommonArgs {
     /// Stage (built-in name or file) the games are asked for.
     #[arg(long)]
     pub track: Option<String>,
+    /// Game frames each action is held for (1: decide every frame).
+    #[arg(long, value_name = "FRAMES")]
+    pub action_repeat: Option<u32>,
     /// Seed of the initial network, the workers' policies and the games.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -179,6 +191,9 @@ impl CommonArgs {
         }
         if let Some(track) = &self.track {
             config.actor.stage.clone_from(track);
+        }
+        if let Some(frames) = self.action_repeat {
+            config.actor.action_repeat = frames;
         }
         if let Some(seed) = self.seed {
             config.actor.seed = seed;

@@ -283,7 +283,10 @@ fn prepare_run(args: &Args) -> Result<(PathBuf, RunConfig)> {
     if let Some(minutes) = args.minutes {
         config.train.minutes = Some(minutes);
     }
+    // The learning rate falls linearly to 0 over the budget (A3C's schedule): over the env
+    // steps of --steps, and over the minutes of --minutes, whichever ends first.
     config.optimizer.anneal_env_steps = config.train.steps.unwrap_or(0);
+    config.learner.anneal_minutes = config.train.minutes.unwrap_or(0.0);
     // The game servers are this process's; addresses from an earlier session mean nothing.
     config.actor.games.clear();
     Ok((run_dir, config))
