@@ -50,8 +50,9 @@ done
 [ -n "$learner" ] || { usage >&2; die "--learner is required"; }
 workers=${workers:-$(nproc)}
 [[ "$workers" =~ ^[1-9][0-9]*$ ]] || die "--workers must be a positive number, got $workers"
-[[ "$first_port" =~ ^[0-9]+$ ]] && [ "$first_port" -ge 1024 ] && [ $((first_port + workers)) -le 65536 ] ||
+if ! [[ "$first_port" =~ ^[0-9]+$ ]] || [ "$first_port" -lt 1024 ] || [ $((first_port + workers)) -gt 65536 ]; then
     die "--first-port must leave room for $workers ports between 1024 and 65535, got $first_port"
+fi
 [ -z "$config" ] || [ -f "$config" ] || die "config file $config does not exist"
 [ -z "$zenoh_config" ] || [ -f "$zenoh_config" ] || die "zenoh config file $zenoh_config does not exist"
 
@@ -86,9 +87,12 @@ done
 log_dir=${log_dir:-$(mktemp -d /tmp/rally-games.XXXXXX)}
 mkdir -p "$log_dir"
 pids=()
+# shellcheck disable=SC2317 # called by the trap
 cleanup() {
     trap - EXIT INT TERM
-    [ -z "${actor_pid:-}" ] || { kill -TERM "$actor_pid" 2>/dev/null && wait "$actor_pid" || true; }
+    if [ -n "${actor_pid:-}" ] && kill -TERM "$actor_pid" 2>/dev/null; then
+        wait "$actor_pid" || true
+    fi
     for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
     wait 2>/dev/null || true
 }

@@ -8,7 +8,7 @@
 #   scripts/bench-throughput.sh [MINUTES] [extra rally train flags, e.g. --encoder paper]
 #
 # RALLY_BIN picks the binary (default: target/release/rally, built first). ENCODER (mnih) is
-# passed to both.
+# passed to both; T_MAX (20, rally train's default) to the compute limit.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 minutes="${1:-3}"
@@ -19,10 +19,14 @@ if [[ -z "${RALLY_BIN:-}" ]]; then
 fi
 encoder="${ENCODER:-mnih}"
 name="bench-throughput-$(date -u +%Y%m%d-%H%M%S)"
-limit=$("$RALLY_BIN" bench compute --encoder "$encoder" | tee /dev/stderr | sed -n 's/^= \([0-9.]*\) env steps\/s per core.*/\1/p')
+out=$(mktemp)
+trap 'rm -f "$out"' EXIT
+compute=$("$RALLY_BIN" bench compute --encoder "$encoder" --t-max "${T_MAX:-20}")
+echo "$compute"
+limit=$(sed -n 's/^= \([0-9.]*\) env steps\/s per core.*/\1/p' <<< "$compute")
 "$RALLY_BIN" train --track coast --minutes "$minutes" --name "$name" --no-progress \
-    --encoder "$encoder" "$@" | tee "runs-$name.out"
-python3 - "runs/$name/metrics.csv" "$limit" "$(nproc)" "runs-$name.out" <<'PY'
+    --encoder "$encoder" "$@" | tee "$out"
+python3 - "runs/$name/metrics.csv" "$limit" "$(nproc)" "$out" <<'PY'
 import csv, re, sys
 path, per_core, cores, out = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 rows = list(csv.DictReader(open(path)))
@@ -44,4 +48,3 @@ for line in open(out):
     if line.startswith("bus:"):
         print(line.strip())
 PY
-rm -f "runs-$name.out"

@@ -186,7 +186,9 @@ pub fn run(
         return Err(ActorError::Config("workers must be at least 1".into()));
     }
     if config.action_repeat == 0 {
-        return Err(ActorError::Config("action_repeat must be at least 1".into()));
+        return Err(ActorError::Config(
+            "action_repeat must be at least 1".into(),
+        ));
     }
     if !rally_bus::is_key_chunk(&config.name) {
         return Err(ActorError::Config(format!(

@@ -243,8 +243,13 @@ mod tests {
             let c1 = nn::conv2d(&root / "c1", 3, 4, 3, Default::default());
             let c2 = nn::conv2d(&root / "c2", 4, 5, 2, Default::default());
             // 12 -> 10 -> pool 5 -> 4: 5 x 4 x 4 = 80.
-            let fc = nn::linear(&root / "fc", 80, 6, Default::default());
-            let head = root.randn("head", &[6], 0.0, 1.0);
+            let fc = nn::linear(&root / "fc", 80, 16, Default::default());
+            let head = root.randn("head", &[16], 0.0, 1.0);
+            // A bias of 1 keeps some of the fully connected ReLUs open whatever the seed (with
+            // PyTorch's initialisation all 16 can start closed, and every gradient is 0).
+            tch::no_grad(|| {
+                let _ = fc.bs.as_ref().expect("bias").shallow_clone().fill_(1.0);
+            });
             if positive {
                 tch::no_grad(|| {
                     for (_, mut p) in vs.variables() {
@@ -315,7 +320,9 @@ mod tests {
         let input = Tensor::rand([1, 3, 12, 12], (Kind::Float, Device::Cpu));
         let g = guided_gradients(&net.layers(), &input, ReluRule::Guided, |x| net.top(x)).unwrap();
         let plain = net.plain_gradient(&input);
-        assert!(plain.min().double_value(&[]) > 0.0);
+        // Non-negative everywhere (0 where the max pooling dropped a pixel's only paths).
+        assert!(plain.min().double_value(&[]) >= 0.0);
+        assert!(plain.max().double_value(&[]) > 0.0);
         assert!(max_abs_diff(&g.input, &plain) < 1e-5);
     }
 
@@ -348,7 +355,7 @@ mod tests {
             );
         }
         // The plain rule lets negative gradients through, so the two differ.
-        assert!(plain.relu_inputs[2].min().double_value(&[]) < 0.0);
+        assert!(plain.relu_inputs[0].min().double_value(&[]) < 0.0);
         assert!(max_abs_diff(&g.input, &plain.input) > 1e-4);
         // With non-negative first-layer weights the input gradient is non-negative too.
         let _ = tch::no_grad(|| net.c1.ws.shallow_clone().abs_());

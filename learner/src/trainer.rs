@@ -36,7 +36,11 @@ impl Trainer {
     /// Scales the learning rate from now on (time-based annealing: 1 at the start of a budget,
     /// 0 at its end), on top of the env-step annealing of the optimizer's own config.
     pub fn set_lr_scale(&mut self, scale: f64) {
-        let scale = if scale.is_finite() { scale.clamp(0.0, 1.0) } else { 1.0 };
+        let scale = if scale.is_finite() {
+            scale.clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
         if scale != self.lr_scale {
             self.lr_scale = scale;
             self.optimizer.set_config(RmsPropConfig {

@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::canvas::{draw_err, png, text, Area};
 use crate::{colour, Chart, PlotError};
@@ -116,7 +117,9 @@ pub fn bar_chart(
     }
     let values: Vec<f64> = bars.iter().map(|(_, v)| *v).chain([0.0]).collect();
     let y_range = padded(&values, 0.12, true);
+    // Bar i spans i - 0.4 to i + 0.4; names are written under the axis at x = i.
     let n = bars.len();
+    let x_range = -0.5..(n as f64 - 0.5);
     png(path, CHART_SIZE, |root| {
         let err = draw_err(path);
         root.fill(&WHITE).map_err(|e| err(&e))?;
@@ -126,53 +129,40 @@ pub fn bar_chart(
             .margin(16)
             .x_label_area_size(56)
             .y_label_area_size(86)
-            .build_cartesian_2d((0..n as u32).into_segmented(), y_range.clone())
+            .build_cartesian_2d(x_range.clone(), y_range.clone())
             .map_err(|e| err(&e))?;
         ctx.configure_mesh()
             .disable_x_mesh()
+            .x_labels(0)
             .x_desc(x_label)
             .y_desc(y_label)
-            .x_labels(n)
             .label_style(text(15.0))
             .axis_desc_style(text(18.0))
             .bold_line_style(RGBColor(200, 200, 200))
             .light_line_style(RGBColor(235, 235, 235))
-            .x_label_formatter(&|v| match v {
-                SegmentValue::CenterOf(i) => bars
-                    .get(*i as usize)
-                    .map(|b| b.0.clone())
-                    .unwrap_or_default(),
-                _ => String::new(),
-            })
             .y_label_formatter(&|v| axis_number(*v))
             .draw()
             .map_err(|e| err(&e))?;
         let c = colour::series(0);
         ctx.draw_series(bars.iter().enumerate().map(|(i, (_, v))| {
-            let i = i as u32;
-            let mut bar = Rectangle::new(
-                [
-                    (SegmentValue::Exact(i), 0.0),
-                    (SegmentValue::Exact(i + 1), *v),
-                ],
-                c.filled(),
-            );
-            bar.set_margin(0, 0, 12, 12);
-            bar
+            let x = i as f64;
+            Rectangle::new([(x - 0.4, 0.0), (x + 0.4, *v)], c.filled())
         }))
         .map_err(|e| err(&e))?;
-        let label_style = text(15.0).pos(plotters::style::text_anchor::Pos::new(
-            plotters::style::text_anchor::HPos::Center,
-            plotters::style::text_anchor::VPos::Bottom,
-        ));
+        let centred = |v: VPos| text(15.0).pos(Pos::new(HPos::Center, v));
         ctx.draw_series(bars.iter().enumerate().map(|(i, (_, v))| {
             Text::new(
                 value_label(*v),
-                (SegmentValue::CenterOf(i as u32), v.max(0.0)),
-                label_style.clone(),
+                (i as f64, v.max(0.0)),
+                centred(VPos::Bottom),
             )
         }))
         .map_err(|e| err(&e))?;
+        for (i, (name, _)) in bars.iter().enumerate() {
+            let (px, py) = ctx.backend_coord(&(i as f64, y_range.start));
+            root.draw_text(name, &centred(VPos::Top), (px, py + 8))
+                .map_err(|e| err(&e))?;
+        }
         legend(
             path,
             &legend_area,

@@ -91,6 +91,14 @@ fn bar_chart_draws_one_bar_per_value() {
     let img = open(&path);
     assert_eq!(img.dimensions(), (1200, 700));
     assert!(coloured(&img) > 20_000);
+    // The bars fill the width: the last bar reaches the right part of the plot.
+    let bar_blue = |x: u32| (60..640).any(|y| img.get_pixel(x, y).0 == [31, 119, 180]);
+    assert!(
+        bar_blue(800),
+        "no bar in the right half: an empty segment at the end?"
+    );
+    bar_chart(&path, "One bar", "x", "y (m)", &bars[..1]).unwrap();
+    assert!(coloured(&open(&path)) > 40_000);
     assert!(bar_chart(&path, "t", "x", "y", &[]).is_err());
     assert!(bar_chart(&path, "t", "x", "y", &[("a".into(), f64::NAN)]).is_err());
 }

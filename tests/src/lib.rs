@@ -58,11 +58,29 @@ pub struct Service {
 impl Service {
     /// Starts `rally <args>` with its stdout and stderr in `<log_dir>/<name>.log`.
     pub fn start(name: &str, log_dir: &Path, args: &[&str]) -> Service {
-        let log = log_dir.join(format!("{name}.log"));
+        let mut command = Command::new(rally_binary());
+        command.args(args);
+        Service::spawn(command, name, log_dir)
+    }
+
+    /// Starts `rally <args>` inside the network namespace `netns` (as a process on another
+    /// host). `ip netns exec` execs rally, so the child is rally itself and stopping it works.
+    pub fn start_in_netns(netns: &str, name: &str, log_dir: &Path, args: &[&str]) -> Service {
+        let mut command = Command::new("ip");
+        command
+            .args(["netns", "exec", netns])
+            .arg(rally_binary())
+            .args(args);
+        Service::spawn(command, &format!("{name} (netns {netns})"), log_dir)
+    }
+
+    /// Runs `command` with its output in `<log_dir>/<first word of name>.log`.
+    fn spawn(mut command: Command, name: &str, log_dir: &Path) -> Service {
+        let file_name = name.split_whitespace().next().unwrap_or(name);
+        let log = log_dir.join(format!("{file_name}.log"));
         let out = File::create(&log).expect("a log file");
         let err = out.try_clone().expect("a log file handle");
-        let child = Command::new(rally_binary())
-            .args(args)
+        let child = command
             .env(
                 "RUST_LOG",
                 "warn,rally=info,rally_learner=info,rally_actor=info",
@@ -155,32 +173,4 @@ pub fn zenoh_session(endpoint: &str) -> zenoh::Session {
         .insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]")
         .expect("listen endpoint");
     zenoh::open(config).wait().expect("a zenoh session")
-}
-
-impl Service {
-    /// Starts `rally <args>` inside the network namespace `netns` (as a process on another
-    /// host). `ip netns exec` execs rally, so the child is rally itself and stopping it works.
-    pub fn start_in_netns(netns: &str, name: &str, log_dir: &Path, args: &[&str]) -> Service {
-        let log = log_dir.join(format!("{name}.log"));
-        let out = File::create(&log).expect("a log file");
-        let err = out.try_clone().expect("a log file handle");
-        let child = Command::new("ip")
-            .args(["netns", "exec", netns])
-            .arg(rally_binary())
-            .args(args)
-            .env(
-                "RUST_LOG",
-                "warn,rally=info,rally_learner=info,rally_actor=info",
-            )
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start rally {name} in netns {netns}: {e}"));
-        Service {
-            name: name.into(),
-            child: Some(child),
-            log,
-        }
-    }
 }

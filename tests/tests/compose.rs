@@ -1,5 +1,5 @@
-//! deploy/docker-compose.yml for real: builds the image (deploy/build-images.sh, which builds
-//! the release binary when it is missing), brings the cluster up under a project name of its
+//! deploy/docker-compose.yml for real: builds the image (deploy/build-images.sh, from the
+//! `rally` binary these tests run, or RALLY_BINARY), brings the cluster up under a project name of its
 //! own, waits until the weights version advances with gradients from both actor containers,
 //! then takes it down with its volume.
 //!
@@ -137,9 +137,14 @@ fn compose_cluster_trains_with_both_actor_machines() {
         return;
     };
     let started = Instant::now();
-    let build = output(&mut Command::new(
-        repo_root().join("deploy/build-images.sh"),
-    ));
+    // The image takes the binary these tests run (RALLY_BINARY, if set, wins): no release
+    // build just for this test.
+    let binary = std::env::var_os("RALLY_BINARY")
+        .map(PathBuf::from)
+        .unwrap_or_else(rally_tests::rally_binary);
+    let build = output(
+        Command::new(repo_root().join("deploy/build-images.sh")).env("RALLY_BINARY", &binary),
+    );
     assert!(
         build.status.success(),
         "deploy/build-images.sh failed:\n{}{}",

@@ -183,13 +183,13 @@ fn experiment_trains_each_variant_and_writes_a_report() {
     for variant in ["| start | coast |", "| random-checkpoint | coast |"] {
         assert!(report.contains(variant), "{report}");
     }
-    for png in [
-        "training-speed.png",
-        "training-distance.png",
-        "eval-distance.png",
-    ] {
-        assert!(experiment.join(png).is_file(), "{png}");
-    }
+    assert!(experiment.join("eval-distance.png").is_file());
+    // Training curves need finished runs; a tiny budget may have none, and the report says so.
+    let curves = experiment.join("training-speed.png").is_file();
+    assert_eq!(
+        curves,
+        !report.contains("No variant finished a training run")
+    );
     for variant in ["respawn-start", "respawn-random-checkpoint"] {
         let config =
             std::fs::read_to_string(experiment.join("runs").join(variant).join("config.toml"))

@@ -28,8 +28,8 @@ pub enum What {
 pub struct ComputeArgs {
     #[arg(long, default_value = "mnih")]
     pub encoder: EncoderKind,
-    /// Steps per update (the A3C rollout length).
-    #[arg(long, default_value_t = 5)]
+    /// Steps per update (the A3C rollout length; rally train's default is 20).
+    #[arg(long, default_value_t = 20)]
     pub t_max: usize,
     /// Updates timed (after 3 untimed).
     #[arg(long, default_value_t = 30)]

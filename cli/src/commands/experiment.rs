@@ -349,10 +349,18 @@ fn write_report(
             })
             .collect(),
     };
-    let speed_png = dir.join("training-speed.png");
-    line_chart(&speed_png, &curves("mean speed (km/h)", |c| c.1))?;
-    let distance_png = dir.join("training-distance.png");
-    line_chart(&distance_png, &curves("mean distance per run (m)", |c| c.2))?;
+    // A variant too short to finish a run has no curve: say so rather than draw nothing.
+    let with_runs = outcomes.iter().filter(|o| !o.curve.is_empty()).count();
+    if with_runs > 0 {
+        line_chart(
+            &dir.join("training-speed.png"),
+            &curves("mean speed (km/h)", |c| c.1),
+        )?;
+        line_chart(
+            &dir.join("training-distance.png"),
+            &curves("mean distance per run (m)", |c| c.2),
+        )?;
+    }
     let bars: Vec<(String, f64)> = outcomes
         .iter()
         .filter_map(|o| {
@@ -368,8 +376,15 @@ fn write_report(
         "mean distance per run (m)",
         &bars,
     )?;
-    writeln!(md, "\n![training speed](training-speed.png)\n")?;
-    writeln!(md, "![training distance](training-distance.png)\n")?;
+    if with_runs > 0 {
+        writeln!(md, "\n![training speed](training-speed.png)\n")?;
+        writeln!(md, "![training distance](training-distance.png)\n")?;
+    } else {
+        writeln!(
+            md,
+            "\nNo variant finished a training run: no training curves.\n"
+        )?;
+    }
     writeln!(md, "![evaluation distance](eval-distance.png)\n")?;
     writeln!(md, "Run folders:")?;
     for o in outcomes {
@@ -473,22 +488,24 @@ fn run_speed_limit(args: SpeedLimitArgs) -> Result<()> {
         y_label: "hits per km".into(),
         series,
     };
-    let plot = out.join("speed-limit.png");
-    line_chart(&plot, &chart)?;
-    let design = out.join("design-speed.png");
-    bar_chart(
-        &design,
-        "Hits per km with each section capped at its design speed",
-        "stage",
-        "hits per km",
-        &design_bars,
-    )?;
     print!("{csv}");
-    println!(
-        "wrote {}, {} and {}",
-        csv_path.display(),
-        plot.display(),
-        design.display()
-    );
+    println!("wrote {}", csv_path.display());
+    // Hits per km needs distance: a policy that never moved has no point to draw.
+    if chart.series.iter().any(|series| !series.points.is_empty()) {
+        let plot = out.join("speed-limit.png");
+        line_chart(&plot, &chart)?;
+        println!("wrote {}", plot.display());
+    }
+    if !design_bars.is_empty() {
+        let design = out.join("design-speed.png");
+        bar_chart(
+            &design,
+            "Hits per km with each section capped at its design speed",
+            "stage",
+            "hits per km",
+            &design_bars,
+        )?;
+        println!("wrote {}", design.display());
+    }
     Ok(())
 }
