@@ -31,8 +31,8 @@ impl Default for RunConfig {
         RunConfig {
             run: "default".into(),
             bus: BusConfig::default(),
-            // Mnih et al.'s encoder by default: on a 2-core machine it trains ~3x faster than the
-            // paper's (155 vs 55 env steps/s), which decides what a short run can learn.
+            // Mnih et al.'s encoder by default: on a 2-core machine it trains ~3.7x faster than
+            // the paper's (522 vs 142 env steps/s), which decides what a short run can learn.
             // `--encoder paper` (or `[model] encoder = "paper"`) is the paper's network.
             model: ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
             // 20-step rollouts rather than A3C's usual 5: a quarter of the updates, so the one
