@@ -51,6 +51,8 @@ struct Kept {
     probability: Option<f32>,
     value: f32,
     distance_m: f64,
+    /// Game time at this step, s.
+    time_s: f64,
 }
 
 /// Keeps every `every`-th step, halving what it holds (and doubling `every`) whenever it holds
@@ -130,7 +132,9 @@ pub fn run(args: Args) -> Result<()> {
         stage.name(),
         args.frames
     );
-    let (picked, steps, end) = drive(&model, stage.clone(), &args)?;
+    // Drive as the policy was trained: each decision held for the run's action repeat.
+    let action_repeat = super::eval::trained_action_repeat(&path)?;
+    let (picked, steps, end) = drive(&model, stage.clone(), &args, action_repeat)?;
     println!("the run ended after {steps} steps: {end}");
     let written = explain_frames(&model, &picked, &args, stage.name(), &out)?;
     for file in &written {
@@ -140,7 +144,12 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 /// Drives one run from the start line and keeps about `args.frames` steps spread along it.
-fn drive(model: &ActorCritic, stage: Arc<Stage>, args: &Args) -> Result<(Vec<Kept>, u32, String)> {
+fn drive(
+    model: &ActorCritic,
+    stage: Arc<Stage>,
+    args: &Args,
+    action_repeat: u32,
+) -> Result<(Vec<Kept>, u32, String)> {
     let cfg = model.config();
     let mut game = Game::new(
         stage,
@@ -185,9 +194,15 @@ fn drive(model: &ActorCritic, stage: Arc<Stage>, args: &Args) -> Result<(Vec<Kep
                 probability,
                 value,
                 distance_m: frame.telemetry.distance_m,
+                time_s: f64::from(frame.telemetry.time_s),
             });
         }
-        frame = game.step(action_controls(action))?;
+        for _ in 0..action_repeat.max(1) {
+            frame = game.step(action_controls(action))?;
+            if frame.end.is_some() {
+                break;
+            }
+        }
         state = next;
         prev_action = Some(action);
         step += 1;
@@ -238,7 +253,7 @@ fn explain_frames(
         )?;
         let name = format!("frame-{i:02}-step{:05}-class{class:02}.png", k.step);
         let path = out.join(&name);
-        let time_s = f64::from(k.step) / f64::from(rally_sim::FRAME_RATE_HZ);
+        let time_s = k.time_s;
         let speed_kmh = f64::from(k.observation.speed_mps) * 3.6;
         let probability = k
             .probability
@@ -338,6 +353,7 @@ mod tests {
                     probability: None,
                     value: 0.0,
                     distance_m: 0.0,
+                    time_s: 0.0,
                 });
             }
             assert!(spread.kept.len() <= 16);
