@@ -17,7 +17,9 @@ pub enum Driver {
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum Respawn {
+    /// Every run from the start line.
     Start,
+    /// Every run from a random checkpoint (seeded).
     Random,
 }
 

@@ -1,22 +1,15 @@
 //! `rally eval`: drives a trained (or untrained) policy on any stage and prints the paper's
 //! figures; writes every run (runs.csv) and the whole report with its crash map (summary.json).
 
+use super::drive::Respawn;
 use anyhow::{bail, Context, Result};
-use clap::{Args as ClapArgs, ValueEnum};
+use clap::Args as ClapArgs;
 use indicatif::{ProgressBar, ProgressStyle};
 use rally_agent::{checkpoint, ActorCritic, Sampling};
 use rally_eval::{evaluate, EvalConfig, EvalReport, EvalStart, SpeedLimit};
 use rally_sim::Stage;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum Respawn {
-    /// Every run from the start line.
-    Start,
-    /// Every run from a random checkpoint (seeded).
-    Random,
-}
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
@@ -169,7 +162,7 @@ pub fn trained_action_repeat(checkpoint: &Path) -> Result<u32> {
 }
 
 /// `<run>/checkpoints/x.safetensors` -> `<run>`; any other file: its own folder.
-fn run_folder_of(checkpoint: &Path) -> PathBuf {
+pub fn run_folder_of(checkpoint: &Path) -> PathBuf {
     let dir = checkpoint.parent().unwrap_or(Path::new("."));
     if dir.file_name().is_some_and(|name| name == "checkpoints") {
         dir.parent().unwrap_or(dir).to_path_buf()

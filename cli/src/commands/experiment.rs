@@ -3,7 +3,7 @@
 //! them the same way, and writes a report (markdown table and plots); `speed-limit` sweeps
 //! speed caps over a trained policy (the paper's Fig. 7a).
 
-use super::eval::{evaluate_with_progress, load_policy, trained_action_repeat};
+use super::eval::{evaluate_with_progress, load_policy, run_folder_of, trained_action_repeat};
 use anyhow::{bail, Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
 use rally_eval::{EvalConfig, EvalReport, EvalStart, SpeedLimit};
@@ -424,13 +424,10 @@ fn run_speed_limit(args: SpeedLimitArgs) -> Result<()> {
     }
     let (model, version, file) = load_policy(&args.checkpoint, false, args.seed)?;
     let action_repeat = trained_action_repeat(&file)?;
-    let out = args.out.clone().unwrap_or_else(|| {
-        let dir = file
-            .parent()
-            .and_then(Path::parent)
-            .unwrap_or(Path::new("."));
-        dir.join("speed-limit")
-    });
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| run_folder_of(&file).join("speed-limit"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut csv = String::from("stage,limit,runs,km,hits,hits_per_km,mean_speed_kmh,crashes\n");
     let mut series = Vec::new();

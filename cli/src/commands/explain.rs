@@ -119,7 +119,7 @@ pub fn run(args: Args) -> Result<()> {
         Stage::load(&args.track).with_context(|| format!("cannot load stage {:?}", args.track))?,
     );
     let out = args.out.clone().unwrap_or_else(|| {
-        run_folder_of(&path)
+        super::eval::run_folder_of(&path)
             .join("explain")
             .join(format!("{}-v{version}", stage.name()))
     });
@@ -320,16 +320,6 @@ fn remove_old_frames(out: &Path) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// `<run>/checkpoints/x.safetensors` -> `<run>`; any other file: its own folder.
-fn run_folder_of(checkpoint: &Path) -> PathBuf {
-    let dir = checkpoint.parent().unwrap_or(Path::new("."));
-    if dir.file_name().is_some_and(|name| name == "checkpoints") {
-        dir.parent().unwrap_or(dir).to_path_buf()
-    } else {
-        dir.to_path_buf()
-    }
 }
 
 #[cfg(test)]
