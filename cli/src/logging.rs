@@ -2,7 +2,7 @@
 //! names one, to a log file in the run folder; plus the one-line error report.
 
 use std::fs::File;
-use std::io::{self, Write};
+use std::io::{self, IsTerminal, Write};
 use std::path::Path;
 use std::sync::{Mutex, OnceLock};
 use tracing_subscriber::fmt::MakeWriter;
@@ -21,8 +21,10 @@ pub fn init() {
             EnvFilter::new("warn,rally=info,rally_sim=info,rally_game_bridge=info,rally_agent=info,rally_bus=info,rally_learner=info,rally_actor=info")
         })
     };
+    // Colour only for a person at a terminal: redirected logs stay plain text.
     let stderr = tracing_subscriber::fmt::layer()
         .with_writer(io::stderr)
+        .with_ansi(io::stderr().is_terminal())
         .with_target(false)
         .with_filter(filter());
     let file = tracing_subscriber::fmt::layer()
@@ -76,10 +78,52 @@ impl<'a> MakeWriter<'a> for RunLogWriter {
     }
 }
 
-/// Prints an error as one line, then its causes, one per line.
+/// Prints an error as one line, then its causes, one per line. A cause whose text the line above
+/// already says (errors that format their source into their own message) is not repeated.
 pub fn print_error(err: &anyhow::Error) {
-    eprintln!("error: {err}");
+    for line in error_lines(err) {
+        eprintln!("{line}");
+    }
+}
+
+fn error_lines(err: &anyhow::Error) -> Vec<String> {
+    let mut lines = vec![format!("error: {err}")];
+    let mut said = err.to_string();
     for cause in err.chain().skip(1) {
-        eprintln!("  caused by: {cause}");
+        let text = cause.to_string();
+        if !said.contains(&text) {
+            lines.push(format!("  caused by: {text}"));
+        }
+        said = text;
+    }
+    lines
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_lines;
+    use anyhow::Context;
+
+    #[test]
+    fn causes_already_in_the_message_are_not_repeated() {
+        let io = std::io::Error::other("connection refused");
+        let err = anyhow::Error::new(io)
+            .context("cannot open session: connection refused")
+            .context("cannot join the bus");
+        assert_eq!(
+            error_lines(&err),
+            ["error: cannot join the bus", "  caused by: cannot open session: connection refused"]
+        );
+    }
+
+    #[test]
+    fn distinct_causes_are_all_printed() {
+        let err = Err::<(), _>(std::io::Error::other("disk full"))
+            .context("writing checkpoint v7")
+            .unwrap_err();
+        assert_eq!(
+            error_lines(&err),
+            ["error: writing checkpoint v7", "  caused by: disk full"]
+        );
     }
 }

@@ -18,7 +18,7 @@ pub struct Args {
     #[arg(long)]
     pub once: bool,
     /// Give up when no status arrives for this many seconds (0: wait forever).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 30.0)]
     pub timeout_s: f64,
 }
 
@@ -26,6 +26,10 @@ pub fn run(args: Args) -> Result<()> {
     let config = args.common.resolve()?;
     let keys = config.keys()?;
     let session = config.bus.open().context("cannot join the bus")?;
+    let endpoints = describe_endpoints(&config.bus);
+    if !config.bus.connect.is_empty() {
+        wait_for_a_peer(&session, &endpoints, PEER_WAIT)?;
+    }
     let subscriber = session
         .declare_subscriber(keys.status())
         .wait()
@@ -39,7 +43,13 @@ pub fn run(args: Args) -> Result<()> {
             .map_err(|err| anyhow::anyhow!("status subscription closed: {err}"))?;
         let Some(sample) = sample else {
             if timeout.is_some_and(|t| last_seen.elapsed() > t) {
-                bail!("no status on {} for {:.0} s", keys.status(), args.timeout_s);
+                bail!(
+                    "no status on {} for {:.0} s ({endpoints}): is a learner of run `{}` \
+                     running there? (--timeout-s 0 waits forever)",
+                    keys.status(),
+                    args.timeout_s,
+                    config.run
+                );
             }
             continue;
         };
@@ -57,6 +67,39 @@ pub fn run(args: Args) -> Result<()> {
             return Ok(());
         }
     }
+}
+
+/// How long a monitor told to connect somewhere waits for that peer before saying it is not there.
+const PEER_WAIT: Duration = Duration::from_secs(5);
+
+/// The bus endpoints in words, for error messages.
+fn describe_endpoints(bus: &rally_bus::BusConfig) -> String {
+    let mut parts = Vec::new();
+    if !bus.connect.is_empty() {
+        parts.push(format!("connecting to {}", bus.connect.join(", ")));
+    }
+    if !bus.listen.is_empty() {
+        parts.push(format!("listening on {}", bus.listen.join(", ")));
+    }
+    if parts.is_empty() {
+        parts.push("no endpoint given, multicast scouting only".into());
+    }
+    parts.join("; ")
+}
+
+/// A wrong `--connect` would otherwise look like a quiet learner: fail early when no peer answers.
+fn wait_for_a_peer(session: &rally_bus::Session, endpoints: &str, wait: Duration) -> Result<()> {
+    let start = Instant::now();
+    while start.elapsed() < wait {
+        if session.info().peers_zid().wait().next().is_some() {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    bail!(
+        "no zenoh peer answered within {:.0} s ({endpoints}): is the address right and a learner running?",
+        wait.as_secs_f64()
+    )
 }
 
 fn render(s: &Status) -> String {
