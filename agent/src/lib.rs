@@ -20,6 +20,7 @@ pub mod actions;
 pub mod checkpoint;
 pub mod codec;
 pub mod error;
+pub mod input;
 pub mod model;
 pub mod optim;
 pub mod reward;

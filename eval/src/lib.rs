@@ -1,21 +1,18 @@
 //! Evaluates a driving policy on a stage: runs of the game in-process, then the paper's figures
 //! (speed, distance per run, hits per km), crashes per 5 m segment and stage exploration.
 //!
-//! [`evaluate`] drives [`EvalConfig::runs`] runs of one stage with one network; [`EvalReport`]
-//! holds every run and the figures, and writes them as CSV and JSON.
-
-pub mod segments;
-
-pub use segments::{StageSegments, SEGMENT_M};
+//! [`evaluate`] drives [`EvalConfig::runs`] runs of one stage with one network; its
+//! [`EvalReport`] (the records crate's summary) holds every run and the figures, and writes
+//! them as CSV and JSON.
 
 use rally_agent::{Action, ActorCritic, AgentError, Observation, Sampling};
 use rally_sim::controls::{control_class, Controls};
-use rally_sim::{EndReason, Game, GameConfig, ResetPosition, SimError, Stage, Telemetry};
+use rally_runs::{EvalFigures, EvalRun, EvalSummary, StageSegments};
+use rally_sim::{Game, GameConfig, ResetPosition, SimError, Stage, Telemetry};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
-use std::path::Path;
 use std::str::FromStr;
 use std::sync::Arc;
 
@@ -28,11 +25,6 @@ pub enum EvalError {
     Sim(#[from] SimError),
     #[error("evaluation config: {0}")]
     Config(String),
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
 }
 
 /// A cap on the car's speed, applied to the policy's controls (the paper's Fig. 7a study).
@@ -147,163 +139,8 @@ impl Default for EvalConfig {
     }
 }
 
-/// One evaluation run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunRecord {
-    pub run: usize,
-    pub start_m: f64,
-    pub end_m: f64,
-    /// Progress along the stage, m (0 for a car that went backwards).
-    pub distance_m: f64,
-    /// Game frames (30 per second).
-    pub steps: u32,
-    pub time_s: f64,
-    /// Time average of the speed, km/h.
-    pub avg_speed_kmh: f64,
-    pub max_speed_kmh: f64,
-    pub hits: u32,
-    /// `finished`, `stuck`, `wrong_way`, `off_road`, `time_limit` or `step_limit`.
-    pub end_reason: String,
-    /// Whether the car ended the run (stuck, wrong way, off road) rather than the finish or a clock.
-    pub crashed: bool,
-    pub end_x_m: f64,
-    pub end_y_m: f64,
-}
-
-/// The paper's figures over a set of runs.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct Figures {
-    pub runs: usize,
-    pub total_km: f64,
-    pub mean_distance_m: f64,
-    pub std_distance_m: f64,
-    /// Time average of the speed over all steps of all runs, km/h.
-    pub mean_speed_kmh: f64,
-    pub hits: u64,
-    /// Hits per km driven; `None` when nothing was driven.
-    pub hits_per_km: Option<f64>,
-    pub crashes: u64,
-    pub finished: usize,
-    /// Share of the stage driven by at least one run, 0 to 1.
-    pub exploration: f64,
-}
-
-impl Figures {
-    pub fn from_runs(runs: &[RunRecord], segments: &StageSegments) -> Figures {
-        let n = runs.len();
-        let total_m: f64 = runs.iter().map(|r| r.distance_m).sum();
-        let mean = if n == 0 { 0.0 } else { total_m / n as f64 };
-        let var = if n == 0 {
-            0.0
-        } else {
-            runs.iter()
-                .map(|r| (r.distance_m - mean).powi(2))
-                .sum::<f64>()
-                / n as f64
-        };
-        let steps: u64 = runs.iter().map(|r| u64::from(r.steps)).sum();
-        let speed_steps: f64 = runs
-            .iter()
-            .map(|r| r.avg_speed_kmh * f64::from(r.steps))
-            .sum();
-        let hits: u64 = runs.iter().map(|r| u64::from(r.hits)).sum();
-        Figures {
-            runs: n,
-            total_km: total_m / 1000.0,
-            mean_distance_m: mean,
-            std_distance_m: var.sqrt(),
-            mean_speed_kmh: if steps == 0 {
-                0.0
-            } else {
-                speed_steps / steps as f64
-            },
-            hits,
-            hits_per_km: (total_m > 0.0).then(|| hits as f64 / (total_m / 1000.0)),
-            crashes: runs.iter().filter(|r| r.crashed).count() as u64,
-            finished: runs.iter().filter(|r| r.end_reason == "finished").count(),
-            exploration: segments.exploration(),
-        }
-    }
-}
-
-/// Everything an evaluation found.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EvalReport {
-    pub stage: String,
-    pub model: String,
-    pub config: EvalConfig,
-    pub figures: Figures,
-    pub runs: Vec<RunRecord>,
-    pub segments: StageSegments,
-}
-
-impl EvalReport {
-    /// One line per run, with a header.
-    pub fn runs_csv(&self) -> String {
-        let mut out = String::from(
-            "run,start_m,end_m,distance_m,steps,time_s,avg_speed_kmh,max_speed_kmh,hits,end_reason,crashed,end_x_m,end_y_m\n",
-        );
-        for r in &self.runs {
-            out.push_str(&format!(
-                "{},{:.2},{:.2},{:.2},{},{:.2},{:.2},{:.2},{},{},{},{:.2},{:.2}\n",
-                r.run,
-                r.start_m,
-                r.end_m,
-                r.distance_m,
-                r.steps,
-                r.time_s,
-                r.avg_speed_kmh,
-                r.max_speed_kmh,
-                r.hits,
-                r.end_reason,
-                r.crashed,
-                r.end_x_m,
-                r.end_y_m
-            ));
-        }
-        out
-    }
-
-    /// The figures as a small aligned table for a terminal or a markdown file.
-    pub fn table(&self) -> String {
-        let f = &self.figures;
-        let hits_per_km = f
-            .hits_per_km
-            .map_or_else(|| "n/a".to_string(), |h| format!("{h:.2}"));
-        format!(
-            "| stage | runs | mean distance/run (m) | std (m) | mean speed (km/h) | hits/km | crashes | finished | exploration |\n\
-             | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n\
-             | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.1}% |\n",
-            self.stage,
-            f.runs,
-            f.mean_distance_m,
-            f.std_distance_m,
-            f.mean_speed_kmh,
-            hits_per_km,
-            f.crashes,
-            f.finished,
-            f.exploration * 100.0
-        )
-    }
-
-    /// Writes `summary.json` (everything) and `runs.csv` into `dir`.
-    pub fn write(&self, dir: &Path) -> Result<(), EvalError> {
-        let io = |path: &Path| {
-            let path = path.display().to_string();
-            move |source| EvalError::Io { path, source }
-        };
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
-        let json = serde_json::to_string_pretty(self).map_err(|err| EvalError::Io {
-            path: dir.display().to_string(),
-            source: err.into(),
-        })?;
-        let summary = dir.join("summary.json");
-        std::fs::write(&summary, json).map_err(io(&summary))?;
-        let runs = dir.join("runs.csv");
-        std::fs::write(&runs, self.runs_csv()).map_err(io(&runs))?;
-        Ok(())
-    }
-}
+/// Everything an evaluation found: `summary.json` with this crate's configuration.
+pub type EvalReport = EvalSummary<EvalConfig>;
 
 /// The controls an action stands for.
 pub fn action_controls(action: Action) -> Controls {
@@ -318,7 +155,7 @@ pub fn evaluate(
     model: &ActorCritic,
     stage: Arc<Stage>,
     config: &EvalConfig,
-    mut on_run: impl FnMut(&RunRecord),
+    mut on_run: impl FnMut(&EvalRun),
 ) -> Result<EvalReport, EvalError> {
     if config.runs == 0 {
         return Err(EvalError::Config("runs must be at least 1".into()));
@@ -350,7 +187,7 @@ pub fn evaluate(
         stage: stage.name().to_string(),
         model: model.id(),
         config: config.clone(),
-        figures: Figures::from_runs(&runs, &segments),
+        figures: EvalFigures::from_runs(&runs, &segments),
         runs,
         segments,
     })
@@ -362,7 +199,7 @@ fn drive_one(
     config: &EvalConfig,
     run: usize,
     rng: &mut ChaCha8Rng,
-) -> Result<RunRecord, EvalError> {
+) -> Result<EvalRun, EvalError> {
     let at = match config.start {
         EvalStart::Start => ResetPosition::Start,
         EvalStart::Random => ResetPosition::RandomCheckpoint,
@@ -406,11 +243,7 @@ fn drive_one(
         }
     };
     let t = &frame.telemetry;
-    let crashed = matches!(
-        frame.end,
-        Some(EndReason::Stuck | EndReason::WrongWay | EndReason::OffRoad)
-    );
-    Ok(RunRecord {
+    Ok(EvalRun {
         run,
         start_m,
         end_m: t.distance_m,
@@ -421,7 +254,7 @@ fn drive_one(
         max_speed_kmh: max_speed,
         hits: t.hits,
         end_reason: end_reason.to_string(),
-        crashed,
+        crashed: rally_runs::is_crash(end_reason),
         end_x_m: t.position.x,
         end_y_m: t.position.y,
     })
@@ -477,41 +310,5 @@ mod tests {
             let err = bad.parse::<SpeedLimit>().unwrap_err().to_string();
             assert!(err.contains(bad), "{err}");
         }
-    }
-
-    fn record(distance_m: f64, steps: u32, speed: f64, hits: u32, crashed: bool) -> RunRecord {
-        RunRecord {
-            run: 0,
-            start_m: 0.0,
-            end_m: distance_m,
-            distance_m,
-            steps,
-            time_s: 0.0,
-            avg_speed_kmh: speed,
-            max_speed_kmh: speed,
-            hits,
-            end_reason: if crashed { "stuck" } else { "finished" }.into(),
-            crashed,
-            end_x_m: 0.0,
-            end_y_m: 0.0,
-        }
-    }
-
-    #[test]
-    fn figures_weight_speed_by_time_and_hits_by_distance() {
-        let runs = [
-            record(1000.0, 100, 60.0, 2, true),
-            record(3000.0, 300, 20.0, 1, false),
-        ];
-        let f = Figures::from_runs(&runs, &StageSegments::new(4000.0));
-        assert_eq!(f.runs, 2);
-        assert!((f.mean_distance_m - 2000.0).abs() < 1e-9);
-        assert!((f.std_distance_m - 1000.0).abs() < 1e-9);
-        assert!((f.mean_speed_kmh - 30.0).abs() < 1e-9);
-        assert_eq!(f.hits_per_km, Some(0.75));
-        assert_eq!((f.crashes, f.finished), (1, 1));
-        let nothing =
-            Figures::from_runs(&[record(0.0, 10, 0.0, 1, true)], &StageSegments::new(10.0));
-        assert_eq!(nothing.hits_per_km, None);
     }
 }

@@ -1,20 +1,15 @@
-//! The run folder's learning curves: `metrics.csv` (one row per status) and TensorBoard events.
+//! The run folder's learning curves: `metrics.csv` (one [`rally_runs::MetricsRow`] per status)
+//! and TensorBoard events.
 
-use crate::runs::TrainingRuns;
+use crate::runs::{to_io, TrainingRuns};
 use crate::tensorboard::EventWriter;
 use rally_bus::Status;
-use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Write};
+use rally_runs::{MetricsCsv, MetricsRow};
 use std::path::Path;
-
-const HEADER: &str = "uptime_s,version,env_steps,updates_per_s,env_steps_per_s,bytes_per_update,\
-mean_staleness,actors_alive,dropped_total,runs_total,mean_distance_m,mean_speed_kmh,hits_per_km,\
-mean_reward,gradients_received,updates_applied,rolling_runs,rolling_speed_mean_kmh,\
-rolling_speed_std_kmh,rolling_distance_mean_m,rolling_distance_std_m,exploration";
 
 /// Appends each status to `metrics.csv` and to a TensorBoard event file under `tensorboard/`.
 pub struct MetricsWriter {
-    csv: BufWriter<File>,
+    csv: MetricsCsv,
     events: EventWriter,
 }
 
@@ -22,15 +17,7 @@ impl MetricsWriter {
     /// Opens (appending: a resumed run continues its curves) the files in `run_dir`.
     pub fn open(run_dir: &Path) -> std::io::Result<MetricsWriter> {
         std::fs::create_dir_all(run_dir)?;
-        let path = run_dir.join("metrics.csv");
-        let is_new = std::fs::metadata(&path)
-            .map(|m| m.len() == 0)
-            .unwrap_or(true);
-        let mut csv = BufWriter::new(OpenOptions::new().create(true).append(true).open(&path)?);
-        if is_new {
-            writeln!(csv, "{HEADER}")?;
-            csv.flush()?;
-        }
+        let csv = MetricsCsv::open(run_dir).map_err(to_io)?;
         let events = EventWriter::create(&run_dir.join("tensorboard"))?;
         Ok(MetricsWriter { csv, events })
     }
@@ -46,33 +33,28 @@ impl MetricsWriter {
         } else {
             exploration.values().sum::<f64>() / exploration.len() as f64
         };
-        writeln!(
-            self.csv,
-            "{:.1},{},{},{:.2},{:.1},{:.0},{:.2},{},{},{},{:.1},{:.2},{:.3},{:.3},{},{},{},{:.2},{:.2},{:.1},{:.1},{:.4}",
-            status.uptime_s,
-            status.version,
-            status.env_steps,
-            status.updates_per_s,
-            status.env_steps_per_s,
-            status.bytes_per_update,
-            status.mean_staleness,
-            status.actors_alive.len(),
-            status.dropped_total(),
-            r.runs_total,
-            r.mean_distance_m,
-            r.mean_speed_kmh,
-            r.hits_per_km,
-            r.mean_reward,
-            status.gradients_received,
-            status.updates_applied,
-            rolling.runs,
-            rolling.speed_mean_kmh,
-            rolling.speed_std_kmh,
-            rolling.distance_mean_m,
-            rolling.distance_std_m,
-            mean_exploration
-        )?;
-        self.csv.flush()?;
+        let mut row = MetricsRow {
+            uptime_s: status.uptime_s,
+            version: status.version,
+            env_steps: status.env_steps,
+            updates_per_s: status.updates_per_s,
+            env_steps_per_s: status.env_steps_per_s,
+            bytes_per_update: status.bytes_per_update,
+            mean_staleness: status.mean_staleness,
+            actors_alive: status.actors_alive.len() as u64,
+            dropped_total: status.dropped_total(),
+            runs_total: r.runs_total,
+            mean_distance_m: r.mean_distance_m,
+            mean_speed_kmh: r.mean_speed_kmh,
+            hits_per_km: r.hits_per_km,
+            mean_reward: r.mean_reward,
+            gradients_received: status.gradients_received,
+            updates_applied: status.updates_applied,
+            exploration: Some(mean_exploration),
+            ..Default::default()
+        };
+        row.set_rolling(rolling);
+        self.csv.append(&row).map_err(to_io)?;
         let mut scalars: Vec<(&str, f64)> = vec![
             ("learner/updates_per_s", status.updates_per_s),
             ("learner/env_steps_per_s", status.env_steps_per_s),
@@ -110,7 +92,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn rows_follow_the_header_and_a_reopen_appends() {
+    fn rows_follow_the_status_and_a_reopen_appends() {
         let dir = tempfile::tempdir().unwrap();
         let status = Status {
             version: 3,
@@ -118,20 +100,16 @@ mod tests {
             ..Default::default()
         };
         let runs = TrainingRuns::open(dir.path()).unwrap();
-        MetricsWriter::open(dir.path())
-            .unwrap()
-            .write(&status, &runs)
-            .unwrap();
-        MetricsWriter::open(dir.path())
-            .unwrap()
-            .write(&status, &runs)
-            .unwrap();
-        let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
-        let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines.len(), 3, "{csv}");
-        assert_eq!(lines[0], HEADER);
-        let columns = HEADER.split(',').count();
-        assert_eq!(lines[1].split(',').count(), columns);
-        assert!(lines[1].contains(",3,15,"), "{}", lines[1]);
+        for _ in 0..2 {
+            MetricsWriter::open(dir.path())
+                .unwrap()
+                .write(&status, &runs)
+                .unwrap();
+        }
+        let rows = rally_runs::metrics::read_metrics(&dir.path().join("metrics.csv")).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!((rows[1].version, rows[1].env_steps), (3, 15));
+        assert_eq!(rows[1].rolling().map(|r| r.runs), Some(0));
+        assert!(dir.path().join("tensorboard").is_dir());
     }
 }

@@ -1,51 +1,35 @@
-//! Finished training runs as the actors report them: one row each in `runs.csv` (what `rally
-//! plot` draws crash maps and exploration from), stage exploration, and rolling figures.
+//! Finished training runs as the actors report them: one row each in `runs.csv`
+//! ([`rally_runs::TrainingRun`]), stage exploration, and the rolling figures of `metrics.csv`.
 
 use rally_bus::RunStats;
-use rally_eval::StageSegments;
+use rally_runs::{Rolling, RunsCsv, StageSegments, TrainingRun};
 use std::collections::{BTreeMap, VecDeque};
-use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Write};
 use std::path::Path;
-
-pub const RUNS_HEADER: &str = "uptime_s,version,env_steps,actor,worker,stage,stage_length_m,\
-start_m,end_m,distance_m,avg_speed_kmh,hits,end_reason,end_x_m,end_y_m,steps,weights_version,\
-total_reward";
 
 /// The rolling figures cover the runs recorded over the last this many env steps of training.
 pub const ROLLING_STEPS: u64 = 1000;
 
-/// Mean and standard deviation of the runs recorded in the last [`ROLLING_STEPS`] env steps.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Rolling {
-    pub runs: usize,
-    pub speed_mean_kmh: f64,
-    pub speed_std_kmh: f64,
-    pub distance_mean_m: f64,
-    pub distance_std_m: f64,
-}
-
 /// Writes runs.csv and keeps what the metrics need from the runs.
 pub struct TrainingRuns {
-    csv: BufWriter<File>,
+    csv: RunsCsv,
     stages: BTreeMap<String, StageSegments>,
     /// Runs with the learner's env steps when they were recorded, oldest first.
     recent: VecDeque<(u64, RunStats)>,
 }
 
+/// A record error as the I/O error the learner reports (with the run folder's path).
+pub(crate) fn to_io(err: rally_runs::RecordsError) -> std::io::Error {
+    match err {
+        rally_runs::RecordsError::Io { error, .. } => error,
+        other => std::io::Error::other(other.to_string()),
+    }
+}
+
 impl TrainingRuns {
     /// Opens `runs.csv` in `run_dir`, appending (a resumed run continues it).
     pub fn open(run_dir: &Path) -> std::io::Result<TrainingRuns> {
-        let path = run_dir.join("runs.csv");
-        let is_new = std::fs::metadata(&path)
-            .map(|m| m.len() == 0)
-            .unwrap_or(true);
-        let mut csv = BufWriter::new(OpenOptions::new().create(true).append(true).open(&path)?);
-        if is_new {
-            writeln!(csv, "{RUNS_HEADER}")?;
-        }
         Ok(TrainingRuns {
-            csv,
+            csv: RunsCsv::open(run_dir).map_err(to_io)?,
             stages: BTreeMap::new(),
             recent: VecDeque::new(),
         })
@@ -59,30 +43,11 @@ impl TrainingRuns {
         version: u64,
         env_steps: u64,
     ) -> std::io::Result<()> {
-        // Names come from the network: keep commas and newlines out of the CSV.
-        let clean = |s: &str| s.replace([',', '\n', '\r'], "_");
-        writeln!(
-            self.csv,
-            "{uptime_s:.1},{version},{env_steps},{},{},{},{:.1},{:.2},{:.2},{:.2},{:.2},{},{},{:.2},{:.2},{},{},{:.4}",
-            clean(&run.actor),
-            run.worker,
-            clean(&run.stage),
-            run.stage_length_m,
-            run.start_m,
-            run.end_m,
-            run.distance_m,
-            run.avg_speed_kmh,
-            run.hits,
-            clean(&run.end_reason),
-            run.end_x_m,
-            run.end_y_m,
-            run.steps,
-            run.weights_version,
-            run.total_reward
-        )?;
+        let row = TrainingRun::from_stats(run, uptime_s, version, env_steps);
+        self.csv.append(&row).map_err(to_io)?;
         if run.stage_length_m.is_finite() && run.stage_length_m > 0.0 {
             self.stages
-                .entry(run.stage.clone())
+                .entry(row.stage)
                 .or_insert_with(|| StageSegments::new(run.stage_length_m))
                 .add_span(run.start_m, run.end_m);
         }
@@ -98,7 +63,7 @@ impl TrainingRuns {
     }
 
     pub fn flush(&mut self) -> std::io::Result<()> {
-        self.csv.flush()
+        self.csv.flush().map_err(to_io)
     }
 
     /// The share of each stage driven so far in this learner process, 0 to 1.
@@ -109,6 +74,7 @@ impl TrainingRuns {
             .collect()
     }
 
+    /// Mean and standard deviation over the runs of the last [`ROLLING_STEPS`] env steps.
     pub fn rolling(&self) -> Rolling {
         let n = self.recent.len();
         if n == 0 {
@@ -127,7 +93,7 @@ impl TrainingRuns {
         let (speed_mean_kmh, speed_std_kmh) = mean_std(|r| r.avg_speed_kmh);
         let (distance_mean_m, distance_std_m) = mean_std(|r| r.distance_m);
         Rolling {
-            runs: n,
+            runs: n as u64,
             speed_mean_kmh,
             speed_std_kmh,
             distance_mean_m,
@@ -173,12 +139,8 @@ mod tests {
         // Spans 10..70 of a 100 m stage: segments 2..=14 of 20.
         assert!((runs.exploration()["coast"] - 13.0 / 20.0).abs() < 1e-9);
         runs.flush().unwrap();
-        let csv = std::fs::read_to_string(dir.path().join("runs.csv")).unwrap();
-        let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines.len(), 4);
-        assert_eq!(lines[0], RUNS_HEADER);
-        let columns = RUNS_HEADER.split(',').count();
-        assert!(lines[1..].iter().all(|l| l.split(',').count() == columns));
-        assert!(lines[1].contains(",a_b,"), "{}", lines[1]);
+        let rows = rally_runs::training::read_runs(&dir.path().join("runs.csv")).unwrap();
+        assert_eq!(rows.len(), 3);
+        assert_eq!((rows[2].env_steps, rows[2].actor.as_str()), (2000, "a_b"));
     }
 }

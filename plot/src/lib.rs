@@ -2,9 +2,9 @@
 //! maps, exploration, reward shapes, comparisons, saliency panels and contact sheets.
 //!
 //! Every picture is a PNG with a title, axes with units and a legend. Text uses DejaVu Sans,
-//! compiled in ([`font`]), so nothing depends on the fonts of the machine. [`run`] reads a run
-//! folder's `metrics.csv` and `runs.csv`, [`summary`] an evaluation's `summary.json`, and
-//! [`segments`] cuts a stage into the 5 m segments crash maps and exploration count in.
+//! compiled in ([`font`]), so nothing depends on the fonts of the machine. [`run_folder`]
+//! draws a run folder's pictures from its records (read with `rally_runs`), [`stage_map`] the
+//! top-down map of a stage.
 
 mod canvas;
 mod charts;
@@ -12,15 +12,16 @@ mod colour;
 mod crash_map;
 pub mod font;
 mod frames;
-pub mod run;
-pub mod segments;
-pub mod summary;
+pub mod run_folder;
+pub mod stage_map;
 
 use std::path::PathBuf;
 
 pub use charts::{bar_chart, line_chart};
 pub use crash_map::crash_map;
 pub use frames::{contact_sheet, saliency_picture, RgbFrame, SheetCell};
+pub use run_folder::{draw_run_folder, Drawn};
+pub use stage_map::{stage_facts, stage_map, StageFacts};
 
 /// What can go wrong reading a run's files or drawing a picture.
 #[derive(Debug, thiserror::Error)]
@@ -28,21 +29,14 @@ pub enum PlotError {
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
-        #[source]
         source: std::io::Error,
     },
-    /// A CSV file without a column the picture needs.
-    #[error("{path}: no column {column:?} in the header")]
-    MissingColumn { path: PathBuf, column: String },
-    /// A CSV line that does not parse; `line` counts from 1 (the header).
-    #[error("{path}, line {line}: {message}")]
-    Csv {
-        path: PathBuf,
-        line: usize,
-        message: String,
-    },
-    #[error("{path}: {message}")]
-    Json { path: PathBuf, message: String },
+    /// A record of the run folder that cannot be read.
+    #[error(transparent)]
+    Records(#[from] rally_runs::RecordsError),
+    /// A stage the records name that cannot be loaded.
+    #[error("cannot load stage {name:?}: {message}")]
+    Stage { name: String, message: String },
     /// Nothing to draw, or data a picture cannot show (named in the message).
     #[error("{path}: {message}")]
     Data { path: PathBuf, message: String },

@@ -1,11 +1,12 @@
 //! `rally actor`: N workers driving games and publishing gradients, for a cluster across machines.
 
-use super::run_config::{shutdown_on_signals, CommonArgs};
+use super::shared::CommonArgs;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_actor::ActorCounters;
 use rally_bus::zenoh::Wait;
-use rally_game_bridge::{ServerConfig, ServerHandle};
+use rally_cluster::local::start_local_games;
+use rally_cluster::signals::shutdown_on_signals;
 use std::sync::Arc;
 
 #[derive(ClapArgs, Debug)]
@@ -78,20 +79,4 @@ pub fn run(args: Args) -> Result<()> {
         report.env_steps, report.gradients_sent, report.runs, report.game_reconnects
     );
     Ok(())
-}
-
-/// Game servers on loopback ephemeral ports, one per worker.
-pub fn start_local_games(count: usize, stage: &str) -> Result<Vec<ServerHandle>> {
-    (0..count)
-        .map(|_| {
-            let config = ServerConfig {
-                listen: "127.0.0.1:0".parse().expect("a literal address"),
-                default_stage: stage.to_string(),
-                allow_stage_files: true,
-                ..ServerConfig::default()
-            };
-            ServerHandle::spawn(config)
-                .with_context(|| format!("cannot start a game server for {stage:?}"))
-        })
-        .collect()
 }

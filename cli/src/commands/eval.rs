@@ -1,14 +1,15 @@
 //! `rally eval`: drives a trained (or untrained) policy on any stage and prints the paper's
 //! figures; writes every run (runs.csv) and the whole report with its crash map (summary.json).
 
-use super::drive::Respawn;
-use anyhow::{bail, Context, Result};
+use super::shared::{Printer, RespawnArg};
+use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
-use indicatif::{ProgressBar, ProgressStyle};
-use rally_agent::{checkpoint, ActorCritic, Sampling};
-use rally_eval::{evaluate, EvalConfig, EvalReport, EvalStart, SpeedLimit};
+use rally_agent::Sampling;
+use rally_cluster::experiment::evaluate_shown;
+use rally_cluster::policy::{load_policy, run_folder_of, trained_action_repeat};
+use rally_eval::{EvalConfig, EvalStart, SpeedLimit};
 use rally_sim::Stage;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 
 #[derive(ClapArgs, Debug)]
@@ -21,8 +22,9 @@ pub struct Args {
     pub track: String,
     #[arg(long, default_value_t = 10)]
     pub runs: usize,
+    /// Where each run starts.
     #[arg(long, value_enum, default_value = "start")]
-    pub respawn: Respawn,
+    pub respawn: RespawnArg,
     /// Cap the speed: km/h, `design` (each section's design speed) or `none`.
     #[arg(long, default_value = "none", value_name = "KMH|design|none")]
     pub speed_limit: String,
@@ -47,16 +49,16 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let (model, version, path) = load_policy(&args.checkpoint, args.untrained, args.seed)?;
+    let policy = load_policy(&args.checkpoint, args.untrained, args.seed)?;
     let config = EvalConfig {
         action_repeat: match args.action_repeat {
             Some(frames) => frames,
-            None => trained_action_repeat(&path)?,
+            None => trained_action_repeat(&policy.file)?,
         },
         runs: args.runs,
         start: match args.respawn {
-            Respawn::Start => EvalStart::Start,
-            Respawn::Random => EvalStart::Random,
+            RespawnArg::Start => EvalStart::Start,
+            RespawnArg::RandomCheckpoint => EvalStart::Random,
         },
         seed: args.seed,
         speed_limit: args.speed_limit.parse::<SpeedLimit>()?,
@@ -73,12 +75,12 @@ pub fn run(args: Args) -> Result<()> {
     let label = if args.untrained {
         "untrained".to_string()
     } else {
-        format!("v{version}")
+        format!("v{}", policy.version)
     };
     println!(
         "evaluating {} ({label}, {}, action repeat {}) on {} ({:.2} km): {} runs, start {:?}, speed limit {}",
-        path.display(),
-        model.id(),
+        policy.file.display(),
+        policy.model.id(),
         config.action_repeat,
         stage.name(),
         stage.length_m() / 1000.0,
@@ -86,87 +88,14 @@ pub fn run(args: Args) -> Result<()> {
         args.respawn,
         config.speed_limit
     );
-    let report = evaluate_with_progress(&model, stage, &config)?;
+    let report = evaluate_shown(&mut Printer::default(), &policy.model, stage, &config)?;
     print!("{}", report.table());
     let out = args.out.unwrap_or_else(|| {
-        run_folder_of(&path)
+        run_folder_of(&policy.file)
             .join("eval")
             .join(format!("{}-{label}", report.stage))
     });
     report.write(&out)?;
     println!("wrote {0}/summary.json and {0}/runs.csv", out.display());
     Ok(())
-}
-
-/// Evaluates with a progress bar over the runs.
-pub fn evaluate_with_progress(
-    model: &ActorCritic,
-    stage: Arc<Stage>,
-    config: &EvalConfig,
-) -> Result<EvalReport> {
-    let bar = ProgressBar::new(config.runs as u64);
-    if let Ok(style) =
-        ProgressStyle::with_template("[{elapsed_precise}] {bar:25} {pos}/{len} runs | {msg}")
-    {
-        bar.set_style(style);
-    }
-    let mut total_m = 0.0;
-    let report = evaluate(model, stage, config, |run| {
-        total_m += run.distance_m;
-        bar.inc(1);
-        bar.set_message(format!(
-            "last: {:.0} m, {:.1} km/h, {} ({:.2} km in all)",
-            run.distance_m,
-            run.avg_speed_kmh,
-            run.end_reason,
-            total_m / 1000.0
-        ));
-    });
-    bar.finish_and_clear();
-    Ok(report?)
-}
-
-/// The network of a checkpoint (or a run folder's latest), its version and the file used.
-/// With `untrained`, a fresh network of the same architecture instead.
-pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<(ActorCritic, u64, PathBuf)> {
-    let file = if path.is_dir() {
-        match rally_learner::latest_checkpoint(path) {
-            Some((_, file)) => file,
-            None => bail!("{} holds no checkpoint", path.display()),
-        }
-    } else {
-        path.to_path_buf()
-    };
-    let info = checkpoint::info(&file)
-        .with_context(|| format!("cannot read the checkpoint {}", file.display()))?;
-    tch::manual_seed(seed as i64);
-    let mut model = ActorCritic::try_new(&info.config, tch::Device::Cpu)?;
-    if untrained {
-        return Ok((model, 0, file));
-    }
-    let counters = checkpoint::load(&file, &mut model, None)
-        .with_context(|| format!("cannot load the checkpoint {}", file.display()))?;
-    Ok((model, counters.version, file))
-}
-
-/// The action repeat the checkpoint was trained with: its run folder's config.toml, else the
-/// default.
-pub fn trained_action_repeat(checkpoint: &Path) -> Result<u32> {
-    let config = run_folder_of(checkpoint).join("config.toml");
-    if !config.is_file() {
-        return Ok(rally_actor::ActorConfig::default().action_repeat);
-    }
-    Ok(super::run_config::RunConfig::load(Some(&config))?
-        .actor
-        .action_repeat)
-}
-
-/// `<run>/checkpoints/x.safetensors` -> `<run>`; any other file: its own folder.
-pub fn run_folder_of(checkpoint: &Path) -> PathBuf {
-    let dir = checkpoint.parent().unwrap_or(Path::new("."));
-    if dir.file_name().is_some_and(|name| name == "checkpoints") {
-        dir.parent().unwrap_or(dir).to_path_buf()
-    } else {
-        dir.to_path_buf()
-    }
 }

@@ -1,9 +1,10 @@
 //! `rally learner`: the learner service alone (for a cluster across machines).
 
-use super::run_config::{shutdown_on_signals, CommonArgs};
+use super::shared::CommonArgs;
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
 use rally_bus::zenoh::Wait;
+use rally_cluster::signals::shutdown_on_signals;
 use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]
@@ -20,21 +21,17 @@ pub struct Args {
     #[arg(long)]
     pub checkpoint_minutes: Option<f64>,
     /// Environment steps of the whole run: the learning rate falls linearly to 0 over them.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub steps: Option<u64>,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut config = args.common.resolve()?;
-    if let Some(staleness) = args.max_staleness {
-        config.learner.max_staleness = staleness;
-    }
-    if let Some(minutes) = args.checkpoint_minutes {
-        config.learner.checkpoint_minutes = minutes;
-    }
-    if let Some(steps) = args.steps {
-        config.train.steps = Some(steps);
-    }
+    let mut overrides = args.common.overrides();
+    overrides
+        .set("learner.max_staleness", args.max_staleness)
+        .set("learner.checkpoint_minutes", args.checkpoint_minutes)
+        .set("train.steps", args.steps);
+    let mut config = rally_cluster::RunConfig::resolve(args.common.config.as_deref(), &overrides)?;
     config.optimizer.anneal_env_steps = config.train.steps.unwrap_or(0);
     config.validate()?;
     let keys = config.keys()?;

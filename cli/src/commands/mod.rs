@@ -1,4 +1,6 @@
-//! One module per subcommand; each has `Args` (clap) and `run`.
+//! One module per subcommand; each has `Args` (clap) and `run`, and prints what the library
+//! crates (mostly `rally_cluster`) do. Commands do not import each other; what they share is
+//! in [`shared`].
 
 pub mod actor;
 pub mod bench;
@@ -12,7 +14,7 @@ pub mod learner;
 pub mod monitor;
 pub mod plot;
 pub mod predict;
-/// The configuration shared by train, learner and actor (not a subcommand).
-pub mod run_config;
+/// What several commands share (not a subcommand).
+pub mod shared;
 pub mod track;
 pub mod train;

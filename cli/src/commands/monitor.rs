@@ -1,6 +1,6 @@
 //! `rally monitor`: prints the learner's live status (version, rates, actors, driving figures).
 
-use super::run_config::CommonArgs;
+use super::shared::CommonArgs;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_bus::zenoh::Wait;

@@ -1,0 +1,202 @@
+//! What several commands share at the command line: the run configuration's flags (as
+//! overrides of the config file), the respawn flag, budgets, and the evaluation progress bar.
+
+use anyhow::Result;
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use rally_actor::{GradDtype, Respawn};
+use rally_agent::{EncoderKind, HeadKind, RewardKind};
+use rally_cluster::experiment::Console;
+use rally_cluster::{Overrides, RunConfig};
+use rally_runs::EvalRun;
+use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
+use std::path::PathBuf;
+
+/// Options every service takes; each one given overrides the config file.
+#[derive(Args, Debug, Clone, Default)]
+pub struct CommonArgs {
+    /// TOML config file (see docs/training.md); flags override its values.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Run name: bus keys live under rally/<run>/.
+    #[arg(long)]
+    pub run: Option<String>,
+    /// zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// zenoh endpoint of a peer to connect to (repeatable), e.g. tcp/10.0.0.5:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Turn zenoh multicast scouting on (finds peers on the LAN).
+    #[arg(long)]
+    pub scouting: bool,
+    /// zenoh config file (json5), used as the base of the session's configuration.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// State encoder: paper or mnih.
+    #[arg(long)]
+    pub encoder: Option<EncoderKind>,
+    /// Policy head: discrete or continuous.
+    #[arg(long)]
+    pub head: Option<HeadKind>,
+    /// Square camera image side in pixels (the network's input).
+    #[arg(long, value_name = "PIXELS")]
+    pub image_size: Option<u32>,
+    /// Reward: mnih, ours, ours-margin, ours-sigmoid.
+    #[arg(long)]
+    pub reward: Option<RewardKind>,
+    /// Where runs restart.
+    #[arg(long, value_enum)]
+    pub respawn: Option<RespawnArg>,
+    /// Precision of the gradients on the bus: f32 or bf16.
+    #[arg(long, value_parser = serde_name::<GradDtype>)]
+    pub grad_dtype: Option<GradDtype>,
+    /// Stage (built-in name or file) the games are asked for.
+    #[arg(long)]
+    pub track: Option<String>,
+    /// Game frames each action is held for (1: decide every frame).
+    #[arg(long, value_name = "FRAMES")]
+    pub action_repeat: Option<u32>,
+    /// Seed of the initial network, the workers' policies and the games.
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl CommonArgs {
+    /// The flags given, as the config keys they set.
+    pub fn overrides(&self) -> Overrides {
+        let mut o = Overrides::default();
+        let side = self.image_size.map(i64::from);
+        o.set("run", self.run.as_ref())
+            .set("bus.listen", Some(&self.listen).filter(|l| !l.is_empty()))
+            .set("bus.connect", Some(&self.connect).filter(|c| !c.is_empty()))
+            .set("bus.scouting", self.scouting.then_some(true))
+            .set("bus.zenoh_config", self.zenoh_config.as_ref())
+            .set("model.encoder", self.encoder)
+            .set("model.head", self.head)
+            .set_all(&["model.image_width", "model.image_height"], side)
+            .set("actor.reward", self.reward)
+            .set("actor.respawn", self.respawn.map(RespawnArg::strategy))
+            .set("actor.grad_dtype", self.grad_dtype)
+            .set("actor.stage", self.track.as_ref())
+            .set("actor.action_repeat", self.action_repeat)
+            .set_all(&["actor.seed", "learner.seed"], self.seed);
+        o
+    }
+
+    /// The `rally train` defaults, the config file, then these flags.
+    pub fn resolve(&self) -> Result<RunConfig> {
+        Ok(RunConfig::resolve(self.config.as_deref(), &self.overrides())?)
+    }
+}
+
+/// Where runs start: one spelling for train, eval and drive (`random` is still accepted).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RespawnArg {
+    /// Every run from the start line.
+    Start,
+    /// Every run from a random checkpoint (seeded).
+    #[value(alias = "random")]
+    RandomCheckpoint,
+}
+
+impl RespawnArg {
+    /// The actors' setting.
+    pub fn strategy(self) -> Respawn {
+        match self {
+            RespawnArg::Start => Respawn::Start,
+            RespawnArg::RandomCheckpoint => Respawn::RandomCheckpoint,
+        }
+    }
+}
+
+/// A value by its serde name (the one config files use), for enums without a parser of their
+/// own.
+pub fn serde_name<T: DeserializeOwned>(name: &str) -> Result<T, String> {
+    let name: StrDeserializer<'_, serde::de::value::Error> = name.into_deserializer();
+    T::deserialize(name).map_err(|err| err.to_string())
+}
+
+/// A budget in minutes: a positive number (0 or less would stop at once).
+pub fn positive_minutes(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(minutes) if minutes.is_finite() && minutes > 0.0 => Ok(minutes),
+        _ => Err(format!("{text:?} is not a positive number of minutes")),
+    }
+}
+
+/// Prints a study's lines and draws a progress bar over each evaluation's runs.
+#[derive(Default)]
+pub struct Printer {
+    bar: Option<ProgressBar>,
+    total_m: f64,
+}
+
+impl Console for Printer {
+    fn line(&mut self, text: &str) {
+        println!("{text}");
+    }
+
+    fn eval_started(&mut self, runs: usize) {
+        let bar = ProgressBar::new(runs as u64);
+        if let Ok(style) =
+            ProgressStyle::with_template("[{elapsed_precise}] {bar:25} {pos}/{len} runs | {msg}")
+        {
+            bar.set_style(style);
+        }
+        self.bar = Some(bar);
+        self.total_m = 0.0;
+    }
+
+    fn eval_run(&mut self, run: &EvalRun) {
+        self.total_m += run.distance_m;
+        if let Some(bar) = &self.bar {
+            bar.inc(1);
+            bar.set_message(format!(
+                "last: {:.0} m, {:.1} km/h, {} ({:.2} km in all)",
+                run.distance_m,
+                run.avg_speed_kmh,
+                run.end_reason,
+                self.total_m / 1000.0
+            ));
+        }
+    }
+
+    fn eval_finished(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_become_overrides_of_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, "[learner]\nmax_staleness = 7\n[actor]\nworkers = 3\n").unwrap();
+        let args = CommonArgs {
+            config: Some(path),
+            run: Some("coast-b".into()),
+            image_size: Some(48),
+            grad_dtype: Some(GradDtype::F32),
+            respawn: Some(RespawnArg::Start),
+            seed: Some(9),
+            ..Default::default()
+        };
+        let resolved = args.resolve().unwrap();
+        assert_eq!(resolved.run, "coast-b");
+        assert_eq!((resolved.learner.max_staleness, resolved.actor.workers), (7, 3));
+        assert_eq!((resolved.model.image_width, resolved.model.image_height), (48, 48));
+        assert_eq!(resolved.actor.grad_dtype, GradDtype::F32);
+        assert_eq!(resolved.actor.respawn, Respawn::Start);
+        assert_eq!((resolved.actor.seed, resolved.learner.seed), (9, 9));
+        assert_eq!(serde_name::<GradDtype>("bf16"), Ok(GradDtype::Bf16));
+        assert!(serde_name::<GradDtype>("f16").unwrap_err().contains("bf16"));
+        assert!(positive_minutes("-1").is_err() && positive_minutes("0").is_err());
+        assert_eq!(positive_minutes("0.5"), Ok(0.5));
+    }
+}

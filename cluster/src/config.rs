@@ -1,0 +1,291 @@
+//! The one configuration of a training run, shared by `rally train`, `rally learner` and
+//! `rally actor`, built in layers: the `rally train` defaults ([`RunConfig::default`]), then a
+//! TOML file (the run folder's `config.toml`), then [`Overrides`] (the command-line flags).
+//!
+//! Layers merge key by key, so a file section that names one key keeps the other keys of the
+//! layer below (not its crate's defaults): `[a3c] gamma = 0.9` keeps `t_max = 20`.
+
+use crate::ClusterError;
+use rally_actor::ActorConfig;
+use rally_agent::{A3cConfig, EncoderKind, HeadKind, ModelConfig, RmsPropConfig};
+use rally_bus::{BusConfig, Keys};
+use rally_learner::LearnerConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Everything a run is made of.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// The run's name: the bus keys live under `rally/<run>/`.
+    pub run: String,
+    pub bus: BusConfig,
+    pub model: ModelConfig,
+    pub a3c: A3cConfig,
+    pub optimizer: RmsPropConfig,
+    pub learner: LearnerConfig,
+    pub actor: ActorConfig,
+    pub train: TrainLimits,
+}
+
+impl Default for RunConfig {
+    /// The `rally train` defaults: each section's crate defaults except where noted.
+    fn default() -> Self {
+        RunConfig {
+            run: "default".into(),
+            bus: BusConfig::default(),
+            // Mnih et al.'s encoder by default: on a 2-core machine it trains ~3.7x faster than
+            // the paper's (522 vs 142 env steps/s), which decides what a short run can learn.
+            // `--encoder paper` (or `[model] encoder = "paper"`) is the paper's network.
+            model: ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
+            // 20-step rollouts rather than A3C's usual 5: a quarter of the updates, so the one
+            // learner thread of a 2-core machine keeps up (with 5, the mean staleness reached 20-25
+            // versions and training collapsed and recovered by turns; docs/training.md).
+            a3c: A3cConfig {
+                t_max: 20,
+                ..A3cConfig::default()
+            },
+            optimizer: RmsPropConfig::default(),
+            learner: LearnerConfig::default(),
+            actor: ActorConfig::default(),
+            train: TrainLimits::default(),
+        }
+    }
+}
+
+/// When `rally train` stops by itself (neither set: at Ctrl-C).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainLimits {
+    /// Environment steps of the whole run (also the learning-rate annealing horizon).
+    pub steps: Option<u64>,
+    /// Wall-clock minutes of this invocation.
+    pub minutes: Option<f64>,
+}
+
+impl TrainLimits {
+    /// A budget must be positive: 0 or a negative number of minutes would stop at once.
+    pub fn validate(&self) -> Result<(), ClusterError> {
+        if self.steps == Some(0) {
+            return Err(ClusterError::Config(
+                "the step budget (--steps, train.steps) must be at least 1".into(),
+            ));
+        }
+        if let Some(minutes) = self.minutes.filter(|m| !(m.is_finite() && *m > 0.0)) {
+            return Err(ClusterError::Config(format!(
+                "the time budget (--minutes, train.minutes) must be a positive number of minutes, got {minutes}"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Values set by dotted key (`"model.encoder"`), laid over a configuration as one layer.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    values: Vec<(String, toml::Value)>,
+}
+
+impl Overrides {
+    /// Sets `key` (dotted, e.g. `actor.seed`) to `value` when there is one.
+    pub fn set<T: Serialize>(&mut self, key: &str, value: Option<T>) -> &mut Self {
+        if let Some(value) = value {
+            match toml::Value::try_from(value) {
+                Ok(value) => self.values.push((key.to_string(), value)),
+                // Only maps with non-string keys fail; no flag is one.
+                Err(err) => tracing::warn!("override {key}: {err}"),
+            }
+        }
+        self
+    }
+
+    /// Sets every key of `keys` to the same `value` (one flag feeding several keys).
+    pub fn set_all<T: Serialize + Clone>(&mut self, keys: &[&str], value: Option<T>) -> &mut Self {
+        for key in keys {
+            self.set(key, value.clone());
+        }
+        self
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    fn apply(&self, table: &mut toml::Table) {
+        for (key, value) in &self.values {
+            let mut parts: Vec<&str> = key.split('.').collect();
+            let last = parts.pop().unwrap_or_default();
+            let mut at = &mut *table;
+            for part in parts {
+                let entry = at
+                    .entry(part.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                if !entry.is_table() {
+                    *entry = toml::Value::Table(toml::Table::new());
+                }
+                at = entry.as_table_mut().expect("made a table above");
+            }
+            at.insert(last.to_string(), value.clone());
+        }
+    }
+}
+
+/// Lays `upper` over `lower`: tables merge key by key, anything else replaces.
+fn merge(lower: &mut toml::Table, upper: toml::Table) {
+    for (key, value) in upper {
+        match (lower.get_mut(&key), value) {
+            (Some(toml::Value::Table(below)), toml::Value::Table(above)) => merge(below, above),
+            (_, value) => {
+                lower.insert(key, value);
+            }
+        }
+    }
+}
+
+impl RunConfig {
+    /// The defaults, then `file` (if any), then `overrides`.
+    pub fn resolve(file: Option<&Path>, overrides: &Overrides) -> Result<RunConfig, ClusterError> {
+        let mut table = match toml::Value::try_from(RunConfig::default()) {
+            Ok(toml::Value::Table(table)) => table,
+            other => {
+                let err = other.err().map(|e| e.to_string()).unwrap_or_default();
+                return Err(ClusterError::Config(format!("the default configuration: {err}")));
+            }
+        };
+        if let Some(path) = file {
+            merge(&mut table, read_file(path)?);
+        }
+        overrides.apply(&mut table);
+        toml::Value::Table(table)
+            .try_into::<RunConfig>()
+            .map_err(|err| ClusterError::Config(format!("configuration: {}", one_line(&err))))
+    }
+
+    /// The file's configuration over the defaults (no overrides).
+    pub fn load(path: Option<&Path>) -> Result<RunConfig, ClusterError> {
+        RunConfig::resolve(path, &Overrides::default())
+    }
+
+    /// Writes the configuration as TOML (the run folder's record of what was used).
+    pub fn save(&self, path: &Path) -> Result<(), ClusterError> {
+        let text = toml::to_string_pretty(self)
+            .map_err(|err| ClusterError::Config(format!("cannot write the config as TOML: {err}")))?;
+        std::fs::write(path, text).map_err(ClusterError::io("cannot write", path))
+    }
+
+    pub fn keys(&self) -> Result<Keys, ClusterError> {
+        Keys::new(&self.run).map_err(|err| ClusterError::Config(format!("run name: {err}")))
+    }
+
+    /// Checks what the crates would only find out later.
+    pub fn validate(&self) -> Result<(), ClusterError> {
+        self.model.validate().map_err(|err| {
+            ClusterError::Config(format!("the network does not fit the image size: {err}"))
+        })?;
+        if self.actor.action_repeat == 0 {
+            return Err(ClusterError::Config("actor.action_repeat must be at least 1".into()));
+        }
+        if self.actor.workers == 0 {
+            return Err(ClusterError::Config(
+                "actor.workers (--workers) must be at least 1".into(),
+            ));
+        }
+        if self.a3c.t_max == 0 {
+            return Err(ClusterError::Config("a3c.t_max must be at least 1".into()));
+        }
+        self.train.validate()
+    }
+}
+
+/// A config file as a table, checked against [`RunConfig`] first so that an unknown key or a
+/// wrong type is reported with its line.
+fn read_file(path: &Path) -> Result<toml::Table, ClusterError> {
+    let text = std::fs::read_to_string(path).map_err(ClusterError::io("cannot read the config file", path))?;
+    let bad = |err: toml::de::Error| {
+        ClusterError::Config(format!("config file {}: {}", path.display(), one_line(&err)))
+    };
+    toml::from_str::<RunConfig>(&text).map_err(bad)?;
+    text.parse::<toml::Table>().map_err(bad)
+}
+
+/// toml's multi-line messages (with a caret under the spot) on one line.
+fn one_line(err: &impl std::fmt::Display) -> String {
+    let text = err.to_string();
+    let lines: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.chars().all(|c| c == '|' || c == '^' || c == ' '))
+        .collect();
+    lines.join("; ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rally_actor::GradDtype;
+
+    #[test]
+    fn config_round_trips_through_toml_and_overrides_win() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        let mut config = RunConfig {
+            run: "coast-a".into(),
+            ..Default::default()
+        };
+        config.learner.max_staleness = 7;
+        config.actor.workers = 3;
+        config.save(&path).unwrap();
+        assert_eq!(RunConfig::load(Some(&path)).unwrap(), config);
+
+        let mut overrides = Overrides::default();
+        overrides
+            .set("run", Some("coast-b"))
+            .set_all(&["model.image_width", "model.image_height"], Some(48))
+            .set("actor.grad_dtype", Some(GradDtype::F32))
+            .set("actor.seed", None::<u64>);
+        let resolved = RunConfig::resolve(Some(&path), &overrides).unwrap();
+        assert_eq!(resolved.run, "coast-b");
+        assert_eq!(resolved.learner.max_staleness, 7);
+        assert_eq!(resolved.actor.workers, 3);
+        assert_eq!((resolved.model.image_width, resolved.model.image_height), (48, 48));
+        assert_eq!(resolved.actor.grad_dtype, GradDtype::F32);
+        assert_eq!(resolved.actor.seed, config.actor.seed);
+    }
+
+    #[test]
+    fn a_partial_section_keeps_the_train_defaults() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, "[model]\nlstm_size = 128\n\n[a3c]\ngamma = 0.9\n").unwrap();
+        let config = RunConfig::load(Some(&path)).unwrap();
+        let defaults = RunConfig::default();
+        assert_eq!(config.model.lstm_size, 128);
+        assert_eq!(config.model.encoder, EncoderKind::Mnih, "not the crate's paper encoder");
+        assert_eq!(config.a3c.gamma, 0.9);
+        assert_eq!(config.a3c.t_max, 20, "not the crate's 5");
+        assert_eq!(config.actor, defaults.actor);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_budgets_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, "[learner]\nmax_stalenes = 3\n").unwrap();
+        let err = RunConfig::load(Some(&path)).unwrap_err().to_string();
+        assert!(err.contains("max_stalenes") && err.contains("config.toml"), "{err}");
+        assert!(!err.contains('\n'), "{err}");
+
+        for minutes in [0.0, -1.0, f64::NAN] {
+            let mut config = RunConfig::default();
+            config.train.minutes = Some(minutes);
+            let err = config.validate().unwrap_err().to_string();
+            assert!(err.contains("--minutes"), "{err}");
+        }
+        let mut config = RunConfig::default();
+        config.train.steps = Some(0);
+        assert!(config.validate().is_err());
+        config.train.steps = Some(1);
+        config.actor.workers = 0;
+        assert!(config.validate().unwrap_err().to_string().contains("--workers"));
+    }
+}

@@ -1,0 +1,288 @@
+//! The paper's comparative evaluations: [`compare`] trains each variant of one factor
+//! (encoder, reward, respawn, control, gradient precision) with everything else equal, as
+//! `rally train` child processes, evaluates them the same way and writes a report (markdown
+//! table and plots); [`speed_limit`] sweeps speed caps over one trained policy (Fig. 7a).
+
+mod report;
+pub mod speed_limit;
+
+use crate::policy::{load_policy, trained_action_repeat};
+use crate::time::utc_timestamp;
+use crate::ClusterError;
+use rally_agent::ActorCritic;
+use rally_eval::{EvalConfig, EvalReport, EvalStart};
+use rally_runs::metrics::read_metrics;
+use rally_runs::EvalRun;
+use rally_sim::Stage;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+
+/// What a study shows while it runs (the command line prints it and draws progress bars).
+pub trait Console {
+    /// One line of progress (`== training encoder-mnih`, a table, a file written).
+    fn line(&mut self, text: &str);
+    /// An evaluation of `runs` runs begins.
+    fn eval_started(&mut self, runs: usize);
+    fn eval_run(&mut self, run: &EvalRun);
+    fn eval_finished(&mut self);
+}
+
+/// Evaluates with the console showing each run.
+pub fn evaluate_shown(
+    console: &mut dyn Console,
+    model: &ActorCritic,
+    stage: Arc<Stage>,
+    config: &EvalConfig,
+) -> Result<EvalReport, ClusterError> {
+    console.eval_started(config.runs);
+    let report = rally_eval::evaluate(model, stage, config, |run| console.eval_run(run));
+    console.eval_finished();
+    Ok(report?)
+}
+
+/// The factor a comparison varies; each variant is one `rally train` flag value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Factor {
+    /// State encoder: paper vs mnih.
+    Encoder,
+    /// Reward shape: mnih, ours, ours-margin, ours-sigmoid.
+    Reward,
+    /// Where runs restart: start vs random-checkpoint.
+    Respawn,
+    /// Policy head: discrete (32 classes) vs continuous.
+    Control,
+    /// Gradient precision on the bus: bf16 vs f32.
+    GradDtype,
+}
+
+impl Factor {
+    /// The `rally train` flag that sets it.
+    pub fn flag(self) -> &'static str {
+        match self {
+            Factor::Encoder => "--encoder",
+            Factor::Reward => "--reward",
+            Factor::Respawn => "--respawn",
+            Factor::Control => "--head",
+            Factor::GradDtype => "--grad-dtype",
+        }
+    }
+
+    /// The flag's values compared, in report order.
+    pub fn variants(self) -> &'static [&'static str] {
+        match self {
+            Factor::Encoder => &["paper", "mnih"],
+            Factor::Reward => &["mnih", "ours", "ours-margin", "ours-sigmoid"],
+            Factor::Respawn => &["start", "random-checkpoint"],
+            Factor::Control => &["discrete", "continuous"],
+            Factor::GradDtype => &["bf16", "f32"],
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Factor::Encoder => "encoder",
+            Factor::Reward => "reward",
+            Factor::Respawn => "respawn",
+            Factor::Control => "control",
+            Factor::GradDtype => "grad-dtype",
+        }
+    }
+}
+
+/// How to run a comparison.
+#[derive(Debug, Clone)]
+pub struct CompareOptions {
+    /// The `rally` executable whose `train` trains each variant (a child process each).
+    pub rally_binary: PathBuf,
+    /// Training budget of each variant, minutes; or env steps, whichever comes first.
+    pub minutes: f64,
+    pub steps: Option<u64>,
+    /// Stage trained and evaluated on, and further stages evaluated on.
+    pub track: String,
+    pub eval_tracks: Vec<String>,
+    pub seed: u64,
+    pub eval_runs: usize,
+    pub eval_max_steps: u32,
+    /// Only these variants (empty: all).
+    pub variants: Vec<String>,
+    /// Where the experiment folder goes.
+    pub out: PathBuf,
+    /// More flags for every `rally train`.
+    pub train_args: Vec<String>,
+}
+
+/// One trained variant and what it scored.
+struct Outcome {
+    variant: String,
+    run_dir: PathBuf,
+    /// metrics.csv rows with finished runs as (env steps, mean speed km/h, mean distance m).
+    curve: Vec<(f64, f64, f64)>,
+    evals: Vec<EvalReport>,
+}
+
+/// Trains, evaluates and compares the variants of `factor`; returns the report's path.
+pub fn compare(
+    factor: Factor,
+    options: &CompareOptions,
+    console: &mut dyn Console,
+) -> Result<PathBuf, ClusterError> {
+    let variants = chosen_variants(factor, options)?;
+    let dir = options
+        .out
+        .join(format!("{}-{}", factor.name(), utc_timestamp()));
+    let runs_dir = dir.join("runs");
+    std::fs::create_dir_all(&runs_dir).map_err(ClusterError::io("cannot create", &runs_dir))?;
+    console.line(&format!(
+        "experiment {}: {} variants x {} min on {}; folder {}",
+        factor.name(),
+        variants.len(),
+        options.minutes,
+        options.track,
+        dir.display()
+    ));
+    let mut eval_tracks = vec![options.track.clone()];
+    eval_tracks.extend(options.eval_tracks.iter().cloned());
+    let eval_config = EvalConfig {
+        runs: options.eval_runs,
+        start: EvalStart::Start,
+        seed: options.seed,
+        max_steps_per_run: options.eval_max_steps,
+        ..EvalConfig::default()
+    };
+
+    let mut outcomes = Vec::new();
+    for variant in &variants {
+        let name = format!("{}-{variant}", factor.name());
+        console.line(&format!("== training {name}"));
+        train_variant(factor, options, &runs_dir, &name, variant)?;
+        let run_dir = runs_dir.join(&name);
+        let mut evals = Vec::new();
+        for track in &eval_tracks {
+            let policy = load_policy(&run_dir, false, options.seed)?;
+            let eval_config = EvalConfig {
+                action_repeat: trained_action_repeat(&policy.file)?,
+                ..eval_config.clone()
+            };
+            let stage = Arc::new(Stage::load(track).map_err(|err| ClusterError::stage(track, err))?);
+            console.line(&format!(
+                "== evaluating {name} (v{}) on {track}",
+                policy.version
+            ));
+            let report = evaluate_shown(console, &policy.model, stage, &eval_config)?;
+            console.line(report.table().trim_end());
+            report.write(&run_dir.join("eval").join(format!("{track}-v{}", policy.version)))?;
+            evals.push(report);
+        }
+        let curve = read_metrics(&run_dir.join(rally_runs::files::METRICS))?
+            .into_iter()
+            .filter(|row| row.runs_total > 0)
+            .map(|row| (row.env_steps as f64, row.mean_speed_kmh, row.mean_distance_m))
+            .collect();
+        outcomes.push(Outcome {
+            variant: variant.to_string(),
+            curve,
+            run_dir,
+            evals,
+        });
+    }
+    report::write_report(factor, options, &dir, &outcomes)
+}
+
+fn chosen_variants(factor: Factor, options: &CompareOptions) -> Result<Vec<String>, ClusterError> {
+    for v in &options.variants {
+        if !factor.variants().contains(&v.as_str()) {
+            return Err(ClusterError::Config(format!(
+                "{} has no variant {v:?} (choose from {})",
+                factor.name(),
+                factor.variants().join(", ")
+            )));
+        }
+    }
+    let flag = factor.flag();
+    if options
+        .train_args
+        .iter()
+        .any(|a| a == flag || a.starts_with(&format!("{flag}=")))
+    {
+        return Err(ClusterError::Config(format!(
+            "{flag} is the factor under study; do not pass it to rally train"
+        )));
+    }
+    Ok(if options.variants.is_empty() {
+        factor.variants().iter().map(|v| v.to_string()).collect()
+    } else {
+        options.variants.clone()
+    })
+}
+
+/// Runs `rally train` for one variant as a child process (its own run folder, log and bus).
+fn train_variant(
+    factor: Factor,
+    options: &CompareOptions,
+    runs_dir: &Path,
+    name: &str,
+    variant: &str,
+) -> Result<(), ClusterError> {
+    let mut cmd = Command::new(&options.rally_binary);
+    cmd.arg("train")
+        .args(["--track", &options.track, "--name", name])
+        .arg("--runs-dir")
+        .arg(runs_dir)
+        .args(["--minutes", &options.minutes.to_string()])
+        .args(["--seed", &options.seed.to_string()])
+        .args([factor.flag(), variant])
+        .arg("--no-progress");
+    if let Some(steps) = options.steps {
+        cmd.args(["--steps", &steps.to_string()]);
+    }
+    cmd.args(&options.train_args);
+    let status = cmd.status().map_err(|err| {
+        ClusterError::Process(format!(
+            "cannot start {} train for {name}: {err}",
+            options.rally_binary.display()
+        ))
+    })?;
+    if !status.success() {
+        return Err(ClusterError::Process(format!(
+            "rally train for {name} failed ({status}); see {}/{name}/train.log",
+            runs_dir.display()
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variants_are_checked_and_the_factor_is_not_passed_twice() {
+        let options = CompareOptions {
+            rally_binary: PathBuf::from("rally"),
+            minutes: 1.0,
+            steps: None,
+            track: "coast".into(),
+            eval_tracks: Vec::new(),
+            seed: 0,
+            eval_runs: 1,
+            eval_max_steps: 10,
+            variants: Vec::new(),
+            out: PathBuf::from("x"),
+            train_args: Vec::new(),
+        };
+        let all = chosen_variants(Factor::Respawn, &options).unwrap();
+        assert_eq!(all, ["start", "random-checkpoint"]);
+        let wrong = CompareOptions {
+            variants: vec!["random".into()],
+            ..options.clone()
+        };
+        let err = chosen_variants(Factor::Respawn, &wrong).unwrap_err().to_string();
+        assert!(err.contains("random-checkpoint"), "{err}");
+        let twice = CompareOptions {
+            train_args: vec!["--head=continuous".into()],
+            ..options
+        };
+        assert!(chosen_variants(Factor::Control, &twice).is_err());
+    }
+}

@@ -1,0 +1,108 @@
+//! A comparison's report: `report.md` (a table per variant and stage) and its plots.
+
+use super::{CompareOptions, Factor, Outcome};
+use crate::ClusterError;
+use rally_plot::{bar_chart, line_chart, Chart, Series};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+pub(super) fn write_report(
+    factor_kind: Factor,
+    options: &CompareOptions,
+    dir: &Path,
+    outcomes: &[Outcome],
+) -> Result<PathBuf, ClusterError> {
+    let factor = factor_kind.name();
+    let mut md = String::new();
+    let _ = writeln!(md, "# Experiment: {factor}\n");
+    let _ = writeln!(
+        md,
+        "Each variant trained for {} min{} on `{}` with seed {} and the same settings otherwise \
+         (extra train flags: `{}`); evaluated over {} runs from the start line, sampling from the \
+         policy, runs capped at {} steps.\n",
+        options.minutes,
+        options
+            .steps
+            .map_or(String::new(), |s| format!(" or {s} env steps")),
+        options.track,
+        options.seed,
+        options.train_args.join(" "),
+        options.eval_runs,
+        options.eval_max_steps
+    );
+    let _ = writeln!(
+        md,
+        "| {factor} | stage | env steps trained | mean distance/run (m) | mean speed (km/h) | hits/km | crashes | exploration |"
+    );
+    let _ = writeln!(md, "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+    for o in outcomes {
+        let trained = o.curve.last().map_or(0.0, |c| c.0);
+        for e in &o.evals {
+            let f = &e.figures;
+            let _ = writeln!(
+                md,
+                "| {} | {} | {trained:.0} | {:.1} | {:.1} | {} | {} | {:.1}% |",
+                o.variant,
+                e.stage,
+                f.mean_distance_m,
+                f.mean_speed_kmh,
+                f.hits_per_km_text(2),
+                f.crashes,
+                f.exploration * 100.0
+            );
+        }
+    }
+    let curves = |y_label: &str, pick: fn(&(f64, f64, f64)) -> f64| Chart {
+        title: format!("{factor}: {y_label} during training (last 50 runs)"),
+        x_label: "env steps".into(),
+        y_label: y_label.into(),
+        series: outcomes
+            .iter()
+            .map(|o| Series {
+                label: o.variant.clone(),
+                points: o.curve.iter().map(|c| (c.0, pick(c))).collect(),
+                band: None,
+            })
+            .collect(),
+    };
+    // A variant too short to finish a run has no curve: say so rather than draw nothing.
+    let with_runs = outcomes.iter().filter(|o| !o.curve.is_empty()).count();
+    if with_runs > 0 {
+        line_chart(
+            &dir.join("training-speed.png"),
+            &curves("mean speed (km/h)", |c| c.1),
+        )?;
+        line_chart(
+            &dir.join("training-distance.png"),
+            &curves("mean distance per run (m)", |c| c.2),
+        )?;
+    }
+    let bars: Vec<(String, f64)> = outcomes
+        .iter()
+        .filter_map(|o| {
+            let e = o.evals.first()?;
+            Some((o.variant.clone(), e.figures.mean_distance_m))
+        })
+        .collect();
+    bar_chart(
+        &dir.join("eval-distance.png"),
+        &format!("{factor}: evaluation on {}", options.track),
+        factor,
+        "mean distance per run (m)",
+        &bars,
+    )?;
+    if with_runs > 0 {
+        let _ = writeln!(md, "\n![training speed](training-speed.png)\n");
+        let _ = writeln!(md, "![training distance](training-distance.png)\n");
+    } else {
+        let _ = writeln!(md, "\nNo variant finished a training run: no training curves.\n");
+    }
+    let _ = writeln!(md, "![evaluation distance](eval-distance.png)\n");
+    let _ = writeln!(md, "Run folders:");
+    for o in outcomes {
+        let _ = writeln!(md, "- {}: `{}`", o.variant, o.run_dir.display());
+    }
+    let path = dir.join("report.md");
+    std::fs::write(&path, md).map_err(ClusterError::io("cannot write", &path))?;
+    Ok(path)
+}
