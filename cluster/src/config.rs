@@ -133,11 +133,14 @@ impl Overrides {
 /// Lays `upper` over `lower`: tables merge key by key, anything else replaces.
 fn merge(lower: &mut toml::Table, upper: toml::Table) {
     for (key, value) in upper {
-        match (lower.get_mut(&key), value) {
-            (Some(toml::Value::Table(below)), toml::Value::Table(above)) => merge(below, above),
-            (_, value) => {
-                lower.insert(key, value);
+        if let toml::Value::Table(above) = value {
+            if let Some(toml::Value::Table(below)) = lower.get_mut(&key) {
+                merge(below, above);
+                continue;
             }
+            lower.insert(key, toml::Value::Table(above));
+        } else {
+            lower.insert(key, value);
         }
     }
 }

@@ -18,10 +18,11 @@ pub enum ClusterError {
     Stage { name: String, message: String },
     #[error(transparent)]
     Bus(#[from] rally_bus::BusError),
+    // Not `#[from]`: that would make the error its own cause, printed twice.
     #[error("the learner failed: {0}")]
-    Learner(#[from] rally_learner::LearnerError),
+    Learner(rally_learner::LearnerError),
     #[error("the actor failed: {0}")]
-    Actor(#[from] rally_actor::ActorError),
+    Actor(rally_actor::ActorError),
     #[error("{context}: {message}")]
     Agent { context: String, message: String },
     #[error(transparent)]
@@ -33,6 +34,18 @@ pub enum ClusterError {
     /// A game server, a thread or a child process that did not start or did not end well.
     #[error("{0}")]
     Process(String),
+}
+
+impl From<rally_learner::LearnerError> for ClusterError {
+    fn from(err: rally_learner::LearnerError) -> Self {
+        ClusterError::Learner(err)
+    }
+}
+
+impl From<rally_actor::ActorError> for ClusterError {
+    fn from(err: rally_actor::ActorError) -> Self {
+        ClusterError::Actor(err)
+    }
 }
 
 impl From<rally_agent::AgentError> for ClusterError {
