@@ -30,12 +30,21 @@ fn plot_on_a_mistyped_path_fails_in_one_line_and_creates_nothing() {
 
 /// `rally train` with `extra` flags into `runs_dir/r`; must fail before training.
 fn failed_train(runs_dir: &Path, extra: &[&str]) -> String {
-    let mut args = vec!["train", "--name", "r", "--runs-dir", runs_dir.to_str().unwrap()];
+    let mut args = vec![
+        "train",
+        "--name",
+        "r",
+        "--runs-dir",
+        runs_dir.to_str().unwrap(),
+    ];
     args.extend(["--no-progress", "--encoder", "mnih", "--image-size", "32"]);
     args.extend(extra);
     let output = rally(&args);
     assert!(!output.status.success(), "rally {args:?} succeeded");
-    assert!(!runs_dir.join("r").exists(), "rally {args:?} left a run folder");
+    assert!(
+        !runs_dir.join("r").exists(),
+        "rally {args:?} left a run folder"
+    );
     stderr(&output)
 }
 
@@ -56,9 +65,16 @@ fn a_failed_train_start_leaves_no_run_folder_to_resume() {
 fn budgets_must_be_positive() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().join("runs");
-    for budget in [&["--minutes", "-1"][..], &["--minutes=-1"], &["--minutes", "0"]] {
+    for budget in [
+        &["--minutes", "-1"][..],
+        &["--minutes=-1"],
+        &["--minutes", "0"],
+    ] {
         let err = failed_train(&runs, budget);
-        assert!(err.contains("positive number of minutes"), "{budget:?}: {err}");
+        assert!(
+            err.contains("positive number of minutes"),
+            "{budget:?}: {err}"
+        );
     }
     let err = failed_train(&runs, &["--steps", "0"]);
     assert!(err.contains("--steps"), "{err}");

@@ -152,7 +152,9 @@ impl RunConfig {
             Ok(toml::Value::Table(table)) => table,
             other => {
                 let err = other.err().map(|e| e.to_string()).unwrap_or_default();
-                return Err(ClusterError::Config(format!("the default configuration: {err}")));
+                return Err(ClusterError::Config(format!(
+                    "the default configuration: {err}"
+                )));
             }
         };
         if let Some(path) = file {
@@ -171,8 +173,9 @@ impl RunConfig {
 
     /// Writes the configuration as TOML (the run folder's record of what was used).
     pub fn save(&self, path: &Path) -> Result<(), ClusterError> {
-        let text = toml::to_string_pretty(self)
-            .map_err(|err| ClusterError::Config(format!("cannot write the config as TOML: {err}")))?;
+        let text = toml::to_string_pretty(self).map_err(|err| {
+            ClusterError::Config(format!("cannot write the config as TOML: {err}"))
+        })?;
         std::fs::write(path, text).map_err(ClusterError::io("cannot write", path))
     }
 
@@ -186,7 +189,9 @@ impl RunConfig {
             ClusterError::Config(format!("the network does not fit the image size: {err}"))
         })?;
         if self.actor.action_repeat == 0 {
-            return Err(ClusterError::Config("actor.action_repeat must be at least 1".into()));
+            return Err(ClusterError::Config(
+                "actor.action_repeat must be at least 1".into(),
+            ));
         }
         if self.actor.workers == 0 {
             return Err(ClusterError::Config(
@@ -203,9 +208,14 @@ impl RunConfig {
 /// A config file as a table, checked against [`RunConfig`] first so that an unknown key or a
 /// wrong type is reported with its line.
 fn read_file(path: &Path) -> Result<toml::Table, ClusterError> {
-    let text = std::fs::read_to_string(path).map_err(ClusterError::io("cannot read the config file", path))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(ClusterError::io("cannot read the config file", path))?;
     let bad = |err: toml::de::Error| {
-        ClusterError::Config(format!("config file {}: {}", path.display(), one_line(&err)))
+        ClusterError::Config(format!(
+            "config file {}: {}",
+            path.display(),
+            one_line(&err)
+        ))
     };
     toml::from_str::<RunConfig>(&text).map_err(bad)?;
     text.parse::<toml::Table>().map_err(bad)
@@ -250,7 +260,10 @@ mod tests {
         assert_eq!(resolved.run, "coast-b");
         assert_eq!(resolved.learner.max_staleness, 7);
         assert_eq!(resolved.actor.workers, 3);
-        assert_eq!((resolved.model.image_width, resolved.model.image_height), (48, 48));
+        assert_eq!(
+            (resolved.model.image_width, resolved.model.image_height),
+            (48, 48)
+        );
         assert_eq!(resolved.actor.grad_dtype, GradDtype::F32);
         assert_eq!(resolved.actor.seed, config.actor.seed);
     }
@@ -263,7 +276,11 @@ mod tests {
         let config = RunConfig::load(Some(&path)).unwrap();
         let defaults = RunConfig::default();
         assert_eq!(config.model.lstm_size, 128);
-        assert_eq!(config.model.encoder, EncoderKind::Mnih, "not the crate's paper encoder");
+        assert_eq!(
+            config.model.encoder,
+            EncoderKind::Mnih,
+            "not the crate's paper encoder"
+        );
         assert_eq!(config.a3c.gamma, 0.9);
         assert_eq!(config.a3c.t_max, 20, "not the crate's 5");
         assert_eq!(config.actor, defaults.actor);
@@ -275,7 +292,10 @@ mod tests {
         let path = dir.path().join("config.toml");
         std::fs::write(&path, "[learner]\nmax_stalenes = 3\n").unwrap();
         let err = RunConfig::load(Some(&path)).unwrap_err().to_string();
-        assert!(err.contains("max_stalenes") && err.contains("config.toml"), "{err}");
+        assert!(
+            err.contains("max_stalenes") && err.contains("config.toml"),
+            "{err}"
+        );
         assert!(!err.contains('\n'), "{err}");
 
         for minutes in [0.0, -1.0, f64::NAN] {
@@ -289,6 +309,10 @@ mod tests {
         assert!(config.validate().is_err());
         config.train.steps = Some(1);
         config.actor.workers = 0;
-        assert!(config.validate().unwrap_err().to_string().contains("--workers"));
+        assert!(config
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("--workers"));
     }
 }

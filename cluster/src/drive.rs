@@ -52,7 +52,8 @@ pub fn drive_expert(options: &DriveOptions) -> Result<DriveReport, ClusterError>
             options.gif_fps
         )));
     }
-    let stage = Arc::new(Stage::load(&options.track).map_err(|e| ClusterError::stage(&options.track, e))?);
+    let stage =
+        Arc::new(Stage::load(&options.track).map_err(|e| ClusterError::stage(&options.track, e))?);
     let mut config = GameConfig {
         image_width: options.width,
         image_height: options.height,
@@ -75,8 +76,11 @@ pub fn drive_expert(options: &DriveOptions) -> Result<DriveReport, ClusterError>
                 })
             };
             let (w, h) = (size(options.width)?, size(options.height)?);
-            let mut encoder = gif::Encoder::new(BufWriter::new(file), w, h, &[]).map_err(gif_error)?;
-            encoder.set_repeat(gif::Repeat::Infinite).map_err(gif_error)?;
+            let mut encoder =
+                gif::Encoder::new(BufWriter::new(file), w, h, &[]).map_err(gif_error)?;
+            encoder
+                .set_repeat(gif::Repeat::Infinite)
+                .map_err(gif_error)?;
             Some(encoder)
         }
         None => None,

@@ -113,7 +113,8 @@ pub fn explain(
     }
     let policy = load_policy(&options.checkpoint, false, options.seed)?;
     let (model, version) = (&policy.model, policy.version);
-    let stage = Arc::new(Stage::load(&options.track).map_err(|e| ClusterError::stage(&options.track, e))?);
+    let stage =
+        Arc::new(Stage::load(&options.track).map_err(|e| ClusterError::stage(&options.track, e))?);
     let out = options.out.clone().unwrap_or_else(|| {
         run_folder_of(&policy.file)
             .join("explain")
@@ -306,7 +307,8 @@ fn remove_old_frames(out: &Path) -> Result<(), ClusterError> {
         let name = entry.file_name().to_string_lossy().to_string();
         if name.starts_with("frame-") && name.contains("-step") && name.ends_with(".png") {
             let path = entry.path();
-            std::fs::remove_file(&path).map_err(ClusterError::io("cannot remove the old", &path))?;
+            std::fs::remove_file(&path)
+                .map_err(ClusterError::io("cannot remove the old", &path))?;
         }
     }
     Ok(())

@@ -109,16 +109,20 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
     config.actor.games.clear();
     config.validate()?;
     config.keys()?;
-    Stage::load(&config.actor.stage).map_err(|err| ClusterError::stage(&config.actor.stage, err))?;
+    Stage::load(&config.actor.stage)
+        .map_err(|err| ClusterError::stage(&config.actor.stage, err))?;
 
     let fresh = !run_dir.exists();
-    std::fs::create_dir_all(&run_dir).map_err(ClusterError::io("cannot create the run folder", &run_dir))?;
+    std::fs::create_dir_all(&run_dir)
+        .map_err(ClusterError::io("cannot create the run folder", &run_dir))?;
     let prepared = PreparedRun {
         run_dir,
         config,
         fresh,
     };
-    prepared.config.save(&prepared.run_dir.join("config.toml"))?;
+    prepared
+        .config
+        .save(&prepared.run_dir.join("config.toml"))?;
     Ok(prepared)
 }
 
@@ -275,12 +279,19 @@ pub fn train(
         .declare_subscriber(keys.status())
         .with(RingChannel::new(1))
         .wait()
-        .map_err(|err| ClusterError::Process(format!("cannot subscribe to {}: {err}", keys.status())))?;
+        .map_err(|err| {
+            ClusterError::Process(format!("cannot subscribe to {}: {err}", keys.status()))
+        })?;
 
-    let spawn_error = |err: std::io::Error| ClusterError::Process(format!("cannot start a thread: {err}"));
+    let spawn_error =
+        |err: std::io::Error| ClusterError::Process(format!("cannot start a thread: {err}"));
     let learner_thread = {
-        let (keys, config, run_dir, shutdown) =
-            (keys.clone(), config.clone(), run_dir.clone(), shutdown.clone());
+        let (keys, config, run_dir, shutdown) = (
+            keys.clone(),
+            config.clone(),
+            run_dir.clone(),
+            shutdown.clone(),
+        );
         let session = learner_session.clone();
         std::thread::Builder::new()
             .name("learner".into())
@@ -366,8 +377,8 @@ pub fn train(
             tracing::warn!("closing a zenoh session: {err}");
         }
     }
-    let actor = actor_result
-        .map_err(|_| ClusterError::Process("the actor thread panicked".into()))??;
+    let actor =
+        actor_result.map_err(|_| ClusterError::Process("the actor thread panicked".into()))??;
     let learner = learner_result
         .map_err(|_| ClusterError::Process("the learner thread panicked".into()))??;
     let report = TrainReport {
@@ -439,7 +450,9 @@ mod tests {
     fn a_bad_start_leaves_no_run_folder() {
         let dir = tempfile::tempdir().unwrap();
         let mut bad_track = request(dir.path());
-        bad_track.overrides.set("actor.stage", Some("no-such-stage"));
+        bad_track
+            .overrides
+            .set("actor.stage", Some("no-such-stage"));
         let err = prepare_run(&bad_track).err().unwrap().to_string();
         assert!(err.contains("no-such-stage"), "{err}");
         let no_workers = TrainRequest {

@@ -39,7 +39,8 @@ pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<Policy, Cl
     };
     let info = checkpoint::info(&file).map_err(agent("read"))?;
     tch::manual_seed(seed as i64);
-    let mut model = ActorCritic::try_new(&info.config, tch::Device::Cpu).map_err(agent("build the network of"))?;
+    let mut model = ActorCritic::try_new(&info.config, tch::Device::Cpu)
+        .map_err(agent("build the network of"))?;
     if untrained {
         return Ok(Policy {
             model,

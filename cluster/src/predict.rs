@@ -97,9 +97,10 @@ pub fn predict(
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     for file in &files {
         let name = file_name(file);
-        let image = rally_agent::input::load_network_input(file, model.config()).map_err(|err| {
-            ClusterError::Process(format!("cannot read the image {}: {err}", file.display()))
-        })?;
+        let image =
+            rally_agent::input::load_network_input(file, model.config()).map_err(|err| {
+                ClusterError::Process(format!("cannot read the image {}: {err}", file.display()))
+            })?;
         let speed_kmh = speeds.get(&name).copied().unwrap_or(0.0);
         let observation = Observation {
             image: image.as_raw().clone(),
@@ -179,12 +180,15 @@ fn write_predictions(path: &Path, predictions: &[Prediction]) -> Result<(), Clus
     for p in predictions {
         writer.serialize(p).map_err(error)?;
     }
-    writer.flush().map_err(ClusterError::io("cannot write", path))
+    writer
+        .flush()
+        .map_err(ClusterError::io("cannot write", path))
 }
 
 /// The .png, .jpg and .jpeg files of `dir` (not its sub-folders), sorted by file name.
 pub fn image_files(dir: &Path) -> Result<Vec<PathBuf>, ClusterError> {
-    let entries = std::fs::read_dir(dir).map_err(ClusterError::io("cannot read the folder", dir))?;
+    let entries =
+        std::fs::read_dir(dir).map_err(ClusterError::io("cannot read the folder", dir))?;
     let mut files = Vec::new();
     for entry in entries {
         let path = entry.map_err(ClusterError::io("cannot read", dir))?.path();

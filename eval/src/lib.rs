@@ -6,8 +6,8 @@
 //! them as CSV and JSON.
 
 use rally_agent::{Action, ActorCritic, AgentError, Observation, Sampling};
-use rally_sim::controls::{control_class, Controls};
 use rally_runs::{EvalFigures, EvalRun, EvalSummary, StageSegments};
+use rally_sim::controls::{control_class, Controls};
 use rally_sim::{Game, GameConfig, ResetPosition, SimError, Stage, Telemetry};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

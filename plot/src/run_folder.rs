@@ -36,7 +36,10 @@ pub fn draw_run_folder(
     let runs = if runs_path.exists() {
         read_runs(&runs_path)?
     } else {
-        let note = format!("{}: absent, no crash maps or exploration", runs_path.display());
+        let note = format!(
+            "{}: absent, no crash maps or exploration",
+            runs_path.display()
+        );
         drawn.notes.push(note);
         Vec::new()
     };
@@ -65,7 +68,11 @@ pub fn draw_run_folder(
     Ok(drawn)
 }
 
-fn training_curves(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<Vec<PathBuf>, PlotError> {
+fn training_curves(
+    rows: &[MetricsRow],
+    stage: &str,
+    out: &Path,
+) -> Result<Vec<PathBuf>, PlotError> {
     let with_runs: Vec<&MetricsRow> = rows.iter().filter(|r| r.runs_total > 0).collect();
     if with_runs.is_empty() {
         return Ok(Vec::new());
@@ -79,7 +86,10 @@ fn training_curves(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<Vec<P
         .collect();
     let last50 = |value: fn(&MetricsRow) -> f64| Series {
         label: "mean of the last 50 training runs".into(),
-        points: with_runs.iter().map(|r| (r.env_steps as f64, value(r))).collect(),
+        points: with_runs
+            .iter()
+            .map(|r| (r.env_steps as f64, value(r)))
+            .collect(),
         band: None,
     };
     let banded = |mean: fn(&Rolling) -> f64, std: fn(&Rolling) -> f64| Series {
@@ -163,7 +173,9 @@ fn centre_line(stage: &Stage) -> Vec<(f64, f64)> {
     let n = (stage.length_m().ceil() as usize).max(1);
     (0..=n)
         .map(|i| {
-            let p = stage.sample_at(stage.length_m() * i as f64 / n as f64).centre;
+            let p = stage
+                .sample_at(stage.length_m() * i as f64 / n as f64)
+                .centre;
             (p.x, p.y)
         })
         .collect()

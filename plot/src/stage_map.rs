@@ -112,7 +112,13 @@ pub fn stage_map(stage: &Stage, size: u32, path: &Path) -> Result<(u32, u32), Pl
     }
     for r in road {
         let (x, y) = view.pixel(r.centre.x, r.centre.y);
-        disc(&mut img, x, y, r.half_width * scale, surface_colour(r.surface));
+        disc(
+            &mut img,
+            x,
+            y,
+            r.half_width * scale,
+            surface_colour(r.surface),
+        );
     }
     for (i, &c) in stage.checkpoints_m().iter().enumerate() {
         let p = stage.sample_at(c).centre;

@@ -63,7 +63,10 @@ pub fn run(args: Args) -> Result<()> {
         record_seconds: args.record_seconds,
         max_frames: args.max_frames,
     })?;
-    println!("stage          {} ({:.2} km)", report.stage, report.stage_km);
+    println!(
+        "stage          {} ({:.2} km)",
+        report.stage, report.stage_km
+    );
     println!("end            {}", report.end);
     println!(
         "distance       {:.2} km (from {:.0} m)",

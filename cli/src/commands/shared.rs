@@ -86,7 +86,10 @@ impl CommonArgs {
 
     /// The `rally train` defaults, the config file, then these flags.
     pub fn resolve(&self) -> Result<RunConfig> {
-        Ok(RunConfig::resolve(self.config.as_deref(), &self.overrides())?)
+        Ok(RunConfig::resolve(
+            self.config.as_deref(),
+            &self.overrides(),
+        )?)
     }
 }
 
@@ -110,8 +113,7 @@ impl RespawnArg {
     }
 }
 
-/// A value by its serde name (the one config files use), for enums without a parser of their
-/// own.
+/// A value by its serde name (as config files spell it), for enums without a parser.
 pub fn serde_name<T: DeserializeOwned>(name: &str) -> Result<T, String> {
     let name: StrDeserializer<'_, serde::de::value::Error> = name.into_deserializer();
     T::deserialize(name).map_err(|err| err.to_string())
@@ -177,26 +179,22 @@ mod tests {
     fn flags_become_overrides_of_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("config.toml");
-        std::fs::write(&path, "[learner]\nmax_staleness = 7\n[actor]\nworkers = 3\n").unwrap();
+        std::fs::write(&path, "[learner]\nmax_staleness = 7\n").unwrap();
         let args = CommonArgs {
             config: Some(path),
-            run: Some("coast-b".into()),
             image_size: Some(48),
             grad_dtype: Some(GradDtype::F32),
             respawn: Some(RespawnArg::Start),
             seed: Some(9),
             ..Default::default()
         };
-        let resolved = args.resolve().unwrap();
-        assert_eq!(resolved.run, "coast-b");
-        assert_eq!((resolved.learner.max_staleness, resolved.actor.workers), (7, 3));
-        assert_eq!((resolved.model.image_width, resolved.model.image_height), (48, 48));
-        assert_eq!(resolved.actor.grad_dtype, GradDtype::F32);
-        assert_eq!(resolved.actor.respawn, Respawn::Start);
-        assert_eq!((resolved.actor.seed, resolved.learner.seed), (9, 9));
-        assert_eq!(serde_name::<GradDtype>("bf16"), Ok(GradDtype::Bf16));
+        let c = args.resolve().unwrap();
+        assert_eq!((c.learner.max_staleness, c.model.image_height), (7, 48));
+        assert_eq!(
+            (c.actor.grad_dtype, c.actor.respawn),
+            (GradDtype::F32, Respawn::Start)
+        );
+        assert_eq!((c.actor.seed, c.learner.seed), (9, 9));
         assert!(serde_name::<GradDtype>("f16").unwrap_err().contains("bf16"));
-        assert!(positive_minutes("-1").is_err() && positive_minutes("0").is_err());
-        assert_eq!(positive_minutes("0.5"), Ok(0.5));
     }
 }

@@ -164,20 +164,31 @@ pub fn compare(
                 action_repeat: trained_action_repeat(&policy.file)?,
                 ..eval_config.clone()
             };
-            let stage = Arc::new(Stage::load(track).map_err(|err| ClusterError::stage(track, err))?);
+            let stage =
+                Arc::new(Stage::load(track).map_err(|err| ClusterError::stage(track, err))?);
             console.line(&format!(
                 "== evaluating {name} (v{}) on {track}",
                 policy.version
             ));
             let report = evaluate_shown(console, &policy.model, stage, &eval_config)?;
             console.line(report.table().trim_end());
-            report.write(&run_dir.join("eval").join(format!("{track}-v{}", policy.version)))?;
+            report.write(
+                &run_dir
+                    .join("eval")
+                    .join(format!("{track}-v{}", policy.version)),
+            )?;
             evals.push(report);
         }
         let curve = read_metrics(&run_dir.join(rally_runs::files::METRICS))?
             .into_iter()
             .filter(|row| row.runs_total > 0)
-            .map(|row| (row.env_steps as f64, row.mean_speed_kmh, row.mean_distance_m))
+            .map(|row| {
+                (
+                    row.env_steps as f64,
+                    row.mean_speed_kmh,
+                    row.mean_distance_m,
+                )
+            })
             .collect();
         outcomes.push(Outcome {
             variant: variant.to_string(),
@@ -277,7 +288,9 @@ mod tests {
             variants: vec!["random".into()],
             ..options.clone()
         };
-        let err = chosen_variants(Factor::Respawn, &wrong).unwrap_err().to_string();
+        let err = chosen_variants(Factor::Respawn, &wrong)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("random-checkpoint"), "{err}");
         let twice = CompareOptions {
             train_args: vec!["--head=continuous".into()],

@@ -34,7 +34,10 @@ pub(super) fn write_report(
         md,
         "| {factor} | stage | env steps trained | mean distance/run (m) | mean speed (km/h) | hits/km | crashes | exploration |"
     );
-    let _ = writeln!(md, "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+    let _ = writeln!(
+        md,
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
     for o in outcomes {
         let trained = o.curve.last().map_or(0.0, |c| c.0);
         for e in &o.evals {
@@ -95,7 +98,10 @@ pub(super) fn write_report(
         let _ = writeln!(md, "\n![training speed](training-speed.png)\n");
         let _ = writeln!(md, "![training distance](training-distance.png)\n");
     } else {
-        let _ = writeln!(md, "\nNo variant finished a training run: no training curves.\n");
+        let _ = writeln!(
+            md,
+            "\nNo variant finished a training run: no training curves.\n"
+        );
     }
     let _ = writeln!(md, "![evaluation distance](eval-distance.png)\n");
     let _ = writeln!(md, "Run folders:");

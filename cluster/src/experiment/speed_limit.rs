@@ -38,7 +38,11 @@ pub fn speed_limit(
     if options.limits.is_empty() {
         return Err(ClusterError::Config("--limits is empty".into()));
     }
-    if let Some(bad) = options.limits.iter().find(|l| !(l.is_finite() && **l > 0.0)) {
+    if let Some(bad) = options
+        .limits
+        .iter()
+        .find(|l| !(l.is_finite() && **l > 0.0))
+    {
         return Err(ClusterError::Config(format!(
             "--limits: {bad} is not a positive speed in km/h"
         )));
@@ -74,7 +78,9 @@ pub fn speed_limit(
             console.line(&format!("== {track}, speed limit {limit}"));
             let report = evaluate_shown(console, &policy.model, stage.clone(), &config)?;
             let f = &report.figures;
-            let hits_per_km = f.hits_per_km.map_or_else(String::new, |h| format!("{h:.3}"));
+            let hits_per_km = f
+                .hits_per_km
+                .map_or_else(String::new, |h| format!("{h:.3}"));
             let _ = writeln!(
                 csv,
                 "{track},{limit},{},{:.3},{},{hits_per_km},{:.2},{}",
