@@ -6,7 +6,7 @@ use prost::Message;
 use rally_agent::codec::{self, GradientsMeta};
 use rally_agent::{
     compute_gradients, A3cConfig, Action, ActorCritic, AgentError, LstmState, ModelConfig,
-    Observation, Rollout, RolloutStep, Sampling,
+    PolicyInput, Rollout, RolloutStep, Sampling,
 };
 use rally_bus::{put_reliable, Keys, RunStats, Session};
 use rally_game_bridge::{Backoff, ClientError, GameClient, ResetTo, SessionOptions};
@@ -156,7 +156,7 @@ impl Worker {
             let mut steps = Vec::with_capacity(t_max);
             let mut policy_state = state;
             for _ in 0..t_max {
-                let observation = Observation {
+                let observation = PolicyInput {
                     image: std::mem::take(&mut frame.image),
                     speed_mps: frame.telemetry.speed_mps,
                     prev_action,
@@ -209,7 +209,7 @@ impl Worker {
             let rollout = Rollout {
                 initial_state,
                 steps,
-                bootstrap: (!done).then(|| Observation {
+                bootstrap: (!done).then(|| PolicyInput {
                     image: frame.image.clone(),
                     speed_mps: frame.telemetry.speed_mps,
                     prev_action,
@@ -319,7 +319,7 @@ impl RunTracker {
 
     fn finish(
         &self,
-        last: &rally_game_bridge::Observation,
+        last: &rally_game_bridge::GameFrame,
         welcome: &Welcome,
         version: Option<u64>,
     ) -> RunStats {

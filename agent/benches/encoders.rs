@@ -15,7 +15,7 @@ use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
 use rally_agent::codec::{
     decode_gradients, encode_gradients, encode_weights, load_weights, GradientsMeta,
 };
-use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, Observation, Sampling};
+use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, PolicyInput, Sampling};
 use rally_agent::optim::{RmsProp, RmsPropConfig};
 use rally_agent::{Action, Dtype};
 use rally_proto::Message;
@@ -29,7 +29,7 @@ fn setup(encoder: EncoderKind) -> (ActorCritic, Rollout, ChaCha8Rng) {
     let cfg = ModelConfig::new(encoder, HeadKind::Discrete);
     let model = ActorCritic::new(&cfg, Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let mut obs = |prev| Observation {
+    let mut obs = |prev| PolicyInput {
         image: (0..cfg.image_bytes()).map(|_| rng.random()).collect(),
         speed_mps: 15.0,
         prev_action: prev,

@@ -21,7 +21,7 @@ use tch::{Kind, Tensor};
 
 use crate::actions::Action;
 use crate::error::AgentError;
-use crate::model::{ActorCritic, LstmState, Observation};
+use crate::model::{ActorCritic, LstmState, PolicyInput};
 
 /// A3C hyper-parameters; defaults after Mnih et al. 2016 and common practice.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -51,7 +51,7 @@ impl Default for A3cConfig {
 /// One step of a rollout: what the policy saw, what it did, what it got.
 #[derive(Clone, Debug)]
 pub struct RolloutStep {
-    pub observation: Observation,
+    pub observation: PolicyInput,
     pub action: Action,
     pub reward: f32,
 }
@@ -64,7 +64,7 @@ pub struct Rollout {
     pub steps: Vec<RolloutStep>,
     /// The observation after the last step, to bootstrap the returns from; `None` when the last
     /// step ended the episode.
-    pub bootstrap: Option<Observation>,
+    pub bootstrap: Option<PolicyInput>,
 }
 
 /// The loss terms of one rollout (sums over its steps, before clipping), for monitoring.
@@ -217,7 +217,7 @@ pub fn compute_gradients(
         return Err(AgentError::Input("empty rollout".into()));
     }
     let device = model.device();
-    let observations: Vec<&Observation> = rollout.steps.iter().map(|s| &s.observation).collect();
+    let observations: Vec<&PolicyInput> = rollout.steps.iter().map(|s| &s.observation).collect();
     let actions: Vec<Action> = rollout.steps.iter().map(|s| s.action).collect();
 
     // Forward through the rollout, then bootstrap from the state it ends in.

@@ -1,10 +1,10 @@
 //! What the policy chooses: one of the paper's 32 control classes (Table I), or continuous
 //! controls from the optional continuous head.
 //!
-//! The table itself lives in `rally-sim` next to the game that interprets it; it is re-exported
-//! here so that the services need only this crate.
+//! The table itself lives in the dependency-free `rally-controls` crate, shared with the game that
+//! interprets it; it is re-exported here so that the services need only this crate.
 
-pub use rally_sim::controls::{control_class, Controls, CONTROL_CLASSES, NUM_CLASSES};
+pub use rally_controls::{control_class, Controls, CONTROL_CLASSES, NUM_CLASSES};
 
 /// One action of the policy.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -13,7 +13,7 @@ use std::collections::HashMap;
 use std::io::Write;
 use std::path::Path;
 
-use safetensors::tensor::{Dtype as StDtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype as StDtype, SafeTensorError, SafeTensors, TensorView};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::AgentError;
@@ -165,8 +165,20 @@ fn read_info(
     st: &SafeTensors,
     meta: &HashMap<String, String>,
 ) -> Result<CheckpointInfo, AgentError> {
-    if meta.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(err(path, format!("not a {FORMAT} checkpoint")));
+    match meta.get("format") {
+        Some(format) if format == FORMAT => {}
+        Some(format) => {
+            return Err(err(
+                path,
+                format!("a safetensors file of format {format:?}, not a {FORMAT} checkpoint"),
+            ))
+        }
+        None => {
+            return Err(err(
+                path,
+                format!("a safetensors file without a format, not a {FORMAT} checkpoint"),
+            ))
+        }
     }
     let config: ModelConfig = serde_json::from_str(
         meta.get("config")
@@ -183,7 +195,7 @@ fn read_info(
         let full = format!("{COUNTER_PREFIX}{name}");
         let t = st
             .tensor(&full)
-            .map_err(|_| err(path, format!("missing {full}")))?;
+            .map_err(|_| err(path, format!("missing tensor {full}")))?;
         if t.dtype() != StDtype::I64 || t.data().len() != 8 {
             return Err(err(path, format!("{full} is not an int64 scalar")));
         }
@@ -205,18 +217,77 @@ fn read_file(path: &Path) -> Result<Vec<u8>, AgentError> {
     std::fs::read(path).map_err(|e| io_err(path, e))
 }
 
+/// The safetensors view of a checkpoint file's bytes and its metadata, or an error that says
+/// what is wrong with the file (safetensors' own errors are terse: "header too small").
+fn parse<'a>(
+    path: &Path,
+    bytes: &'a [u8],
+) -> Result<(SafeTensors<'a>, HashMap<String, String>), AgentError> {
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| err(path, why_unreadable(bytes, e)))?;
+    let st = SafeTensors::deserialize(bytes).map_err(|e| err(path, why_unreadable(bytes, e)))?;
+    Ok((st, meta.metadata().clone().unwrap_or_default()))
+}
+
+/// Says what is wrong with a file safetensors refused: not a safetensors file at all, cut short,
+/// or a header that contradicts itself.
+fn why_unreadable(bytes: &[u8], e: SafeTensorError) -> String {
+    use SafeTensorError as E;
+    let size = bytes.len();
+    let header_len = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")));
+    match e {
+        E::HeaderTooSmall if size == 0 => "empty file, not a safetensors checkpoint".to_string(),
+        E::HeaderTooSmall => {
+            format!("not a safetensors file, or truncated: {size} bytes, shorter than the 8-byte header length")
+        }
+        E::HeaderTooLarge => format!(
+            "not a safetensors file: its first 8 bytes announce a {} byte header",
+            header_len.unwrap_or_default()
+        ),
+        E::InvalidHeaderLength => format!(
+            "truncated, or not a safetensors file: the header is announced as {} bytes but the \
+             file has {size} bytes",
+            header_len.unwrap_or_default()
+        ),
+        E::InvalidHeader(_) | E::InvalidHeaderDeserialization(_) => {
+            format!("not a safetensors file: the header is not safetensors JSON ({e})")
+        }
+        E::MetadataIncompleteBuffer => match expected_size(bytes) {
+            Some(expected) if expected > size => {
+                format!("truncated: {size} of {expected} bytes")
+            }
+            Some(expected) => {
+                format!("{size} bytes, but the header accounts for {expected}: trailing data")
+            }
+            None => format!("the tensor data does not match the header ({size} bytes)"),
+        },
+        E::InvalidOffset(name) => format!("corrupt header: invalid data offsets for tensor {name}"),
+        other => format!("corrupt safetensors file: {other}"),
+    }
+}
+
+/// The file size a safetensors header promises: 8 + header + the end of the last tensor.
+fn expected_size(bytes: &[u8]) -> Option<usize> {
+    let n = usize::try_from(u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?)).ok()?;
+    let header: HashMap<String, serde_json::Value> =
+        serde_json::from_slice(bytes.get(8..8usize.checked_add(n)?)?).ok()?;
+    let data_end = header
+        .iter()
+        .filter(|(name, _)| name.as_str() != "__metadata__")
+        .filter_map(|(_, info)| info.get("data_offsets")?.get(1)?.as_u64())
+        .max()
+        .unwrap_or(0);
+    8usize.checked_add(n)?.checked_add(usize::try_from(data_end).ok()?)
+}
+
 /// The model config, optimizer config and counters of a checkpoint (to build the model to load
 /// it into).
 pub fn info(path: impl AsRef<Path>) -> Result<CheckpointInfo, AgentError> {
     let path = path.as_ref();
     let bytes = read_file(path)?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| err(path, e.to_string()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| err(path, e.to_string()))?;
-    read_info(
-        path,
-        &st,
-        meta.metadata().as_ref().unwrap_or(&HashMap::new()),
-    )
+    let (st, meta) = parse(path, &bytes)?;
+    read_info(path, &st, &meta)
 }
 
 fn view_to_tensor(
@@ -229,13 +300,16 @@ fn view_to_tensor(
     if shape != expected.size() {
         return Err(err(
             path,
-            format!("{name}: shape {shape:?}, expected {:?}", expected.size()),
+            format!(
+                "shape mismatch for {name}: expected {:?}, got {shape:?}",
+                expected.size()
+            ),
         ));
     }
     if v.dtype() != StDtype::F32 {
         return Err(err(
             path,
-            format!("{name}: dtype {:?}, expected F32", v.dtype()),
+            format!("dtype mismatch for {name}: expected F32, got {:?}", v.dtype()),
         ));
     }
     let t = Tensor::from_data_size(v.data(), &shape, Kind::Float);
@@ -255,13 +329,8 @@ pub fn load(
 ) -> Result<Counters, AgentError> {
     let path = path.as_ref();
     let bytes = read_file(path)?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| err(path, e.to_string()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| err(path, e.to_string()))?;
-    let info = read_info(
-        path,
-        &st,
-        meta.metadata().as_ref().unwrap_or(&HashMap::new()),
-    )?;
+    let (st, meta) = parse(path, &bytes)?;
+    let info = read_info(path, &st, &meta)?;
     if &info.config != model.config() {
         return Err(err(
             path,
@@ -276,7 +345,7 @@ pub fn load(
     for (name, p) in model.parameters() {
         let v = st
             .tensor(name)
-            .map_err(|_| err(path, format!("missing parameter {name}")))?;
+            .map_err(|_| err(path, format!("missing tensor {name}")))?;
         params.push(view_to_tensor(path, name, &v, p)?);
     }
     for name in st.names() {
@@ -293,7 +362,7 @@ pub fn load(
             let full = format!("{OPTIMIZER_PREFIX}{name}");
             let v = st
                 .tensor(&full)
-                .map_err(|_| err(path, format!("missing optimizer state {full}")))?;
+                .map_err(|_| err(path, format!("missing tensor {full} (optimizer state)")))?;
             states.push((name.to_string(), view_to_tensor(path, &full, &v, s)?));
         }
     }

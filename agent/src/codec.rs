@@ -12,40 +12,8 @@ use tch::{Device, Kind, Tensor};
 use crate::a3c::{Gradients, LossStats};
 use crate::model::ActorCritic;
 
+pub use crate::error::CodecError;
 pub use rally_proto::bus::Dtype;
-
-/// Why a bus message was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum CodecError {
-    #[error("message is for model {got:?}, this model is {expected:?}")]
-    Model { expected: String, got: String },
-    #[error("tensor {0}: missing")]
-    Missing(String),
-    #[error("tensor {0}: not a parameter of this model")]
-    Unexpected(String),
-    #[error("tensor {0}: given more than once")]
-    Duplicate(String),
-    #[error("tensor {name}: shape {got:?}, expected {expected:?}")]
-    Shape {
-        name: String,
-        expected: Vec<i64>,
-        got: Vec<i64>,
-    },
-    #[error("tensor {name}: unsupported dtype {dtype}")]
-    Dtype { name: String, dtype: i32 },
-    #[error("tensor {name}: {got} bytes of data, expected {expected}")]
-    DataSize {
-        name: String,
-        expected: usize,
-        got: usize,
-    },
-    #[error("tensor {name}: non-finite value {value} at index {index}")]
-    NonFinite {
-        name: String,
-        index: usize,
-        value: f32,
-    },
-}
 
 /// What a gradients message says besides the tensors.
 #[derive(Clone, Debug, Default, PartialEq)]

@@ -31,7 +31,7 @@ pub use checkpoint::Counters;
 pub use codec::{CodecError, GradientsMeta};
 pub use error::AgentError;
 pub use model::{
-    ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, Observation, Sampling,
+    ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, PolicyInput, Sampling,
 };
 pub use optim::{RmsProp, RmsPropConfig};
 pub use reward::RewardKind;

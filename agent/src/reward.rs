@@ -25,8 +25,7 @@
 //!
 //! A non-finite input gives a reward of 0 (never a NaN into the returns).
 
-use std::fmt;
-use std::str::FromStr;
+use strum::VariantNames;
 
 use crate::error::AgentError;
 
@@ -37,11 +36,28 @@ pub const MIN_ROAD_WIDTH_M: f32 = 1.0;
 /// Steepness of the sigmoid reward's penalty, per half road width (the paper's 4).
 pub const SIGMOID_STEEPNESS: f32 = 4.0;
 
-/// Which of the paper's rewards to use.
+/// Which of the paper's rewards to use, by the name used on the command line and in configs.
 #[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantNames,
 )]
 #[serde(rename_all = "kebab-case")]
+#[strum(
+    serialize_all = "kebab-case",
+    parse_err_ty = AgentError,
+    parse_err_fn = RewardKind::unknown
+)]
 pub enum RewardKind {
     /// Mnih et al. 2016: `v cos a`.
     Mnih,
@@ -64,11 +80,14 @@ impl RewardKind {
 
     /// The name used on the command line and in configs.
     pub fn name(self) -> &'static str {
-        match self {
-            RewardKind::Mnih => "mnih",
-            RewardKind::Ours => "ours",
-            RewardKind::OursMargin => "ours-margin",
-            RewardKind::OursSigmoid => "ours-sigmoid",
+        self.into()
+    }
+
+    fn unknown(name: &str) -> AgentError {
+        AgentError::UnknownName {
+            what: "reward",
+            value: name.to_string(),
+            expected: Self::VARIANTS,
         }
     }
 
@@ -102,27 +121,6 @@ impl RewardKind {
     }
 }
 
-impl fmt::Display for RewardKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for RewardKind {
-    type Err = AgentError;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        RewardKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| AgentError::UnknownName {
-                what: "reward",
-                value: s.to_string(),
-                expected: "mnih, ours, ours-margin, ours-sigmoid",
-            })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,7 +137,14 @@ mod tests {
         for k in RewardKind::ALL {
             assert_eq!(k.to_string().parse::<RewardKind>().unwrap(), k);
         }
-        assert!("Ours".parse::<RewardKind>().is_err());
+        let names: Vec<&str> = RewardKind::ALL.iter().map(|k| k.name()).collect();
+        assert_eq!(names, ["mnih", "ours", "ours-margin", "ours-sigmoid"]);
+        assert_eq!(RewardKind::VARIANTS, names);
+        let err = "Ours".parse::<RewardKind>().unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            r#"unknown reward "Ours" (expected one of mnih, ours, ours-margin, ours-sigmoid)"#
+        );
         let json = serde_json::to_string(&RewardKind::OursSigmoid).unwrap();
         assert_eq!(json, "\"ours-sigmoid\"");
     }

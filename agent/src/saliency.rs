@@ -14,7 +14,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::AgentError;
-use crate::model::{ActorCritic, HeadKind, LstmState, Observation};
+use crate::model::{ActorCritic, HeadKind, LstmState, PolicyInput};
 
 /// One block of an encoder: a linear map followed by a ReLU and, for a convolution with
 /// `pool > 1`, a `pool x pool` max pooling of stride `pool`.
@@ -143,7 +143,7 @@ pub struct Saliency {
     pub width: usize,
     pub height: usize,
     /// Gradient with respect to the input image (in the network's `x / 255 - 0.5` units),
-    /// height x width x 3, top row first (the layout of [`Observation::image`]).
+    /// height x width x 3, top row first (the layout of [`PolicyInput::image`]).
     pub gradient: Vec<f32>,
     /// The policy output explained: a class index (discrete head) or 0, the steering mean
     /// (continuous head).
@@ -166,7 +166,7 @@ impl Saliency {
 /// for `observation` with the LSTM in `state`.
 pub fn guided_backprop(
     model: &ActorCritic,
-    observation: &Observation,
+    observation: &PolicyInput,
     state: &LstmState,
     output: usize,
 ) -> Result<Saliency, AgentError> {
@@ -370,7 +370,7 @@ mod tests {
         for head in [HeadKind::Discrete, HeadKind::Continuous] {
             let cfg = ModelConfig::new(EncoderKind::Mnih, head);
             let model = ActorCritic::new(&cfg, Device::Cpu);
-            let obs = Observation {
+            let obs = PolicyInput {
                 image: (0..cfg.image_bytes())
                     .map(|i| (i * 7 % 253) as u8)
                     .collect(),

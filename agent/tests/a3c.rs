@@ -2,15 +2,15 @@
 //! pytorch_reference.rs): state carrying, clipping, errors, a few learning steps.
 
 use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
-use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, Observation, Sampling};
+use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, PolicyInput, Sampling};
 use rally_agent::optim::{RmsProp, RmsPropConfig};
 use rally_agent::Action;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::Device;
 
-fn observation(cfg: &ModelConfig, rng: &mut ChaCha8Rng, prev: Option<Action>) -> Observation {
-    Observation {
+fn observation(cfg: &ModelConfig, rng: &mut ChaCha8Rng, prev: Option<Action>) -> PolicyInput {
+    PolicyInput {
         image: (0..cfg.image_bytes()).map(|_| rng.random()).collect(),
         speed_mps: rng.random_range(0.0..30.0),
         prev_action: prev,
@@ -51,7 +51,7 @@ fn act_and_the_loss_see_the_same_network() {
                 bootstrap: Some(observation(&cfg, &mut rng, prev)),
             };
             // The batched unroll (the loss's path) gives the values act gave step by step.
-            let obs: Vec<&Observation> = rollout.steps.iter().map(|s| &s.observation).collect();
+            let obs: Vec<&PolicyInput> = rollout.steps.iter().map(|s| &s.observation).collect();
             let unrolled = tch::no_grad(|| model.unroll(&obs, &rollout.initial_state)).unwrap();
             let batched = Vec::<f32>::try_from(unrolled.values).unwrap();
             for (a, b) in values.iter().zip(&batched) {

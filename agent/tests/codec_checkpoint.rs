@@ -8,7 +8,7 @@ use rally_agent::checkpoint::{self, Counters};
 use rally_agent::codec::{
     decode_gradients, encode_gradients, encode_weights, load_weights, CodecError, GradientsMeta,
 };
-use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, Observation};
+use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, PolicyInput};
 use rally_agent::optim::{RmsProp, RmsPropConfig};
 use rally_agent::{Action, Dtype, Gradients};
 use tch::{Device, Kind, Tensor};
@@ -30,7 +30,7 @@ fn same_parameters(a: &ActorCritic, b: &ActorCritic) -> bool {
 
 /// Gradients of a real rollout (so that every tensor has non-zero entries).
 fn some_gradients(model: &mut ActorCritic) -> Gradients {
-    let obs = |k: u8| Observation {
+    let obs = |k: u8| PolicyInput {
         image: (0..model.config().image_bytes())
             .map(|i| (i as u8).wrapping_mul(k))
             .collect(),

@@ -17,7 +17,7 @@ use std::process::Command;
 
 use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
 use rally_agent::checkpoint::{self, Counters};
-use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, Observation};
+use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, PolicyInput};
 use rally_agent::{Action, Controls, Gradients, LossStats, NUM_CLASSES};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -171,7 +171,7 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
         ..Default::default()
     };
 
-    let observation = |prev: Option<Action>, rng: &mut ChaCha8Rng| Observation {
+    let observation = |prev: Option<Action>, rng: &mut ChaCha8Rng| PolicyInput {
         image: (0..cfg.image_bytes()).map(|_| rng.random::<u8>()).collect(),
         speed_mps: rng.random_range(0.0..40.0),
         prev_action: prev,
@@ -212,7 +212,7 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
 }
 
 fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, path: &Path) {
-    let obs: Vec<&Observation> = r
+    let obs: Vec<&PolicyInput> = r
         .steps
         .iter()
         .map(|s| &s.observation)

@@ -8,7 +8,7 @@ pub mod segments;
 
 pub use segments::{StageSegments, SEGMENT_M};
 
-use rally_agent::{Action, ActorCritic, AgentError, Observation, Sampling};
+use rally_agent::{Action, ActorCritic, AgentError, PolicyInput, Sampling};
 use rally_sim::controls::{control_class, Controls};
 use rally_sim::{EndReason, Game, GameConfig, ResetPosition, SimError, Stage, Telemetry};
 use rand::SeedableRng;
@@ -373,7 +373,7 @@ fn drive_one(
     let mut prev_action = None;
     let (mut steps, mut speed_sum, mut max_speed) = (0u32, 0.0f64, 0.0f64);
     let end_reason = loop {
-        let observation = Observation {
+        let observation = PolicyInput {
             image: std::mem::take(&mut frame.image),
             speed_mps: frame.telemetry.speed_mps,
             prev_action,

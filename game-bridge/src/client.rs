@@ -7,6 +7,7 @@
 
 use crate::error::ClientError;
 use crate::frame::{self, MAX_SERVER_FRAME_LEN};
+use backon::{BlockingRetryable, ExponentialBuilder};
 use rally_proto::game::{
     self, client_message, server_message, step, ClientMessage, EndReason, ErrorCode, ImageFormat,
     ResetKind, RespawnStrategy, Telemetry, Welcome, PROTOCOL_VERSION,
@@ -70,9 +71,9 @@ pub enum ResetTo {
     Checkpoint(u32),
 }
 
-/// One frame of the game as the actor sees it.
+/// One frame of the game as the client receives it (the wire `Observation`, checked).
 #[derive(Clone, Debug, PartialEq)]
-pub struct Observation {
+pub struct GameFrame {
     /// Frames since the reset (0 for the Reset's answer).
     pub frame: u64,
     /// RGB8, row-major, top row first: width * height * 3 bytes.
@@ -102,6 +103,18 @@ impl Default for Backoff {
             multiplier: 2.0,
             give_up_after: Some(Duration::from_secs(60)),
         }
+    }
+}
+
+impl Backoff {
+    /// The waits between attempts, as the `backon` crate's exponential schedule.
+    fn schedule(&self) -> ExponentialBuilder {
+        let schedule = ExponentialBuilder::new()
+            .with_min_delay(self.initial_delay)
+            .with_max_delay(self.max_delay)
+            .with_factor(self.multiplier as f32)
+            .without_max_times();
+        schedule.with_total_delay(self.give_up_after)
     }
 }
 
@@ -169,30 +182,27 @@ impl GameClient {
         backoff: &Backoff,
     ) -> Result<(Self, Welcome), ClientError> {
         let started = Instant::now();
-        let mut delay = backoff.initial_delay;
         let mut attempt = 1u32;
-        loop {
-            match Self::connect(addr.clone(), options, timeout) {
-                Ok(connected) => return Ok(connected),
-                Err(err) if err.is_retryable() => {
-                    let out_of_time = backoff
+        (|| Self::connect(addr.clone(), options, timeout))
+            .retry(backoff.schedule())
+            .sleep(std::thread::sleep)
+            // The schedule bounds the time spent waiting; this bounds the attempts too (each
+            // may take up to `timeout`).
+            .when(|err| {
+                err.is_retryable()
+                    && backoff
                         .give_up_after
-                        .is_some_and(|limit| started.elapsed() + delay > limit);
-                    if out_of_time {
-                        return Err(err);
-                    }
-                    tracing::debug!(attempt, ?delay, "game server not reachable yet: {err}");
-                    std::thread::sleep(delay);
-                    delay = delay.mul_f64(backoff.multiplier).min(backoff.max_delay);
-                    attempt += 1;
-                }
-                Err(err) => return Err(err),
-            }
-        }
+                        .is_none_or(|limit| started.elapsed() < limit)
+            })
+            .notify(|err, delay| {
+                tracing::debug!(attempt, ?delay, "game server not reachable yet: {err}");
+                attempt += 1;
+            })
+            .call()
     }
 
     /// Starts a new run and returns its first observation.
-    pub fn reset(&mut self, to: ResetTo) -> Result<Observation, ClientError> {
+    pub fn reset(&mut self, to: ResetTo) -> Result<GameFrame, ClientError> {
         let (kind, checkpoint) = match to {
             ResetTo::Default => (ResetKind::Default, 0),
             ResetTo::Start => (ResetKind::Start, 0),
@@ -206,14 +216,14 @@ impl GameClient {
     }
 
     /// Advances one frame with one of the 32 control classes.
-    pub fn step_class(&mut self, class: u32) -> Result<Observation, ClientError> {
+    pub fn step_class(&mut self, class: u32) -> Result<GameFrame, ClientError> {
         self.observe(client_message::Body::Step(game::Step {
             control: Some(step::Control::ActionClass(class)),
         }))
     }
 
     /// Advances one frame with continuous controls.
-    pub fn step(&mut self, controls: Controls) -> Result<Observation, ClientError> {
+    pub fn step(&mut self, controls: Controls) -> Result<GameFrame, ClientError> {
         self.observe(client_message::Body::Step(game::Step {
             control: Some(step::Control::Controls(game::Controls {
                 steering: controls.steering,
@@ -232,7 +242,7 @@ impl GameClient {
         self.send(client_message::Body::Close(game::Close {}))
     }
 
-    fn observe(&mut self, body: client_message::Body) -> Result<Observation, ClientError> {
+    fn observe(&mut self, body: client_message::Body) -> Result<GameFrame, ClientError> {
         let observation = match self.request(body)? {
             server_message::Body::Observation(observation) => observation,
             other => return Err(self.fail(unexpected("Observation", &other))),
@@ -250,7 +260,7 @@ impl GameClient {
             )));
         };
         let end_reason = EndReason::try_from(observation.end_reason).unwrap_or(EndReason::None);
-        Ok(Observation {
+        Ok(GameFrame {
             frame: observation.frame,
             image: observation.image,
             telemetry,

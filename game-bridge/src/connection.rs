@@ -1,15 +1,17 @@
-//! Serves one TCP connection: reads frames, lets its [`Session`] answer them, writes the
+//! Serves one TCP connection: reads frames, lets its [`GameSession`] answer them, writes the
 //! answers, and closes on the first error. Each connection runs on its own thread.
 
 use crate::error::ProtocolError;
-use crate::frame::{self, MAX_CLIENT_FRAME_LEN};
-use crate::session::{Outcome, Session};
+use crate::frame::{self, FrameCodec, FrameError, MAX_CLIENT_FRAME_LEN};
+use crate::session::{GameSession, Outcome};
+use futures_util::StreamExt;
 use rally_proto::game::{client_message::Body, ClientMessage, ErrorCode, ServerMessage};
 use std::net::SocketAddr;
 use std::time::Duration;
-use tokio::io::{AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::TcpStream;
+use tokio_util::codec::FramedRead;
 use tokio_util::sync::CancellationToken;
 
 /// How long a closing connection keeps reading (and discarding) what the client still sends.
@@ -20,7 +22,7 @@ const LINGER: Duration = Duration::from_millis(500);
 /// One client connection.
 pub(crate) struct Connection {
     peer: SocketAddr,
-    reader: BufReader<OwnedReadHalf>,
+    reader: FramedRead<OwnedReadHalf, FrameCodec<ClientMessage>>,
     writer: OwnedWriteHalf,
     /// Bounds both the wait for the next message and the wait to hand over an answer.
     idle_timeout: Duration,
@@ -35,22 +37,22 @@ impl Connection {
         let (read_half, write_half) = stream.into_split();
         Self {
             peer,
-            reader: BufReader::with_capacity(MAX_CLIENT_FRAME_LEN, read_half),
+            reader: FramedRead::new(read_half, FrameCodec::new(MAX_CLIENT_FRAME_LEN)),
             writer: write_half,
             idle_timeout,
         }
     }
 
     /// Serves the session until the client closes, an error, or `shutdown`.
-    pub(crate) async fn serve(mut self, mut session: Session, shutdown: CancellationToken) {
+    pub(crate) async fn serve(mut self, mut session: GameSession, shutdown: CancellationToken) {
         let peer = self.peer;
         loop {
             let read = tokio::select! {
                 _ = shutdown.cancelled() => None,
-                read = tokio::time::timeout(
-                    self.idle_timeout,
-                    frame::read_frame_async::<ClientMessage>(&mut self.reader, MAX_CLIENT_FRAME_LEN),
-                ) => Some(read),
+                read = tokio::time::timeout(self.idle_timeout, self.reader.next()) => {
+                    // The end of the stream between two frames is a clean close.
+                    Some(read.map(|next| next.unwrap_or(Err(FrameError::Closed))))
+                }
             };
             let Some(read) = read else {
                 let err =
@@ -141,7 +143,7 @@ impl Connection {
         let _ = self.writer.shutdown().await;
         let mut discard = [0u8; 4096];
         let drain = async {
-            while let Ok(n) = self.reader.read(&mut discard).await {
+            while let Ok(n) = self.reader.get_mut().read(&mut discard).await {
                 if n == 0 {
                     break;
                 }

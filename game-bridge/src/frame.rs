@@ -1,12 +1,17 @@
 //! Framing: each message is a 4-byte big-endian length N, then N bytes of one protobuf message.
 //!
-//! The length is checked against a limit before anything is allocated, so a bogus prefix (an
-//! HTTP request read as a length is about 1.2 GB) costs nothing. Blocking readers and writers
-//! serve the client; async ones serve the server.
+//! [`FrameCodec`] is tokio-util's `LengthDelimitedCodec` (which checks the length against the
+//! limit before it allocates anything, so a bogus prefix such as an HTTP request, read as a
+//! length of about 1.2 GB, costs nothing) plus the protobuf decoding and errors that say what was
+//! wrong. The server reads through it with `FramedRead`; the blocking client with [`read_frame`],
+//! which reads exactly one frame's bytes.
 
+use bytes::BytesMut;
 use prost::Message;
 use std::io::{self, Read, Write};
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use std::marker::PhantomData;
+use tokio::io::{AsyncWrite, AsyncWriteExt};
+use tokio_util::codec::{Decoder, LengthDelimitedCodec};
 
 /// Bytes of the length prefix.
 pub const HEADER_LEN: usize = 4;
@@ -35,7 +40,85 @@ pub enum FrameError {
     #[error("frame body does not decode: {0}")]
     Decode(#[from] prost::DecodeError),
     #[error(transparent)]
-    Io(io::Error),
+    Io(#[from] io::Error),
+}
+
+/// Decodes frames holding one `M` each, refusing lengths over a limit.
+#[derive(Debug)]
+pub struct FrameCodec<M> {
+    lengths: LengthDelimitedCodec,
+    limit: usize,
+    /// Body length of the frame whose header has been read and whose body is still incomplete.
+    pending_body: Option<usize>,
+    message: PhantomData<fn() -> M>,
+}
+
+impl<M> FrameCodec<M> {
+    pub fn new(limit: usize) -> Self {
+        Self {
+            lengths: LengthDelimitedCodec::builder()
+                .length_field_type::<u32>()
+                .big_endian()
+                .max_frame_length(limit)
+                .new_codec(),
+            limit,
+            pending_body: None,
+            message: PhantomData,
+        }
+    }
+
+    /// How many more bytes the frame being read needs, beyond the `buffered` ones.
+    fn wanted(&self, buffered: usize) -> usize {
+        match self.pending_body {
+            Some(body) => body.saturating_sub(buffered),
+            None => HEADER_LEN.saturating_sub(buffered),
+        }
+    }
+}
+
+impl<M: Message + Default> Decoder for FrameCodec<M> {
+    type Item = M;
+    type Error = FrameError;
+
+    fn decode(&mut self, src: &mut BytesMut) -> Result<Option<M>, FrameError> {
+        if self.pending_body.is_none() && src.len() >= HEADER_LEN {
+            let header: [u8; HEADER_LEN] = src[..HEADER_LEN].try_into().expect("4 bytes");
+            let len = u32::from_be_bytes(header) as usize;
+            // The codec refuses this too, but its error does not say how large.
+            if len > self.limit {
+                return Err(FrameError::TooLarge {
+                    len,
+                    limit: self.limit,
+                });
+            }
+            self.pending_body = Some(len);
+        }
+        match self.lengths.decode(src)? {
+            Some(body) => {
+                self.pending_body = None;
+                Ok(Some(M::decode(body.freeze())?))
+            }
+            None => Ok(None),
+        }
+    }
+
+    fn decode_eof(&mut self, src: &mut BytesMut) -> Result<Option<M>, FrameError> {
+        if let Some(message) = self.decode(src)? {
+            return Ok(Some(message));
+        }
+        match self.pending_body {
+            // The header was consumed: `src` holds only part of the body.
+            Some(body) => Err(FrameError::Truncated {
+                received: HEADER_LEN + src.len(),
+                expected: HEADER_LEN + body,
+            }),
+            None if src.is_empty() => Ok(None),
+            None => Err(FrameError::Truncated {
+                received: src.len(),
+                expected: HEADER_LEN,
+            }),
+        }
+    }
 }
 
 /// Encodes `message` with its length prefix into one buffer, so it goes out in one write.
@@ -51,96 +134,38 @@ pub fn encode_frame(message: &impl Message) -> Vec<u8> {
     buffer
 }
 
-/// Checks a length prefix against `limit`.
-fn body_len(header: [u8; HEADER_LEN], limit: usize) -> Result<usize, FrameError> {
-    let len = u32::from_be_bytes(header) as usize;
-    if len > limit {
-        return Err(FrameError::TooLarge { len, limit });
-    }
-    Ok(len)
-}
-
-/// Reads into `buffer` until it is full; tells a clean close at byte 0 from a truncation.
-/// `offset` is how many bytes of the frame came before `buffer`, for the error message.
-fn read_full(
-    reader: &mut impl Read,
-    buffer: &mut [u8],
-    offset: usize,
-    expected: usize,
-) -> Result<(), FrameError> {
-    let mut filled = 0;
-    while filled < buffer.len() {
-        match reader.read(&mut buffer[filled..]) {
-            Ok(0) if offset + filled == 0 => return Err(FrameError::Closed),
-            Ok(0) => {
-                return Err(FrameError::Truncated {
-                    received: offset + filled,
-                    expected,
-                })
-            }
-            Ok(n) => filled += n,
-            Err(err) if err.kind() == io::ErrorKind::Interrupted => {}
-            Err(err) => return Err(FrameError::Io(err)),
-        }
-    }
-    Ok(())
-}
-
-/// Reads one frame and decodes it as `M` (blocking).
+/// Reads one frame and decodes it as `M` (blocking). Reads exactly the frame's bytes, never
+/// into the next frame, so it can be called on a bare stream.
 pub fn read_frame<M: Message + Default>(
     reader: &mut impl Read,
     limit: usize,
 ) -> Result<M, FrameError> {
-    let mut header = [0u8; HEADER_LEN];
-    read_full(reader, &mut header, 0, HEADER_LEN)?;
-    let len = body_len(header, limit)?;
-    let mut body = vec![0u8; len];
-    read_full(reader, &mut body, HEADER_LEN, HEADER_LEN + len)?;
-    Ok(M::decode(body.as_slice())?)
+    let mut codec = FrameCodec::<M>::new(limit);
+    let mut buffer = BytesMut::new();
+    loop {
+        if let Some(message) = codec.decode(&mut buffer)? {
+            return Ok(message);
+        }
+        let start = buffer.len();
+        buffer.resize(start + codec.wanted(start).max(1), 0);
+        let read = loop {
+            match reader.read(&mut buffer[start..]) {
+                Err(err) if err.kind() == io::ErrorKind::Interrupted => {}
+                other => break other,
+            }
+        };
+        let read = read?;
+        buffer.truncate(start + read);
+        if read == 0 {
+            return codec.decode_eof(&mut buffer)?.ok_or(FrameError::Closed);
+        }
+    }
 }
 
 /// Writes one frame (blocking) and flushes it.
 pub fn write_frame(writer: &mut impl Write, message: &impl Message) -> io::Result<()> {
     writer.write_all(&encode_frame(message))?;
     writer.flush()
-}
-
-/// Async twin of [`read_full`].
-async fn read_full_async(
-    reader: &mut (impl AsyncRead + Unpin),
-    buffer: &mut [u8],
-    offset: usize,
-    expected: usize,
-) -> Result<(), FrameError> {
-    let mut filled = 0;
-    while filled < buffer.len() {
-        match reader.read(&mut buffer[filled..]).await {
-            Ok(0) if offset + filled == 0 => return Err(FrameError::Closed),
-            Ok(0) => {
-                return Err(FrameError::Truncated {
-                    received: offset + filled,
-                    expected,
-                })
-            }
-            Ok(n) => filled += n,
-            Err(err) if err.kind() == io::ErrorKind::Interrupted => {}
-            Err(err) => return Err(FrameError::Io(err)),
-        }
-    }
-    Ok(())
-}
-
-/// Reads one frame and decodes it as `M` (async).
-pub async fn read_frame_async<M: Message + Default>(
-    reader: &mut (impl AsyncRead + Unpin),
-    limit: usize,
-) -> Result<M, FrameError> {
-    let mut header = [0u8; HEADER_LEN];
-    read_full_async(reader, &mut header, 0, HEADER_LEN).await?;
-    let len = body_len(header, limit)?;
-    let mut body = vec![0u8; len];
-    read_full_async(reader, &mut body, HEADER_LEN, HEADER_LEN + len).await?;
-    Ok(M::decode(body.as_slice())?)
 }
 
 /// Writes one frame (async) and flushes it.
@@ -155,7 +180,9 @@ pub async fn write_frame_async(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use futures_util::StreamExt;
     use rally_proto::game::{client_message::Body, ClientMessage, Hello, Step};
+    use tokio_util::codec::FramedRead;
 
     fn hello() -> ClientMessage {
         ClientMessage {
@@ -209,7 +236,8 @@ mod tests {
     fn oversized_prefix_is_refused_before_reading_the_body() {
         // "GET " read as a big-endian length.
         let wire = b"GET / HTTP/1.1\r\n";
-        let result = read_frame::<ClientMessage>(&mut wire.as_slice(), MAX_CLIENT_FRAME_LEN);
+        let mut reader = wire.as_slice();
+        let result = read_frame::<ClientMessage>(&mut reader, MAX_CLIENT_FRAME_LEN);
         match result {
             Err(FrameError::TooLarge { len, limit }) => {
                 assert_eq!(len, 0x4745_5420);
@@ -217,6 +245,7 @@ mod tests {
             }
             other => panic!("expected TooLarge, got {other:?}"),
         }
+        assert_eq!(reader.len(), wire.len() - HEADER_LEN, "read past the header");
     }
 
     #[test]
@@ -248,19 +277,27 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn async_reader_agrees_with_blocking_writer() {
+    async fn framed_reader_agrees_with_blocking_writer() {
         let mut wire = Vec::new();
         write_frame(&mut wire, &hello()).unwrap();
+        write_frame(&mut wire, &hello()).unwrap();
         wire.extend_from_slice(&[0, 1, 0, 1]); // a header of 65537 bytes, one over the limit
-        let mut reader = wire.as_slice();
-        let first: ClientMessage = read_frame_async(&mut reader, MAX_CLIENT_FRAME_LEN)
-            .await
-            .unwrap();
-        assert_eq!(first, hello());
-        let second = read_frame_async::<ClientMessage>(&mut reader, MAX_CLIENT_FRAME_LEN).await;
-        assert!(matches!(
-            second,
-            Err(FrameError::TooLarge { len: 65537, .. })
-        ));
+        let codec = FrameCodec::<ClientMessage>::new(MAX_CLIENT_FRAME_LEN);
+        let mut reader = FramedRead::new(wire.as_slice(), codec);
+        for _ in 0..2 {
+            assert_eq!(reader.next().await.unwrap().unwrap(), hello());
+        }
+        let third = reader.next().await.unwrap();
+        assert!(matches!(third, Err(FrameError::TooLarge { len: 65537, .. })));
+
+        let cut = encode_frame(&hello());
+        let mut reader = FramedRead::new(&cut[..cut.len() - 1], FrameCodec::<ClientMessage>::new(64));
+        let truncated = reader.next().await.unwrap();
+        assert!(
+            matches!(truncated, Err(FrameError::Truncated { .. })),
+            "{truncated:?}"
+        );
+        let mut reader = FramedRead::new(&[][..], FrameCodec::<ClientMessage>::new(64));
+        assert!(reader.next().await.is_none(), "a clean close is the end");
     }
 }

@@ -11,6 +11,6 @@ pub mod frame;
 pub mod server;
 pub mod session;
 
-pub use client::{Backoff, GameClient, Observation, ResetTo, SessionOptions};
+pub use client::{Backoff, GameClient, GameFrame, ResetTo, SessionOptions};
 pub use error::{ClientError, ProtocolError};
 pub use server::{Server, ServerConfig, ServerError, ServerHandle};

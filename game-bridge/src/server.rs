@@ -3,7 +3,7 @@
 
 use crate::connection::Connection;
 use crate::error::ProtocolError;
-use crate::session::{Session, SessionLimits, StageCatalog};
+use crate::session::{GameSession, SessionLimits, StageCatalog};
 use rally_proto::game::ErrorCode;
 use std::future::Future;
 use std::net::SocketAddr;
@@ -137,7 +137,7 @@ impl Server {
                 continue;
             };
             tracing::info!(%peer, "client connected");
-            let session = Session::new(Arc::clone(&self.catalog), self.config.limits.clone());
+            let session = GameSession::new(Arc::clone(&self.catalog), self.config.limits.clone());
             match spawn_session_thread(
                 stream,
                 peer,
@@ -171,7 +171,7 @@ impl Server {
 fn spawn_session_thread(
     stream: tokio::net::TcpStream,
     peer: SocketAddr,
-    session: Session,
+    session: GameSession,
     idle_timeout: Duration,
     stopping: CancellationToken,
 ) -> std::io::Result<tokio::sync::oneshot::Receiver<()>> {

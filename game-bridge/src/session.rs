@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use std::ops::RangeInclusive;
 use std::sync::{Arc, Mutex};
 
-/// Image side used when a Hello leaves the size at 0.
+/// Image side used when a Hello leaves the size at 0 (clamped to the server's range).
 pub const DEFAULT_IMAGE_SIDE: u32 = 84;
 
 /// The stages a server offers and how it finds them, shared by all its sessions.
@@ -135,13 +135,13 @@ enum Run {
 }
 
 /// One connection's game session. Every error is final: the server sends it and closes.
-pub struct Session {
+pub struct GameSession {
     catalog: Arc<StageCatalog>,
     limits: SessionLimits,
     state: State,
 }
 
-impl Session {
+impl GameSession {
     pub fn new(catalog: Arc<StageCatalog>, limits: SessionLimits) -> Self {
         Self {
             catalog,
@@ -227,8 +227,11 @@ impl Session {
     }
 
     fn image_side(&self, field: &str, requested: u32) -> Result<u32, ProtocolError> {
+        let (min, max) = (*self.limits.image_side.start(), *self.limits.image_side.end());
+        // Zero is protobuf's unset value and must always be safe: the default side, brought into
+        // this server's range (a server started with --max-image-side 64 gives 64).
         let side = if requested == 0 {
-            DEFAULT_IMAGE_SIDE
+            DEFAULT_IMAGE_SIDE.clamp(min, max.max(min))
         } else {
             requested
         };

@@ -401,3 +401,56 @@ fn shutdown_tells_connected_clients() {
     assert_eq!(code, ErrorCode::ShuttingDown);
     expect_closed(&mut stream);
 }
+
+#[test]
+fn a_zero_image_size_is_the_default_clamped_to_the_servers_range() {
+    use rally_game_bridge::session::SessionLimits;
+    use rally_proto::game::server_message;
+    let server = ServerHandle::spawn(ServerConfig {
+        limits: SessionLimits {
+            image_side: 16..=64,
+        },
+        ..test_config()
+    })
+    .unwrap();
+    let addr = server.local_addr();
+    // Zero is what an unset field reads as: it must work on every server.
+    let mut stream = raw_connect(addr);
+    send(
+        &mut stream,
+        Body::Hello(Hello {
+            image_width: 0,
+            image_height: 0,
+            ..hello(0)
+        }),
+    );
+    match receive(&mut stream).body {
+        Some(server_message::Body::Welcome(welcome)) => {
+            assert_eq!((welcome.image_width, welcome.image_height), (64, 64));
+        }
+        other => panic!("expected a Welcome, got {other:?}"),
+    }
+    send(&mut stream, reset(ResetKind::Start, 0));
+    assert_eq!(expect_observation(&mut stream).image.len(), 64 * 64 * 3);
+    // An explicit size over the maximum is still refused.
+    let message = refused_after(
+        addr,
+        vec![Body::Hello(Hello {
+            image_width: 84,
+            image_height: 0,
+            ..hello(0)
+        })],
+        ErrorCode::InvalidArgument,
+    );
+    assert!(message.contains("image_width 84"), "{message}");
+    // On a default server zero still means 84.
+    let default_server = start_server();
+    let mut stream = raw_connect(default_server.local_addr());
+    send(&mut stream, Body::Hello(hello(0)));
+    match receive(&mut stream).body {
+        Some(server_message::Body::Welcome(welcome)) => {
+            assert_eq!((welcome.image_width, welcome.image_height), (84, 84));
+        }
+        other => panic!("expected a Welcome, got {other:?}"),
+    }
+}

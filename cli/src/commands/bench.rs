@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::{Args as ClapArgs, Subcommand};
 use rally_agent::{
     compute_gradients, A3cConfig, Action, ActorCritic, EncoderKind, HeadKind, ModelConfig,
-    Observation, Rollout, RolloutStep, Sampling,
+    PolicyInput, Rollout, RolloutStep, Sampling,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -52,7 +52,7 @@ fn run_compute(args: ComputeArgs) -> Result<()> {
     let config = ModelConfig::new(args.encoder, HeadKind::Discrete);
     let mut model = ActorCritic::try_new(&config, tch::Device::Cpu)?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let observation = |rng: &mut ChaCha8Rng, prev| Observation {
+    let observation = |rng: &mut ChaCha8Rng, prev| PolicyInput {
         image: (0..config.image_bytes()).map(|_| rng.random()).collect(),
         speed_mps: 15.0,
         prev_action: prev,

@@ -5,7 +5,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_agent::saliency::{explained_output, guided_backprop};
-use rally_agent::{Action, ActorCritic, HeadKind, LstmState, Observation, Sampling};
+use rally_agent::{Action, ActorCritic, HeadKind, LstmState, PolicyInput, Sampling};
 use rally_eval::action_controls;
 use rally_plot::RgbFrame;
 use rally_sim::{Game, GameConfig, ResetPosition, Stage};
@@ -45,7 +45,7 @@ pub struct Args {
 /// One step kept for explaining: what the policy saw and did.
 struct Kept {
     step: u32,
-    observation: Observation,
+    observation: PolicyInput,
     state: LstmState,
     action: Action,
     probability: Option<f32>,
@@ -172,7 +172,7 @@ fn drive(
     let mut spread = Spread::new(args.frames);
     let mut step = 0u32;
     let end = loop {
-        let observation = Observation {
+        let observation = PolicyInput {
             image: std::mem::take(&mut frame.image),
             speed_mps: frame.telemetry.speed_mps,
             prev_action,
@@ -333,7 +333,7 @@ mod tests {
             if spread.wants(step) {
                 spread.push(Kept {
                     step,
-                    observation: Observation {
+                    observation: PolicyInput {
                         image: Vec::new(),
                         speed_mps: 0.0,
                         prev_action: None,

@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use image::imageops::FilterType;
 use image::RgbImage;
-use rally_agent::{ActorCritic, HeadKind, Observation, Sampling};
+use rally_agent::{ActorCritic, HeadKind, PolicyInput, Sampling};
 use rally_plot::{RgbFrame, SheetCell};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -72,7 +72,7 @@ pub fn run(args: Args) -> Result<()> {
         let name = file_name(file);
         let image = network_input(file, &model)?;
         let speed_kmh = speeds.get(&name).copied().unwrap_or(0.0);
-        let observation = Observation {
+        let observation = PolicyInput {
             image: image.as_raw().clone(),
             speed_mps: speed_kmh / 3.6,
             prev_action,

@@ -1,0 +1,328 @@
+//! The actor-critic network: its parameters and the forward pass from images, speeds and
+//! previous actions to the policy outputs and values.
+
+use std::fmt;
+
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+use super::architecture::{ConvLayer, HeadKind, FC_SIZE, POLICY_INIT_SCALE};
+use super::config::ModelConfig;
+use super::lstm::{Lstm, LstmState};
+use super::policy_input::PolicyInput;
+use crate::actions::{Action, NUM_CLASSES};
+use crate::error::AgentError;
+use crate::reward::SPEED_SCALE_MPS;
+
+/// The policy and value of a run of steps (see [`ActorCritic::unroll`]).
+pub struct Unrolled {
+    /// `[T, policy_outputs]`: logits, or (steering mean, gas mean, brake logit, hand brake logit).
+    pub policy: Tensor,
+    /// `[T]`.
+    pub values: Tensor,
+    /// The state after the last step.
+    pub state: LstmState,
+}
+
+/// The actor-critic network, owning its parameters. One per thread.
+pub struct ActorCritic {
+    pub(super) config: ModelConfig,
+    pub(super) device: Device,
+    vs: nn::VarStore,
+    pub(crate) convs: Vec<(nn::Conv2D, ConvLayer)>,
+    pub(crate) fc: nn::Linear,
+    lstm: Lstm,
+    policy: nn::Linear,
+    /// `[2]`, continuous head only: log standard deviations of steering and gas (pre-squash).
+    pub(super) log_std: Option<Tensor>,
+    value: nn::Linear,
+    /// Every parameter, sorted by name (shallow copies sharing the VarStore's storage).
+    params: Vec<(String, Tensor)>,
+}
+
+impl fmt::Debug for ActorCritic {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ActorCritic")
+            .field("config", &self.config)
+            .field("device", &self.device)
+            .field("parameters", &self.num_parameters())
+            .finish()
+    }
+}
+
+impl ActorCritic {
+    /// Builds a freshly initialised network (PyTorch's default initialisation, from libtorch's
+    /// global generator: `tch::manual_seed` makes it repeatable). Panics on an invalid config;
+    /// see [`ActorCritic::try_new`].
+    pub fn new(config: &ModelConfig, device: Device) -> Self {
+        Self::try_new(config, device).expect("invalid model config")
+    }
+
+    pub fn try_new(config: &ModelConfig, device: Device) -> Result<Self, AgentError> {
+        config.validate()?;
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let mut convs = Vec::new();
+        let mut in_channels = 3;
+        for (i, l) in config.encoder.conv_layers().iter().enumerate() {
+            let cfg = nn::ConvConfig {
+                stride: l.stride,
+                ..Default::default()
+            };
+            let conv = nn::conv2d(
+                &root / format!("conv{}", i + 1),
+                in_channels,
+                l.out_channels,
+                l.kernel,
+                cfg,
+            );
+            convs.push((conv, *l));
+            in_channels = l.out_channels;
+        }
+        let (c, h, w) = config.conv_output()?;
+        let fc = nn::linear(&root / "fc", c * h * w, FC_SIZE, Default::default());
+        let hidden = config.lstm_size;
+        let input = config.lstm_input();
+        // PyTorch's LSTMCell initialisation: U(-1/sqrt(hidden), 1/sqrt(hidden)) for everything.
+        let k = 1.0 / (hidden as f64).sqrt();
+        let init = nn::Init::Uniform { lo: -k, up: k };
+        let lp = &root / "lstm";
+        let lstm = Lstm {
+            weight_ih: lp.var("weight_ih", &[4 * hidden, input], init),
+            weight_hh: lp.var("weight_hh", &[4 * hidden, hidden], init),
+            bias_ih: lp.var("bias_ih", &[4 * hidden], init),
+            bias_hh: lp.var("bias_hh", &[4 * hidden], init),
+        };
+        let policy = nn::linear(
+            &root / "policy",
+            hidden,
+            config.head.policy_outputs(),
+            Default::default(),
+        );
+        tch::no_grad(|| {
+            let _ = policy.ws.shallow_clone().g_mul_scalar_(POLICY_INIT_SCALE);
+        });
+        let log_std = match config.head {
+            HeadKind::Discrete => None,
+            HeadKind::Continuous => Some((&root / "policy").zeros("log_std", &[2])),
+        };
+        let value = nn::linear(&root / "value", hidden, 1, Default::default());
+        let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+        params.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(Self {
+            config: config.clone(),
+            device,
+            vs,
+            convs,
+            fc,
+            lstm,
+            policy,
+            log_std,
+            value,
+            params,
+        })
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The id that goes into bus messages, e.g. `"paper/discrete"`.
+    pub fn id(&self) -> String {
+        self.config.id()
+    }
+
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// Every parameter with its name, sorted by name. The tensors share the model's storage:
+    /// changing them in place (under `tch::no_grad`) changes the model; copy to snapshot.
+    pub fn parameters(&self) -> &[(String, Tensor)] {
+        &self.params
+    }
+
+    /// The parameter called `name`.
+    pub fn parameter(&self, name: &str) -> Option<&Tensor> {
+        self.params
+            .binary_search_by(|(n, _)| n.as_str().cmp(name))
+            .ok()
+            .map(|i| &self.params[i].1)
+    }
+
+    /// Number of scalar parameters.
+    pub fn num_parameters(&self) -> usize {
+        self.params.iter().map(|(_, t)| t.numel()).sum()
+    }
+
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    /// The state at the start of an episode: zeros.
+    pub fn initial_state(&self) -> LstmState {
+        LstmState::zeros(self.config.lstm_size, self.device)
+    }
+
+    /// Clears every parameter's gradient.
+    pub fn zero_grad(&mut self) {
+        for (_, p) in &mut self.params {
+            p.zero_grad();
+        }
+    }
+
+    /// Copies every parameter of `other` (same config) into this model.
+    pub fn copy_from(&mut self, other: &ActorCritic) -> Result<(), AgentError> {
+        if other.config != self.config {
+            return Err(AgentError::Mismatch(format!(
+                "cannot copy {} into {}",
+                other.id(),
+                self.id()
+            )));
+        }
+        tch::no_grad(|| {
+            for ((_, dst), (_, src)) in self.params.iter_mut().zip(&other.params) {
+                dst.copy_(src);
+            }
+        });
+        Ok(())
+    }
+
+    /// `[N, 3, H, W]` floats, `x / 255 - 0.5`, from N RGB8 HWC images.
+    pub fn images_tensor(&self, images: &[&[u8]]) -> Result<Tensor, AgentError> {
+        let n = self.config.image_bytes();
+        let mut all = Vec::with_capacity(n * images.len());
+        for (i, im) in images.iter().enumerate() {
+            if im.len() != n {
+                return Err(AgentError::Input(format!(
+                    "image {i} has {} bytes, expected {n} ({}x{} RGB8)",
+                    im.len(),
+                    self.config.image_width,
+                    self.config.image_height
+                )));
+            }
+            all.extend_from_slice(im);
+        }
+        let (h, w) = (self.config.image_height, self.config.image_width);
+        let t = Tensor::from_data_size(&all, &[images.len() as i64, h, w, 3], Kind::Uint8);
+        Ok(t.to_device(self.device)
+            .permute([0, 3, 1, 2])
+            .to_kind(Kind::Float)
+            .g_div_scalar(255.0)
+            .g_sub_scalar(0.5)
+            .contiguous())
+    }
+
+    /// The previous-action input for this model's head.
+    pub fn action_input(&self, action: Option<&Action>, out: &mut Vec<f32>) {
+        match self.config.head {
+            HeadKind::Discrete => {
+                let start = out.len();
+                out.resize(start + NUM_CLASSES, 0.0);
+                if let Some(a) = action {
+                    let k = a.class() as usize;
+                    if k < NUM_CLASSES {
+                        out[start + k] = 1.0;
+                    }
+                }
+            }
+            HeadKind::Continuous => {
+                let c = action.map(|a| a.controls()).unwrap_or_default();
+                out.extend_from_slice(&[c.steering, c.gas, c.brake, c.hand_brake]);
+            }
+        }
+    }
+
+    /// `[N, 1 + action_inputs]`: scaled speed and previous action of each observation.
+    pub fn extras_tensor(&self, obs: &[&PolicyInput]) -> Tensor {
+        let width = 1 + self.config.head.action_inputs();
+        let mut v = Vec::with_capacity(obs.len() * width as usize);
+        for o in obs {
+            let speed = if o.speed_mps.is_finite() {
+                o.speed_mps
+            } else {
+                0.0
+            };
+            v.push(speed / SPEED_SCALE_MPS);
+            self.action_input(o.prev_action.as_ref(), &mut v);
+        }
+        Tensor::from_slice(&v)
+            .reshape([obs.len() as i64, width])
+            .to_device(self.device)
+    }
+
+    /// The convolutions and the fully connected layer: `[N, 3, H, W]` -> `[N, FC_SIZE]`.
+    pub fn encode(&self, images: &Tensor) -> Tensor {
+        let mut x = images.shallow_clone();
+        for (conv, l) in &self.convs {
+            x = conv.forward(&x).relu();
+            if l.pool > 1 {
+                x = x.max_pool2d([l.pool, l.pool], [l.pool, l.pool], [0, 0], [1, 1], false);
+            }
+        }
+        self.fc.forward(&x.flatten(1, -1)).relu()
+    }
+
+    /// One LSTM step (PyTorch's LSTMCell, gates in the order i, f, g, o).
+    pub fn lstm_step(&self, input: &Tensor, state: &LstmState) -> LstmState {
+        self.lstm.step(input, state)
+    }
+
+    /// Policy outputs `[N, P]` and values `[N]` from LSTM outputs `[N, lstm_size]`.
+    pub fn heads(&self, h: &Tensor) -> (Tensor, Tensor) {
+        (self.policy.forward(h), self.value.forward(h).squeeze_dim(1))
+    }
+
+    /// Runs the network over consecutive steps of one episode from `state` (with gradients
+    /// unless called under `tch::no_grad`): the convolutions in one batch, then the LSTM step
+    /// by step.
+    pub fn unroll(&self, obs: &[&PolicyInput], state: &LstmState) -> Result<Unrolled, AgentError> {
+        if obs.is_empty() {
+            return Err(AgentError::Input("no observations to unroll".into()));
+        }
+        let images: Vec<&[u8]> = obs.iter().map(|o| o.image.as_slice()).collect();
+        let features = self.encode(&self.images_tensor(&images)?);
+        let inputs = Tensor::cat(&[features, self.extras_tensor(obs)], 1);
+        let state = state.to(self.device);
+        let (hs, state) = if obs.len() == 1 {
+            let next = self.lstm_step(&inputs, &state);
+            (next.h.shallow_clone(), next)
+        } else {
+            self.lstm.sequence(&inputs, &state)
+        };
+        let (policy, values) = self.heads(&hs);
+        Ok(Unrolled {
+            policy,
+            values,
+            state,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::EncoderKind;
+
+    #[test]
+    fn sizes() {
+        let mnih = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
+        let m = ActorCritic::new(&mnih, Device::Cpu);
+        // conv 3088 + 8224, fc 663808, lstm 4*256*(289+256) + 2048, policy 8224, value 257.
+        assert_eq!(
+            m.num_parameters(),
+            3088 + 8224 + 663808 + 560128 + 8224 + 257
+        );
+        let names: Vec<&str> = m.parameters().iter().map(|(n, _)| n.as_str()).collect();
+        let mut sorted = names.clone();
+        sorted.sort();
+        assert_eq!(names, sorted);
+        assert!(names.contains(&"lstm.weight_ih"));
+        let tiny = ModelConfig {
+            image_width: 20,
+            image_height: 20,
+            ..Default::default()
+        };
+        assert!(ActorCritic::try_new(&tiny, Device::Cpu).is_err());
+    }
+}

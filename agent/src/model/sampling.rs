@@ -1,0 +1,172 @@
+//! Choosing an action from the policy: sampled for training, greedy for evaluation.
+
+use rand::Rng;
+use tch::{Device, Kind};
+
+use super::architecture::HeadKind;
+use super::lstm::LstmState;
+use super::network::ActorCritic;
+use super::policy_input::PolicyInput;
+use crate::actions::{Action, Controls};
+use crate::error::AgentError;
+
+/// How [`ActorCritic::act`] picks an action.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sampling {
+    /// Sample from the policy (training).
+    #[default]
+    Sample,
+    /// The most likely class, or the means and the likelier brake values (evaluation).
+    Greedy,
+}
+
+impl ActorCritic {
+    /// Picks an action for one step of a game, under `no_grad`: returns the action, the value of
+    /// the observation and the LSTM state to pass with the next observation.
+    pub fn act<R: Rng + ?Sized>(
+        &self,
+        obs: &PolicyInput,
+        state: &LstmState,
+        sampling: Sampling,
+        rng: &mut R,
+    ) -> Result<(Action, f32, LstmState), AgentError> {
+        let (out, value, next) = tch::no_grad(|| -> Result<_, AgentError> {
+            let u = self.unroll(&[obs], state)?;
+            let out = Vec::<f32>::try_from(u.policy.to_device(Device::Cpu).flatten(0, -1))?;
+            Ok((out, u.values.double_value(&[0]) as f32, u.state))
+        })?;
+        let action = match self.config.head {
+            HeadKind::Discrete => Action::Class(pick_class(&out, sampling, rng)),
+            HeadKind::Continuous => {
+                let log_std: Vec<f32> =
+                    Vec::<f32>::try_from(self.log_std().to_device(Device::Cpu))?;
+                Action::Continuous(pick_continuous(&out, &log_std, sampling, rng))
+            }
+        };
+        Ok((action, value, next))
+    }
+
+}
+
+fn pick_class<R: Rng + ?Sized>(logits: &[f32], sampling: Sampling, rng: &mut R) -> u32 {
+    let argmax = || {
+        let mut best = 0;
+        for (i, &l) in logits.iter().enumerate() {
+            if l > logits[best] {
+                best = i;
+            }
+        }
+        best as u32
+    };
+    match sampling {
+        Sampling::Greedy => argmax(),
+        Sampling::Sample => {
+            let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let weights: Vec<f32> = logits.iter().map(|&l| (l - max).exp()).collect();
+            let total: f32 = weights.iter().sum();
+            if !total.is_finite() || total <= 0.0 {
+                return argmax();
+            }
+            let mut x = rng.random::<f32>() * total;
+            for (i, w) in weights.iter().enumerate() {
+                if x < *w {
+                    return i as u32;
+                }
+                x -= w;
+            }
+            (logits.len() - 1) as u32
+        }
+    }
+}
+
+fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f32 {
+    // Box-Muller; 1 - u in (0, 1] keeps the logarithm finite.
+    let u1 = 1.0 - rng.random::<f64>();
+    let u2 = rng.random::<f64>();
+    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+}
+
+fn pick_continuous<R: Rng + ?Sized>(
+    out: &[f32],
+    log_std: &[f32],
+    sampling: Sampling,
+    rng: &mut R,
+) -> Controls {
+    let sigmoid = |x: f32| 1.0 / (1.0 + (-x).exp());
+    let (u_s, u_g, brake, hand) = match sampling {
+        Sampling::Greedy => (out[0], out[1], out[2] > 0.0, out[3] > 0.0),
+        Sampling::Sample => (
+            out[0] + log_std[0].exp() * standard_normal(rng),
+            out[1] + log_std[1].exp() * standard_normal(rng),
+            rng.random::<f32>() < sigmoid(out[2]),
+            rng.random::<f32>() < sigmoid(out[3]),
+        ),
+    };
+    let clean = |x: f32, lo: f32, hi: f32| if x.is_nan() { 0.0 } else { x.clamp(lo, hi) };
+    Controls::new(
+        clean(u_s.tanh(), -1.0, 1.0),
+        clean(sigmoid(u_g), 0.0, 1.0),
+        brake as u8 as f32,
+        hand as u8 as f32,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{EncoderKind, ModelConfig};
+    use rand::SeedableRng;
+
+
+    #[test]
+    fn act_is_deterministic_given_the_rng_and_carries_state() {
+        tch::manual_seed(1);
+        for head in [HeadKind::Discrete, HeadKind::Continuous] {
+            let cfg = ModelConfig {
+                head,
+                ..ModelConfig::new(EncoderKind::Mnih, head)
+            };
+            let m = ActorCritic::new(&cfg, Device::Cpu);
+            let obs = PolicyInput {
+                image: (0..cfg.image_bytes()).map(|i| (i % 251) as u8).collect(),
+                speed_mps: 10.0,
+                prev_action: None,
+            };
+            let s0 = m.initial_state();
+            let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let (a1, v1, s1) = m.act(&obs, &s0, Sampling::Sample, &mut r1).unwrap();
+            let (a2, v2, _) = m.act(&obs, &s0, Sampling::Sample, &mut r2).unwrap();
+            assert_eq!(a1, a2);
+            assert_eq!(v1, v2);
+            assert!(a1.controls().validate().is_ok());
+            assert!(s1.h.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+            let obs2 = PolicyInput {
+                prev_action: Some(a1),
+                ..obs.clone()
+            };
+            let (_, v3, _) = m.act(&obs2, &s1, Sampling::Greedy, &mut r1).unwrap();
+            assert_ne!(v1, v3);
+            let bad = PolicyInput {
+                image: vec![0; 10],
+                ..obs
+            };
+            assert!(m.act(&bad, &s0, Sampling::Greedy, &mut r1).is_err());
+        }
+    }
+
+    #[test]
+    fn sampling_follows_the_probabilities() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let logits = [0.0, (3.0f32).ln(), f32::NEG_INFINITY];
+        let mut counts = [0; 3];
+        for _ in 0..4000 {
+            counts[pick_class(&logits, Sampling::Sample, &mut rng) as usize] += 1;
+        }
+        assert_eq!(counts[2], 0);
+        let frac = counts[1] as f64 / 4000.0;
+        assert!((frac - 0.75).abs() < 0.03, "{frac}");
+        assert_eq!(pick_class(&logits, Sampling::Greedy, &mut rng), 1);
+    }
+}
