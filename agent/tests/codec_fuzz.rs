@@ -7,7 +7,7 @@
 
 use std::cell::RefCell;
 
-use prost::Message;
+use rally_proto::Message;
 use proptest::prelude::*;
 use proptest::sample::Index;
 use proptest::test_runner::{Config, TestCaseError, TestRunner};

@@ -1,7 +1,7 @@
 //! Choosing an action from the policy: sampled for training, greedy for evaluation.
 
 use rand::Rng;
-use tch::{Device, Kind};
+use tch::Device;
 
 use super::architecture::HeadKind;
 use super::lstm::LstmState;
@@ -117,6 +117,7 @@ mod tests {
     use super::*;
     use crate::model::{EncoderKind, ModelConfig};
     use rand::SeedableRng;
+    use tch::Kind;
 
 
     #[test]
