@@ -5,7 +5,7 @@
 use crate::ClusterError;
 use rally_agent::{
     compute_gradients, A3cConfig, Action, ActorCritic, EncoderKind, HeadKind, ModelConfig,
-    Observation, Rollout, RolloutStep, Sampling,
+    PolicyInput, Rollout, RolloutStep, Sampling,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -46,7 +46,7 @@ pub fn compute_limit(
     let config = ModelConfig::new(encoder, HeadKind::Discrete);
     let mut model = ActorCritic::try_new(&config, tch::Device::Cpu)?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let observation = |rng: &mut ChaCha8Rng, prev| Observation {
+    let observation = |rng: &mut ChaCha8Rng, prev| PolicyInput {
         image: (0..config.image_bytes()).map(|_| rng.random()).collect(),
         speed_mps: 15.0,
         prev_action: prev,

@@ -6,7 +6,7 @@
 use crate::policy::{load_policy, run_folder_of, trained_action_repeat};
 use crate::ClusterError;
 use rally_agent::saliency::{explained_output, guided_backprop};
-use rally_agent::{Action, ActorCritic, HeadKind, LstmState, Observation, Sampling};
+use rally_agent::{Action, ActorCritic, HeadKind, LstmState, PolicyInput, Sampling};
 use rally_eval::action_controls;
 use rally_plot::RgbFrame;
 use rally_sim::{Game, GameConfig, ResetPosition, Stage};
@@ -37,7 +37,7 @@ pub struct ExplainOptions {
 /// One step kept for explaining: what the policy saw and did.
 struct Kept {
     step: u32,
-    observation: Observation,
+    observation: PolicyInput,
     state: LstmState,
     action: Action,
     probability: Option<f32>,
@@ -165,7 +165,7 @@ fn drive(
     let mut spread = Spread::new(options.frames);
     let mut step = 0u32;
     let end = loop {
-        let observation = Observation {
+        let observation = PolicyInput {
             image: std::mem::take(&mut frame.image),
             speed_mps: frame.telemetry.speed_mps,
             prev_action,
@@ -325,7 +325,7 @@ mod tests {
             if spread.wants(step) {
                 spread.push(Kept {
                     step,
-                    observation: Observation {
+                    observation: PolicyInput {
                         image: Vec::new(),
                         speed_mps: 0.0,
                         prev_action: None,

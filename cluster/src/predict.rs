@@ -6,7 +6,7 @@
 use crate::policy::load_policy;
 use crate::ClusterError;
 use image::RgbImage;
-use rally_agent::{HeadKind, Observation, Sampling};
+use rally_agent::{HeadKind, PolicyInput, Sampling};
 use rally_plot::{RgbFrame, SheetCell};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -102,7 +102,7 @@ pub fn predict(
                 ClusterError::Process(format!("cannot read the image {}: {err}", file.display()))
             })?;
         let speed_kmh = speeds.get(&name).copied().unwrap_or(0.0);
-        let observation = Observation {
+        let observation = PolicyInput {
             image: image.as_raw().clone(),
             speed_mps: speed_kmh / 3.6,
             prev_action,

@@ -5,7 +5,7 @@
 //! [`EvalReport`] (the records crate's summary) holds every run and the figures, and writes
 //! them as CSV and JSON.
 
-use rally_agent::{Action, ActorCritic, AgentError, Observation, Sampling};
+use rally_agent::{Action, ActorCritic, AgentError, PolicyInput, Sampling};
 use rally_runs::{EvalFigures, EvalRun, EvalSummary, StageSegments};
 use rally_sim::controls::{control_class, Controls};
 use rally_sim::{Game, GameConfig, ResetPosition, SimError, Stage, Telemetry};
@@ -210,7 +210,7 @@ fn drive_one(
     let mut prev_action = None;
     let (mut steps, mut speed_sum, mut max_speed) = (0u32, 0.0f64, 0.0f64);
     let end_reason = loop {
-        let observation = Observation {
+        let observation = PolicyInput {
             image: std::mem::take(&mut frame.image),
             speed_mps: frame.telemetry.speed_mps,
             prev_action,
