@@ -1,7 +1,9 @@
 //! One actor-learner: its own network copy and game connection; rollouts in, gradients out.
 
+use crate::config::ActorConfig;
+use crate::counters::ActorCounters;
+use crate::run_stats::RunTracker;
 use crate::weights::LatestWeights;
-use crate::{ActorConfig, ActorCounters};
 use prost::Message;
 use rally_agent::codec::{self, GradientsMeta};
 use rally_agent::{
@@ -10,7 +12,7 @@ use rally_agent::{
 };
 use rally_bus::{put_reliable, Keys, RunStats, Session};
 use rally_game_bridge::{Backoff, ClientError, GameClient, ResetTo, SessionOptions};
-use rally_proto::game::{EndReason, Welcome};
+use rally_proto::game::Welcome;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::Ordering;
@@ -32,6 +34,13 @@ pub struct Worker {
     pub shutdown: CancellationToken,
 }
 
+/// The weights a worker's network holds: which learner incarnation, which version.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Loaded {
+    incarnation: u64,
+    version: u64,
+}
+
 /// Why the current game session ended early.
 enum Interrupt {
     /// The game connection failed: reconnect and start a new run.
@@ -45,7 +54,7 @@ impl Worker {
         let mut model = ActorCritic::try_new(&self.model_cfg, tch::Device::Cpu)?;
         let seed = self.config.seed.wrapping_add(u64::from(self.index));
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut loaded: Option<u64> = None;
+        let mut loaded: Option<Loaded> = None;
         while !self.shutdown.is_cancelled() {
             if !self.load_newest(&mut model, &mut loaded) {
                 self.pause(Duration::from_millis(100));
@@ -71,17 +80,22 @@ impl Worker {
         Ok(())
     }
 
-    /// Loads the newest weights if their version differs from `loaded`; false while none came.
-    fn load_newest(&self, model: &mut ActorCritic, loaded: &mut Option<u64>) -> bool {
+    /// Loads the newest weights if they differ from `loaded` (another learner incarnation or
+    /// version); false while none came.
+    fn load_newest(&self, model: &mut ActorCritic, loaded: &mut Option<Loaded>) -> bool {
         let Some(weights) = self.latest.get() else {
             return loaded.is_some();
         };
-        if *loaded == Some(weights.version) {
+        let newest = Loaded {
+            incarnation: weights.incarnation,
+            version: weights.version,
+        };
+        if *loaded == Some(newest) {
             return true;
         }
         match codec::load_weights(model, &weights) {
             Ok(()) => {
-                *loaded = Some(weights.version);
+                *loaded = Some(newest);
                 true
             }
             Err(err) => {
@@ -134,7 +148,7 @@ impl Worker {
         mut client: GameClient,
         welcome: &Welcome,
         model: &mut ActorCritic,
-        loaded: &mut Option<u64>,
+        loaded: &mut Option<Loaded>,
         rng: &mut ChaCha8Rng,
     ) -> Interrupt {
         let t_max = self.a3c.t_max.max(1);
@@ -151,7 +165,13 @@ impl Worker {
                 return Interrupt::Shutdown;
             }
             self.load_newest(model, loaded);
-            let base_version = loaded.unwrap_or(0);
+            // The rollout's gradients name the weights it starts on, even if newer ones come
+            // meanwhile; the learner drops them if those were another incarnation's.
+            // (`drive` starts only once weights are loaded; an incarnation of 0 would be dropped.)
+            let base = loaded.unwrap_or(Loaded {
+                incarnation: 0,
+                version: 0,
+            });
             let initial_state = state.detached();
             let mut steps = Vec::with_capacity(t_max);
             let mut policy_state = state;
@@ -215,12 +235,12 @@ impl Worker {
                     prev_action,
                 }),
             };
-            state = match self.learn(model, &rollout, base_version) {
+            state = match self.learn(model, &rollout, base) {
                 Some(next_state) => next_state,
                 None => policy_state.detached(),
             };
             if done {
-                self.publish_run(run.finish(&frame, welcome, *loaded));
+                self.publish_run(run.finish(&frame, welcome, loaded.map(|l| l.version)));
                 frame = match client.reset(ResetTo::Default) {
                     Ok(first) => first,
                     Err(err) => return Interrupt::Game(err),
@@ -237,7 +257,7 @@ impl Worker {
         &self,
         model: &mut ActorCritic,
         rollout: &Rollout,
-        base_version: u64,
+        base: Loaded,
     ) -> Option<LstmState> {
         let (grads, stats, next_state) = match compute_gradients(model, rollout, &self.a3c) {
             Ok(computed) => computed,
@@ -248,7 +268,7 @@ impl Worker {
         };
         let steps = rollout.steps.len() as u32;
         let meta = GradientsMeta {
-            base_version,
+            base_version: base.version,
             actor: self.config.name.clone(),
             worker: self.index,
             model: model.id(),
@@ -256,7 +276,9 @@ impl Worker {
             rollouts: 1,
             stats,
         };
-        let message = codec::encode_gradients(&grads, self.config.grad_dtype.to_proto(), &meta);
+        let mut message =
+            codec::encode_gradients(&grads, self.config.grad_dtype.to_proto(), &meta);
+        message.incarnation = base.incarnation;
         let bytes = message.encode_to_vec();
         let key = self.keys.grads(&self.config.name, self.index);
         self.counters
@@ -290,71 +312,5 @@ impl Worker {
             std::thread::sleep(nap);
             left -= nap;
         }
-    }
-}
-
-/// Sums over one run (reset to end).
-struct RunTracker {
-    start_m: f64,
-    steps: u32,
-    speed_sum_mps: f64,
-    total_reward: f64,
-}
-
-impl RunTracker {
-    fn new(first: &rally_proto::game::Telemetry) -> RunTracker {
-        RunTracker {
-            start_m: first.distance_m,
-            steps: 0,
-            speed_sum_mps: 0.0,
-            total_reward: 0.0,
-        }
-    }
-
-    fn step(&mut self, telemetry: &rally_proto::game::Telemetry, reward: f32) {
-        self.steps += 1;
-        self.speed_sum_mps += f64::from(telemetry.speed_mps);
-        self.total_reward += f64::from(reward);
-    }
-
-    fn finish(
-        &self,
-        last: &rally_game_bridge::Observation,
-        welcome: &Welcome,
-        version: Option<u64>,
-    ) -> RunStats {
-        let t = &last.telemetry;
-        RunStats {
-            stage: welcome.stage.clone(),
-            start_m: self.start_m,
-            end_m: t.distance_m,
-            distance_m: t.distance_m - self.start_m,
-            avg_speed_kmh: if self.steps == 0 {
-                0.0
-            } else {
-                self.speed_sum_mps / f64::from(self.steps) * 3.6
-            },
-            hits: t.hits,
-            end_reason: end_reason_name(last.end_reason).to_string(),
-            end_x_m: t.x_m,
-            end_y_m: t.y_m,
-            steps: self.steps,
-            weights_version: version.unwrap_or(0),
-            total_reward: self.total_reward,
-            stage_length_m: welcome.stage_length_m,
-            ..Default::default()
-        }
-    }
-}
-
-/// The names RunStats.end_reason documents.
-pub fn end_reason_name(reason: EndReason) -> &'static str {
-    match reason {
-        EndReason::None => "none",
-        EndReason::Finished => "finished",
-        EndReason::Stuck => "stuck",
-        EndReason::WrongWay => "wrong_way",
-        EndReason::OffRoad => "off_road",
-        EndReason::TimeLimit => "time_limit",
     }
 }

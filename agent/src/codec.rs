@@ -282,6 +282,8 @@ pub fn encode_weights(
         env_steps,
         // Stamped by the learner as it publishes.
         published_unix_ns: 0,
+        incarnation: 0,
+        incarnation_started_unix_ns: 0,
     }
 }
 
@@ -321,6 +323,8 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
         policy_loss: meta.stats.policy_loss,
         value_loss: meta.stats.value_loss,
         entropy: meta.stats.entropy,
+        // Stamped by the actor from the weights it computed them on.
+        incarnation: 0,
     }
 }
 

@@ -4,15 +4,21 @@
 //! [`run`] is the whole service; it blocks its thread, which owns the network (tch tensors are
 //! not `Sync`). Everything else reaches it as bytes from zenoh. See docs/bus.md for the keys.
 
+pub mod checkpoints;
+mod gradients;
+mod listeners;
 mod metrics;
+mod progress;
+mod publisher;
 pub mod runs;
 mod service;
 pub mod tensorboard;
 pub mod trainer;
 pub mod validate;
 
+pub use checkpoints::{checkpoint_path, latest_checkpoint};
+pub use gradients::Dropped;
 pub use service::{run, LearnerReport};
-pub use trainer::{checkpoint_path, latest_checkpoint};
 pub use validate::DropReason;
 
 use serde::{Deserialize, Serialize};
@@ -28,7 +34,8 @@ pub struct LearnerConfig {
     pub weights_interval_ms: u64,
     /// Status (and metrics rows) every this many ms.
     pub status_interval_ms: u64,
-    /// A checkpoint every this many minutes (0: only on shutdown).
+    /// A checkpoint every this many minutes when the version moved (0: only on shutdown). A
+    /// crash loses at most this much training; docs/training.md has what a checkpoint costs.
     pub checkpoint_minutes: f64,
     /// How many checkpoints to keep in the run folder.
     pub keep_checkpoints: usize,
@@ -49,7 +56,7 @@ impl Default for LearnerConfig {
             max_staleness: 32,
             weights_interval_ms: 100,
             status_interval_ms: 1000,
-            checkpoint_minutes: 5.0,
+            checkpoint_minutes: 1.0,
             keep_checkpoints: 3,
             gradient_queue: 8,
             stats_window: 50,

@@ -5,7 +5,7 @@ use rally_agent::checkpoint::{self, Counters};
 use rally_agent::codec;
 use rally_agent::{ActorCritic, AgentError, Dtype, ModelConfig, RmsProp, RmsPropConfig};
 use rally_bus::{Gradients, Weights};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The learner's network, optimizer and counters.
 pub struct Trainer {
@@ -114,79 +114,4 @@ pub enum ApplyError {
     Mismatch(codec::CodecError),
     #[error("{0}")]
     Optimizer(AgentError),
-}
-
-/// The checkpoint folder of a run folder.
-pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
-    run_dir.join("checkpoints")
-}
-
-/// The file name of the checkpoint at `version`; zero-padded so names sort like versions.
-pub fn checkpoint_path(run_dir: &Path, version: u64) -> PathBuf {
-    checkpoint_dir(run_dir).join(format!("ckpt-{version:012}.safetensors"))
-}
-
-/// The checkpoint with the highest version in the run folder, if any.
-pub fn latest_checkpoint(run_dir: &Path) -> Option<(u64, PathBuf)> {
-    let entries = std::fs::read_dir(checkpoint_dir(run_dir)).ok()?;
-    entries
-        .filter_map(|entry| {
-            let path = entry.ok()?.path();
-            let name = path.file_name()?.to_str()?;
-            let version = name
-                .strip_prefix("ckpt-")?
-                .strip_suffix(".safetensors")?
-                .parse::<u64>()
-                .ok()?;
-            Some((version, path))
-        })
-        .max_by_key(|(version, _)| *version)
-}
-
-/// Removes all but the `keep` newest checkpoints.
-pub fn prune_checkpoints(run_dir: &Path, keep: usize) -> std::io::Result<()> {
-    let mut versions: Vec<(u64, PathBuf)> = std::fs::read_dir(checkpoint_dir(run_dir))?
-        .filter_map(|entry| {
-            let path = entry.ok()?.path();
-            let name = path.file_name()?.to_str()?.to_string();
-            let version = name
-                .strip_prefix("ckpt-")?
-                .strip_suffix(".safetensors")?
-                .parse()
-                .ok()?;
-            Some((version, path))
-        })
-        .collect();
-    versions.sort();
-    let excess = versions.len().saturating_sub(keep);
-    for (_, path) in versions.into_iter().take(excess) {
-        std::fs::remove_file(path)?;
-    }
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn latest_checkpoint_is_the_highest_version_and_pruning_keeps_the_newest() {
-        let dir = tempfile::tempdir().unwrap();
-        std::fs::create_dir_all(checkpoint_dir(dir.path())).unwrap();
-        for version in [5, 120, 40] {
-            std::fs::write(checkpoint_path(dir.path(), version), b"x").unwrap();
-        }
-        std::fs::write(checkpoint_dir(dir.path()).join("notes.txt"), b"x").unwrap();
-        assert_eq!(latest_checkpoint(dir.path()).unwrap().0, 120);
-        prune_checkpoints(dir.path(), 2).unwrap();
-        assert!(!checkpoint_path(dir.path(), 5).exists());
-        assert!(checkpoint_path(dir.path(), 40).exists());
-        assert_eq!(latest_checkpoint(dir.path()).unwrap().0, 120);
-    }
-
-    #[test]
-    fn an_empty_run_folder_has_no_checkpoint() {
-        let dir = tempfile::tempdir().unwrap();
-        assert!(latest_checkpoint(dir.path()).is_none());
-    }
 }

@@ -1,8 +1,6 @@
 //! Why a gradient message is refused, counted and logged without stopping the learner.
 
 use rally_bus::{Dtype, Gradients};
-use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
 
 /// The reasons a gradient message is dropped instead of applied.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -17,7 +15,11 @@ pub enum DropReason {
     NonFinite,
     /// `version - base_version` above `max_staleness`.
     Stale,
-    /// `base_version` ahead of the learner (from a learner that was further along).
+    /// Computed on the weights of another learner process (`Gradients.incarnation` is not this
+    /// learner's): in flight across a learner restart, or from an actor still on old weights.
+    OtherIncarnation,
+    /// `base_version` ahead of the learner, in this learner's incarnation (never from a
+    /// well-behaved actor).
     FutureVersion,
     /// The optimizer refused the update.
     ApplyFailed,
@@ -32,9 +34,16 @@ impl DropReason {
             DropReason::Mismatch => "mismatch",
             DropReason::NonFinite => "non_finite",
             DropReason::Stale => "stale",
+            DropReason::OtherIncarnation => "other_incarnation",
             DropReason::FutureVersion => "future_version",
             DropReason::ApplyFailed => "apply_failed",
         }
+    }
+}
+
+impl rally_bus::DropReason for DropReason {
+    fn name(self) -> &'static str {
+        DropReason::name(self)
     }
 }
 
@@ -68,53 +77,6 @@ pub fn check_finite(grads: &Gradients) -> Result<(), String> {
         }
     }
     Ok(())
-}
-
-/// Counts drops by reason and logs each reason at most once per interval (with the count
-/// since the last line), so a flood of bad messages cannot flood the log.
-pub struct DropLog {
-    counts: BTreeMap<DropReason, u64>,
-    unlogged: BTreeMap<DropReason, (u64, Option<Instant>)>,
-    interval: Duration,
-}
-
-impl DropLog {
-    pub fn new(interval: Duration) -> DropLog {
-        DropLog {
-            counts: BTreeMap::new(),
-            unlogged: BTreeMap::new(),
-            interval,
-        }
-    }
-
-    /// Records one drop from `source` (the message's key) with its detail.
-    pub fn record(&mut self, reason: DropReason, source: &str, detail: &str) {
-        *self.counts.entry(reason).or_default() += 1;
-        let (pending, last) = self.unlogged.entry(reason).or_insert((0, None));
-        *pending += 1;
-        let due = last.is_none_or(|at| at.elapsed() >= self.interval);
-        if due {
-            tracing::warn!(
-                reason = reason.name(),
-                count = *pending,
-                "dropped gradient from {source}: {detail}"
-            );
-            *pending = 0;
-            *last = Some(Instant::now());
-        }
-    }
-
-    /// Drops so far, by reason name.
-    pub fn counts(&self) -> BTreeMap<String, u64> {
-        self.counts
-            .iter()
-            .map(|(reason, count)| (reason.name().to_string(), *count))
-            .collect()
-    }
-
-    pub fn count(&self, reason: DropReason) -> u64 {
-        self.counts.get(&reason).copied().unwrap_or(0)
-    }
 }
 
 #[cfg(test)]
@@ -164,16 +126,5 @@ mod tests {
         let mut loss = grads_with(Dtype::F32, vec![0; 8]);
         loss.entropy = f32::NAN;
         assert!(check_finite(&loss).is_err());
-    }
-
-    #[test]
-    fn drops_are_counted_by_reason() {
-        let mut log = DropLog::new(Duration::from_secs(60));
-        log.record(DropReason::Stale, "k", "x");
-        log.record(DropReason::Stale, "k", "x");
-        log.record(DropReason::NonFinite, "k", "x");
-        assert_eq!(log.count(DropReason::Stale), 2);
-        assert_eq!(log.counts().get("non_finite"), Some(&1));
-        assert_eq!(log.count(DropReason::Malformed), 0);
     }
 }

@@ -77,9 +77,39 @@ mod tests {
             policy_loss: 0.5,
             value_loss: 1.5,
             entropy: 3.4,
+            incarnation: 0x0123_4567_89ab_cdef,
         };
         let bytes = grads.encode_to_vec();
         assert_eq!(bus::Gradients::decode(bytes.as_slice()).unwrap(), grads);
+    }
+
+    /// New fields take new numbers: a message from before them decodes with the fields at 0, and
+    /// a reader from before them skips them.
+    #[test]
+    fn incarnation_fields_keep_the_wire_compatible() {
+        let old_weights = bus::Weights {
+            version: 9,
+            model: "m".into(),
+            ..Default::default()
+        };
+        let decoded = bus::Weights::decode(old_weights.encode_to_vec().as_slice()).unwrap();
+        assert_eq!(decoded.incarnation, 0);
+        let new_weights = bus::Weights {
+            incarnation: u64::MAX,
+            incarnation_started_unix_ns: 5,
+            ..old_weights.clone()
+        };
+        // Fields 1-5 only, as a reader from before incarnations sees the message.
+        #[derive(Clone, PartialEq, prost::Message)]
+        struct WeightsV1 {
+            #[prost(uint64, tag = "1")]
+            version: u64,
+            #[prost(string, tag = "2")]
+            model: String,
+        }
+        let old_reader = WeightsV1::decode(new_weights.encode_to_vec().as_slice()).unwrap();
+        assert_eq!(old_reader.version, 9);
+        assert_eq!(old_reader.model, "m");
     }
 
     #[test]

@@ -1,0 +1,161 @@
+//! The actor's weights receiver: one thread that takes weights from the subscription (and
+//! queries for them when none came yet or a learner appeared), passes them through the guard
+//! and stores the accepted ones for the workers. One writer, so the decisions never race.
+
+use crate::counters::ActorCounters;
+use crate::guard::{Held, Source, Verdict, WeightsGuard, WeightsRefusal};
+use crate::weights::LatestWeights;
+use crate::ActorError;
+use rally_agent::ModelConfig;
+use rally_bus::zenoh::handlers::{RingChannel, RingChannelHandler};
+use rally_bus::zenoh::pubsub::Subscriber;
+use rally_bus::zenoh::sample::{Sample, SampleKind};
+use rally_bus::zenoh::Wait;
+use rally_bus::{query_latest_weights, zenoh_error, DropLog, Incarnation, Keys, Session};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use tokio_util::sync::CancellationToken;
+
+/// Declares the subscriptions here (so weights published from now on are not missed) and
+/// starts the receiver thread.
+pub fn spawn(
+    session: &Session,
+    keys: &Keys,
+    model_cfg: &ModelConfig,
+    latest: Arc<LatestWeights>,
+    counters: Arc<ActorCounters>,
+    shutdown: &CancellationToken,
+) -> Result<JoinHandle<Result<(), ActorError>>, ActorError> {
+    let weights_key = keys.weights();
+    // A ring of 1 keeps only the newest sample: decoding never blocks zenoh's network threads.
+    let subscriber = session
+        .declare_subscriber(&weights_key)
+        .with(RingChannel::new(1))
+        .wait()
+        .map_err(|err| zenoh_error("declare_subscriber", &weights_key, err))?;
+    // A learner (re)appearing is asked for its weights at once, instead of waiting for its next
+    // put, which it makes only when its version moves.
+    let learner_appeared = Arc::new(AtomicBool::new(false));
+    let appeared = learner_appeared.clone();
+    let learner_watch = session
+        .liveliness()
+        .declare_subscriber(keys.alive_learner())
+        .callback(move |sample| {
+            if sample.kind() == SampleKind::Put {
+                appeared.store(true, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|err| zenoh_error("declare liveliness subscriber", &keys.alive_learner(), err))?;
+    let receiver = Receiver {
+        session: session.clone(),
+        keys: keys.clone(),
+        model_cfg: model_cfg.clone(),
+        latest,
+        counters,
+        shutdown: shutdown.clone(),
+        subscriber,
+        _learner_watch: learner_watch,
+        learner_appeared,
+    };
+    std::thread::Builder::new()
+        .name("weights".into())
+        .spawn(move || receiver.run())
+        .map_err(|err| ActorError::Config(format!("cannot start a thread: {err}")))
+}
+
+struct Receiver {
+    session: Session,
+    keys: Keys,
+    model_cfg: ModelConfig,
+    latest: Arc<LatestWeights>,
+    counters: Arc<ActorCounters>,
+    shutdown: CancellationToken,
+    subscriber: Subscriber<RingChannelHandler<Sample>>,
+    _learner_watch: Subscriber<()>,
+    learner_appeared: Arc<AtomicBool>,
+}
+
+impl Receiver {
+    fn run(self) -> Result<(), ActorError> {
+        // Built on this thread: tch networks do not move between threads.
+        let mut guard = WeightsGuard::new(&self.model_cfg)
+            .map_err(|err| ActorError::Weights(format!("cannot build the checking network: {err}")))?;
+        let mut drops = DropLog::new("weights", Duration::from_secs(5));
+        let mut held: Option<Held> = None;
+        let mut last_query: Option<Instant> = None;
+        while !self.shutdown.is_cancelled() {
+            let waiting = held.is_none() && last_query.is_none_or(|at| at.elapsed() > Duration::from_secs(2));
+            if waiting || self.learner_appeared.swap(false, Ordering::Relaxed) {
+                last_query = Some(Instant::now());
+                match query_latest_weights(&self.session, &self.keys, Duration::from_secs(1)) {
+                    Ok(Some(bytes)) => self.take(&bytes, Source::Query, &mut guard, &mut held, &mut drops),
+                    Ok(None) if held.is_none() => tracing::info!("waiting for the learner's weights"),
+                    Ok(None) => {}
+                    Err(err) => tracing::warn!("weights query failed: {err}"),
+                }
+            }
+            match self.subscriber.recv_timeout(Duration::from_millis(100)) {
+                Ok(Some(sample)) => {
+                    let bytes = sample.payload().to_bytes();
+                    self.take(&bytes, Source::Subscription, &mut guard, &mut held, &mut drops);
+                }
+                Ok(None) => {}
+                Err(_) => break,
+            }
+        }
+        let refused = drops.counts();
+        if !refused.is_empty() {
+            tracing::warn!(?refused, "weights refused while running");
+        }
+        Ok(())
+    }
+
+    /// Checks one weights message and stores it when it is to be followed.
+    fn take(
+        &self,
+        bytes: &[u8],
+        source: Source,
+        guard: &mut WeightsGuard,
+        held: &mut Option<Held>,
+        drops: &mut DropLog<WeightsRefusal>,
+    ) {
+        match guard.check(bytes, *held, source) {
+            Ok(Verdict::Adopt(weights)) => {
+                let Some(incarnation) = Incarnation::of_weights(&weights) else {
+                    return; // the guard refuses these
+                };
+                if held.is_none_or(|h| h.incarnation != incarnation) {
+                    self.counters
+                        .learner_incarnations
+                        .fetch_add(1, Ordering::Relaxed);
+                    tracing::info!(
+                        version = weights.version,
+                        "following learner incarnation {incarnation}"
+                    );
+                }
+                if source == Source::Subscription {
+                    self.counters.record_weights_latency(weights.published_unix_ns);
+                }
+                *held = Some(Held {
+                    incarnation,
+                    version: weights.version,
+                });
+                self.latest.store(weights);
+            }
+            Ok(Verdict::Keep) => {}
+            Err(refused) => {
+                let from = match source {
+                    Source::Subscription => self.keys.weights(),
+                    Source::Query => format!("the reply to a query of {}", self.keys.weights()),
+                };
+                drops.record(refused.reason, &from, &refused.detail);
+                if let Ok(mut counts) = self.counters.weights_refused.lock() {
+                    *counts = drops.counts();
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,126 @@
+//! The actor process: checks its settings, starts the weights receiver and the workers,
+//! declares its liveliness token, and joins them all on shutdown.
+
+use crate::config::ActorConfig;
+use crate::counters::{ActorCounters, ActorReport};
+use crate::weights::LatestWeights;
+use crate::worker::Worker;
+use crate::{receiver, ActorError};
+use rally_agent::{A3cConfig, ModelConfig};
+use rally_bus::zenoh::Wait;
+use rally_bus::{zenoh_error, Keys, Session};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+/// Runs the actor until `shutdown` is cancelled. `counters` lets a caller watch progress.
+pub fn run(
+    session: &Session,
+    keys: &Keys,
+    model_cfg: &ModelConfig,
+    a3c: &A3cConfig,
+    config: &ActorConfig,
+    counters: Arc<ActorCounters>,
+    shutdown: &CancellationToken,
+) -> Result<ActorReport, ActorError> {
+    check(config)?;
+    // Each worker is one intra-op thread: the workers are the parallelism (process-wide in tch).
+    tch::set_num_threads(1);
+
+    let latest = Arc::new(LatestWeights::default());
+    let weights_receiver = receiver::spawn(
+        session,
+        keys,
+        model_cfg,
+        latest.clone(),
+        counters.clone(),
+        shutdown,
+    )?;
+    let alive_key = keys.alive_actor(&config.name);
+    let _token = session
+        .liveliness()
+        .declare_token(&alive_key)
+        .wait()
+        .map_err(|err| zenoh_error("declare liveliness token", &alive_key, err))?;
+
+    let mut handles = Vec::with_capacity(config.workers);
+    for index in 0..config.workers {
+        let worker = Worker {
+            index: index as u32,
+            game_addr: config.games[index % config.games.len()].clone(),
+            session: session.clone(),
+            keys: keys.clone(),
+            model_cfg: model_cfg.clone(),
+            a3c: a3c.clone(),
+            config: config.clone(),
+            latest: latest.clone(),
+            counters: counters.clone(),
+            shutdown: shutdown.clone(),
+        };
+        let handle = std::thread::Builder::new()
+            .name(format!("worker-{index}"))
+            .spawn(move || worker.run())
+            .map_err(|err| ActorError::Worker {
+                worker: index,
+                reason: format!("cannot start its thread: {err}"),
+            })?;
+        handles.push(handle);
+    }
+    tracing::info!(
+        actor = config.name,
+        workers = config.workers,
+        model = model_cfg.id(),
+        "actor started"
+    );
+    while !shutdown.is_cancelled() {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+
+    let mut first_error = None;
+    for (index, handle) in handles.into_iter().enumerate() {
+        let outcome = match handle.join() {
+            Ok(Ok(())) => continue,
+            Ok(Err(err)) => err.to_string(),
+            Err(_) => "panicked".to_string(),
+        };
+        tracing::error!(worker = index, "worker ended: {outcome}");
+        first_error.get_or_insert(ActorError::Worker {
+            worker: index,
+            reason: outcome,
+        });
+    }
+    match weights_receiver.join() {
+        Ok(Ok(())) => {}
+        Ok(Err(err)) => {
+            first_error.get_or_insert(err);
+        }
+        Err(_) => {
+            first_error.get_or_insert(ActorError::Weights("the receiver panicked".into()));
+        }
+    }
+    if let Some(err) = first_error {
+        return Err(err);
+    }
+    Ok(counters.report())
+}
+
+fn check(config: &ActorConfig) -> Result<(), ActorError> {
+    if config.games.is_empty() {
+        return Err(ActorError::Config("no game server addresses".into()));
+    }
+    if config.workers == 0 {
+        return Err(ActorError::Config("workers must be at least 1".into()));
+    }
+    if config.action_repeat == 0 {
+        return Err(ActorError::Config(
+            "action_repeat must be at least 1".into(),
+        ));
+    }
+    if !rally_bus::is_key_chunk(&config.name) {
+        return Err(ActorError::Config(format!(
+            "actor name {:?} is not one key chunk",
+            config.name
+        )));
+    }
+    Ok(())
+}

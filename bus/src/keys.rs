@@ -1,0 +1,120 @@
+//! The key space of one run: everything lives under `rally/<run>/`.
+
+use crate::BusError;
+
+/// The keys of one run (docs/bus.md lists them with their payloads and QoS).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    prefix: String,
+}
+
+impl Keys {
+    /// Keys of the run `run` (one key chunk, e.g. `coast-2026-12-13`).
+    pub fn new(run: &str) -> Result<Keys, BusError> {
+        if !is_key_chunk(run) {
+            return Err(BusError::BadRunName(run.into()));
+        }
+        Ok(Keys {
+            prefix: format!("rally/{run}"),
+        })
+    }
+
+    /// `rally/<run>`.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Protobuf [`Weights`](crate::Weights), put by the learner; also answered by its queryable.
+    pub fn weights(&self) -> String {
+        format!("{}/weights", self.prefix)
+    }
+
+    /// Protobuf [`Gradients`](crate::Gradients) of one worker.
+    pub fn grads(&self, actor: &str, worker: u32) -> String {
+        format!("{}/grads/{actor}/{worker}", self.prefix)
+    }
+
+    /// `<actor>/<worker>` of a gradients key of this run.
+    pub fn worker_of_grads_key<'k>(&self, key: &'k str) -> Option<&'k str> {
+        key.strip_prefix(&self.prefix)?.strip_prefix("/grads/")
+    }
+
+    /// Every worker's gradients (the learner's subscription).
+    pub fn all_grads(&self) -> String {
+        format!("{}/grads/**", self.prefix)
+    }
+
+    /// Protobuf [`RunStats`](crate::RunStats) of one worker, one message per finished run.
+    pub fn stats(&self, actor: &str, worker: u32) -> String {
+        format!("{}/stats/{actor}/{worker}", self.prefix)
+    }
+
+    /// Every worker's run statistics.
+    pub fn all_stats(&self) -> String {
+        format!("{}/stats/**", self.prefix)
+    }
+
+    /// The learner's [`Status`](crate::Status) as JSON text, once a second.
+    pub fn status(&self) -> String {
+        format!("{}/status", self.prefix)
+    }
+
+    /// Liveliness token of the learner.
+    pub fn alive_learner(&self) -> String {
+        format!("{}/alive/learner", self.prefix)
+    }
+
+    /// Liveliness token of one actor process.
+    pub fn alive_actor(&self, actor: &str) -> String {
+        format!("{}/alive/actor/{actor}", self.prefix)
+    }
+
+    /// Every actor's liveliness token.
+    pub fn all_alive_actors(&self) -> String {
+        format!("{}/alive/actor/*", self.prefix)
+    }
+
+    /// The actor name in an `alive/actor/<actor>` key, if it is one of this run's.
+    pub fn actor_of_alive_key(&self, key: &str) -> Option<String> {
+        let rest = key
+            .strip_prefix(&self.prefix)?
+            .strip_prefix("/alive/actor/")?;
+        is_key_chunk(rest).then(|| rest.to_string())
+    }
+}
+
+/// Whether `name` can be one chunk of a key (actor and run names must be).
+pub fn is_key_chunk(name: &str) -> bool {
+    !name.is_empty()
+        && !name
+            .chars()
+            .any(|c| matches!(c, '/' | '*' | '$' | '?' | '#') || c.is_whitespace())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_live_under_the_run_prefix() {
+        let keys = Keys::new("coast-1").unwrap();
+        assert_eq!(keys.weights(), "rally/coast-1/weights");
+        assert_eq!(keys.grads("host-a", 3), "rally/coast-1/grads/host-a/3");
+        assert_eq!(keys.stats("host-a", 0), "rally/coast-1/stats/host-a/0");
+        assert_eq!(keys.status(), "rally/coast-1/status");
+        assert_eq!(keys.alive_actor("a"), "rally/coast-1/alive/actor/a");
+        assert_eq!(
+            keys.actor_of_alive_key("rally/coast-1/alive/actor/host-b"),
+            Some("host-b".into())
+        );
+        assert_eq!(keys.actor_of_alive_key("rally/other/alive/actor/x"), None);
+        assert_eq!(keys.actor_of_alive_key("rally/coast-1/alive/learner"), None);
+    }
+
+    #[test]
+    fn run_names_must_be_one_chunk() {
+        for bad in ["", "a/b", "a*", "**", "a b", "$x"] {
+            assert!(Keys::new(bad).is_err(), "{bad:?} accepted");
+        }
+    }
+}

@@ -1,0 +1,94 @@
+//! Puts and gets with the QoS docs/bus.md gives each kind of message.
+
+use crate::{zenoh_error, BusError, Keys};
+use std::time::Duration;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::{Session, Wait};
+
+/// Puts a big message (weights, gradients) so it is never dropped: congestion control Block
+/// waits for room in the transmission queue instead of discarding, as zenoh's default Drop would.
+pub fn put_reliable(session: &Session, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+    session
+        .put(key, payload)
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::Data)
+        .wait()
+        .map_err(|err| zenoh_error("put", key, err))
+}
+
+/// Puts a small message that may be dropped under congestion (status): the next one follows.
+pub fn put_lossy(session: &Session, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+    session
+        .put(key, payload)
+        .congestion_control(CongestionControl::Drop)
+        .wait()
+        .map_err(|err| zenoh_error("put", key, err))
+}
+
+/// Asks the bus for the latest weights (the learner's queryable) and returns the last reply's
+/// payload, or `None` when nobody answered within `timeout`.
+pub fn query_latest_weights(
+    session: &Session,
+    keys: &Keys,
+    timeout: Duration,
+) -> Result<Option<Vec<u8>>, BusError> {
+    let key = keys.weights();
+    let replies = session
+        .get(&key)
+        .congestion_control(CongestionControl::Block)
+        .timeout(timeout)
+        .wait()
+        .map_err(|err| zenoh_error("get", &key, err))?;
+    let mut newest = None;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            newest = Some(sample.payload().to_bytes().into_owned());
+        }
+    }
+    Ok(newest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::BusConfig;
+
+    #[test]
+    fn two_peers_exchange_a_reliable_put() {
+        let port = free_port();
+        let learner = BusConfig {
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            ..Default::default()
+        }
+        .open()
+        .unwrap();
+        let actor = BusConfig {
+            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            ..Default::default()
+        }
+        .open()
+        .unwrap();
+        let keys = Keys::new("t").unwrap();
+        let sub = learner.declare_subscriber(keys.all_grads()).wait().unwrap();
+        let payload = vec![7u8; 3 << 20];
+        // The subscription takes a moment to reach the other peer; retry the put until it lands.
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        let received = loop {
+            put_reliable(&actor, &keys.grads("a", 0), payload.clone()).unwrap();
+            if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(200)) {
+                break sample;
+            }
+            assert!(std::time::Instant::now() < deadline, "no sample arrived");
+        };
+        assert_eq!(received.key_expr().as_str(), "rally/t/grads/a/0");
+        assert_eq!(received.payload().to_bytes().as_ref(), payload.as_slice());
+    }
+
+    fn free_port() -> u16 {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    }
+}

@@ -1,0 +1,90 @@
+//! The learner's status, published as JSON under [`Keys::status`](crate::Keys::status) so any
+//! zenoh tool prints it.
+
+use crate::DrivingFigures;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The learner's status (docs/bus.md shows an example).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Status {
+    /// Weights version (gradients applied since the run began, across restarts).
+    pub version: u64,
+    /// Model identifier, e.g. `mnih/discrete`.
+    pub model: String,
+    /// This learner process's incarnation id, 16 hex digits (as `Weights.incarnation`; a
+    /// string so JSON tools that read numbers as doubles keep every bit).
+    pub incarnation: String,
+    /// When this learner process started (Unix time, ns; `Weights.incarnation_started_unix_ns`).
+    pub started_unix_ns: u64,
+    /// Gradients applied by this learner process.
+    pub updates_applied: u64,
+    /// Gradients received by this learner process (applied or dropped).
+    pub gradients_received: u64,
+    /// Environment steps behind the applied gradients, whole run.
+    pub env_steps: u64,
+    /// Rates over the last status interval.
+    pub updates_per_s: f64,
+    pub env_steps_per_s: f64,
+    /// Bytes of gradient messages received per applied update, last interval.
+    pub bytes_per_update: f64,
+    /// Mean staleness (version - base_version) of the gradients applied, last interval.
+    pub mean_staleness: f64,
+    /// Names of the actors whose liveliness tokens are present.
+    pub actors_alive: Vec<String>,
+    /// Gradients applied by this learner process, by `<actor>/<worker>`.
+    pub applied_by_worker: BTreeMap<String, u64>,
+    /// Gradients dropped, by reason (`stale`, `malformed`, `non_finite`, `wrong_model`,
+    /// `other_incarnation`, ...).
+    pub dropped: BTreeMap<String, u64>,
+    /// Driving figures over the most recent finished runs.
+    pub recent: DrivingFigures,
+    /// Seconds since this learner process started.
+    pub uptime_s: f64,
+}
+
+impl Status {
+    /// The JSON payload.
+    pub fn to_json(&self) -> Vec<u8> {
+        serde_json::to_vec(self).unwrap_or_default()
+    }
+
+    /// Parses a status payload; `None` when it is not a status.
+    pub fn from_json(bytes: &[u8]) -> Option<Status> {
+        serde_json::from_slice(bytes).ok()
+    }
+
+    /// Total of all dropped gradients.
+    pub fn dropped_total(&self) -> u64 {
+        self.dropped.values().sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_round_trips_as_json() {
+        let mut status = Status {
+            version: 17,
+            incarnation: "00000000000000ff".into(),
+            actors_alive: vec!["a".into()],
+            ..Default::default()
+        };
+        status.dropped.insert("stale".into(), 2);
+        let back = Status::from_json(&status.to_json()).unwrap();
+        assert_eq!(back, status);
+        assert_eq!(back.dropped_total(), 2);
+        assert!(Status::from_json(b"not json").is_none());
+    }
+
+    #[test]
+    fn a_status_from_before_incarnations_still_parses() {
+        let old = br#"{"version":3,"model":"m","dropped":{"stale":1}}"#;
+        let status = Status::from_json(old).unwrap();
+        assert_eq!(status.version, 3);
+        assert_eq!(status.incarnation, "");
+    }
+}

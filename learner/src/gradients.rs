@@ -1,0 +1,150 @@
+//! One gradient message from the bus: checked in order (decodes, model, incarnation, version,
+//! finite values, shapes), then applied; or dropped with its reason.
+
+use crate::trainer::{ApplyError, Trainer};
+use crate::validate::{check_finite, DropReason};
+use prost::Message;
+use rally_bus::{Gradients, Incarnation};
+
+/// Why a message was not applied, with what the log says about it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}: {detail}", .reason.name())]
+pub struct Dropped {
+    pub reason: DropReason,
+    pub detail: String,
+}
+
+impl Dropped {
+    fn new(reason: DropReason, detail: impl Into<String>) -> Dropped {
+        Dropped {
+            reason,
+            detail: detail.into(),
+        }
+    }
+}
+
+/// An applied message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Applied {
+    /// Learner version minus the message's base version, before applying it.
+    pub staleness: u64,
+}
+
+/// Checks one message against this learner (`incarnation`, `max_staleness`) and applies it.
+pub fn check_and_apply(
+    trainer: &mut Trainer,
+    incarnation: Incarnation,
+    bytes: &[u8],
+    max_staleness: u64,
+) -> Result<Applied, Dropped> {
+    let grads =
+        Gradients::decode(bytes).map_err(|err| Dropped::new(DropReason::Malformed, err.to_string()))?;
+    if grads.model != trainer.model_id() {
+        return Err(Dropped::new(
+            DropReason::WrongModel,
+            format!(
+                "model {:?}, learner has {:?}",
+                grads.model,
+                trainer.model_id()
+            ),
+        ));
+    }
+    // Before the version: versions of two incarnations cannot be compared.
+    if grads.incarnation != incarnation.id {
+        return Err(Dropped::new(
+            DropReason::OtherIncarnation,
+            format!(
+                "computed on weights of learner incarnation {:016x}, this learner is {incarnation}",
+                grads.incarnation
+            ),
+        ));
+    }
+    let version = trainer.version();
+    if grads.base_version > version {
+        return Err(Dropped::new(
+            DropReason::FutureVersion,
+            format!("base version {} ahead of {version}", grads.base_version),
+        ));
+    }
+    let staleness = version - grads.base_version;
+    if staleness > max_staleness {
+        return Err(Dropped::new(
+            DropReason::Stale,
+            format!("staleness {staleness} > {max_staleness}"),
+        ));
+    }
+    check_finite(&grads).map_err(|detail| Dropped::new(DropReason::NonFinite, detail))?;
+    trainer.apply(&grads).map_err(|err| match err {
+        ApplyError::Mismatch(err) => Dropped::new(DropReason::Mismatch, err.to_string()),
+        ApplyError::Optimizer(err) => Dropped::new(DropReason::ApplyFailed, err.to_string()),
+    })?;
+    Ok(Applied { staleness })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rally_agent::codec;
+    use rally_agent::{ActorCritic, EncoderKind, HeadKind, ModelConfig, RmsPropConfig};
+
+    fn small() -> ModelConfig {
+        let mut model = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
+        model.image_width = 32;
+        model.image_height = 32;
+        model
+    }
+
+    /// Zero gradients for the model, as an actor of `incarnation` at `base_version` sends them.
+    fn zero_grads(model: &ModelConfig, incarnation: u64, base_version: u64) -> Vec<u8> {
+        let net = ActorCritic::try_new(model, tch::Device::Cpu).unwrap();
+        let weights = codec::encode_weights(&net, 0, 0, rally_bus::Dtype::F32);
+        let tensors = weights
+            .tensors
+            .into_iter()
+            .map(|mut t| {
+                t.data.iter_mut().for_each(|b| *b = 0);
+                t
+            })
+            .collect();
+        Gradients {
+            base_version,
+            model: model.id(),
+            env_steps: 5,
+            rollouts: 1,
+            tensors,
+            incarnation,
+            ..Default::default()
+        }
+        .encode_to_vec()
+    }
+
+    #[test]
+    fn only_this_incarnations_gradients_are_applied() {
+        let model = small();
+        let mut trainer = Trainer::new(&model, &RmsPropConfig::default()).unwrap();
+        let me = Incarnation::draw();
+        let applied = check_and_apply(&mut trainer, me, &zero_grads(&model, me.id, 0), 32);
+        assert_eq!(applied, Ok(Applied { staleness: 0 }));
+        assert_eq!(trainer.version(), 1);
+
+        // From an actor still on the weights of the learner before a restart, whose version
+        // was ahead of ours: other_incarnation, not future_version, and nothing applied.
+        let before = Incarnation::draw();
+        let dropped = check_and_apply(&mut trainer, me, &zero_grads(&model, before.id, 900), 32)
+            .unwrap_err();
+        assert_eq!(dropped.reason, DropReason::OtherIncarnation);
+        // No incarnation at all (a sender from before incarnations).
+        let dropped =
+            check_and_apply(&mut trainer, me, &zero_grads(&model, 0, 1), 32).unwrap_err();
+        assert_eq!(dropped.reason, DropReason::OtherIncarnation);
+        assert_eq!(trainer.version(), 1);
+
+        let dropped = check_and_apply(&mut trainer, me, &zero_grads(&model, me.id, 5), 32)
+            .unwrap_err();
+        assert_eq!(dropped.reason, DropReason::FutureVersion);
+        let dropped =
+            check_and_apply(&mut trainer, me, b"\xff\xff not protobuf", 32).unwrap_err();
+        assert_eq!(dropped.reason, DropReason::Malformed);
+        assert_eq!(trainer.version(), 1);
+    }
+}

@@ -1,0 +1,101 @@
+//! What the learner counts for its status: this process's totals, the last interval's rates,
+//! and the recent finished runs.
+
+use crate::trainer::Trainer;
+use rally_bus::{DrivingFigures, RunStats};
+use std::collections::{BTreeMap, VecDeque};
+use std::time::Instant;
+
+/// The last finished runs reported on the bus.
+pub struct RecentRuns {
+    runs: VecDeque<RunStats>,
+    /// Runs not yet written to runs.csv.
+    pending: Vec<RunStats>,
+    capacity: usize,
+    total: u64,
+}
+
+impl RecentRuns {
+    pub fn new(capacity: usize) -> RecentRuns {
+        RecentRuns {
+            runs: VecDeque::with_capacity(capacity),
+            pending: Vec::new(),
+            capacity,
+            total: 0,
+        }
+    }
+
+    pub fn push(&mut self, run: RunStats) {
+        if self.runs.len() == self.capacity {
+            self.runs.pop_front();
+        }
+        self.runs.push_back(run.clone());
+        self.pending.push(run);
+        self.total += 1;
+    }
+
+    /// The runs that arrived since the last call.
+    pub fn take_pending(&mut self) -> Vec<RunStats> {
+        std::mem::take(&mut self.pending)
+    }
+
+    pub fn figures(&self) -> DrivingFigures {
+        DrivingFigures::from_runs(&self.runs, self.total)
+    }
+}
+
+/// This learner process's totals.
+#[derive(Debug, Default)]
+pub struct Totals {
+    pub updates_applied: u64,
+    pub gradients_received: u64,
+    pub applied_by_worker: BTreeMap<String, u64>,
+}
+
+/// Counters over one status interval.
+pub struct Window {
+    started: Instant,
+    version: u64,
+    env_steps: u64,
+    pub applied: u64,
+    pub staleness_sum: u64,
+    pub bytes: u64,
+}
+
+/// The interval's rates.
+pub struct Rates {
+    pub updates_per_s: f64,
+    pub env_steps_per_s: f64,
+    pub bytes_per_update: f64,
+    pub mean_staleness: f64,
+}
+
+impl Window {
+    pub fn new(trainer: &Trainer) -> Window {
+        Window {
+            started: Instant::now(),
+            version: trainer.version(),
+            env_steps: trainer.env_steps(),
+            applied: 0,
+            staleness_sum: 0,
+            bytes: 0,
+        }
+    }
+
+    pub fn rates(&self, trainer: &Trainer) -> Rates {
+        let seconds = self.started.elapsed().as_secs_f64().max(1e-9);
+        let per_update = |total: u64| {
+            if self.applied == 0 {
+                0.0
+            } else {
+                total as f64 / self.applied as f64
+            }
+        };
+        Rates {
+            updates_per_s: trainer.version().saturating_sub(self.version) as f64 / seconds,
+            env_steps_per_s: trainer.env_steps().saturating_sub(self.env_steps) as f64 / seconds,
+            bytes_per_update: per_update(self.bytes),
+            mean_staleness: per_update(self.staleness_sum),
+        }
+    }
+}
