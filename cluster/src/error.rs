@@ -30,7 +30,7 @@ pub enum ClusterError {
     #[error(transparent)]
     Plot(#[from] rally_plot::PlotError),
     #[error(transparent)]
-    Records(#[from] rally_runs::RecordsError),
+    Records(#[from] rally_records::RecordsError),
     /// A game server, a thread or a child process that did not start or did not end well.
     #[error("{0}")]
     Process(String),

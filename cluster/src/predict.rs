@@ -222,7 +222,7 @@ pub fn read_speeds(dir: &Path) -> Result<HashMap<String, f32>, ClusterError> {
     if !path.exists() {
         return Ok(HashMap::new());
     }
-    let rows: Vec<Speed> = rally_runs::read_csv(&path)?;
+    let rows: Vec<Speed> = rally_records::read_csv(&path)?;
     if let Some(bad) = rows.iter().find(|r| !r.speed_kmh.is_finite()) {
         return Err(ClusterError::Config(format!(
             "{}: the speed of {} is {}, not a number",

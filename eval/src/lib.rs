@@ -6,7 +6,7 @@
 //! them as CSV and JSON.
 
 use rally_agent::{Action, ActorCritic, AgentError, PolicyInput, Sampling};
-use rally_runs::{EvalFigures, EvalRun, EvalSummary, StageSegments};
+use rally_records::{EvalFigures, EvalRun, EvalSummary, StageSegments};
 use rally_sim::controls::{control_class, Controls};
 use rally_sim::{Game, GameConfig, ResetPosition, SimError, Stage, Telemetry};
 use rand::SeedableRng;
@@ -254,7 +254,7 @@ fn drive_one(
         max_speed_kmh: max_speed,
         hits: t.hits,
         end_reason: end_reason.to_string(),
-        crashed: rally_runs::is_crash(end_reason),
+        crashed: rally_records::is_crash(end_reason),
         end_x_m: t.position.x,
         end_y_m: t.position.y,
     })

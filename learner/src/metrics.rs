@@ -1,10 +1,10 @@
-//! The run folder's learning curves: `metrics.csv` (one [`rally_runs::MetricsRow`] per status)
+//! The run folder's learning curves: `metrics.csv` (one [`rally_records::MetricsRow`] per status)
 //! and TensorBoard events.
 
 use crate::runs::{to_io, TrainingRuns};
 use crate::tensorboard::EventWriter;
 use rally_bus::Status;
-use rally_runs::{MetricsCsv, MetricsRow};
+use rally_records::{MetricsCsv, MetricsRow};
 use std::path::Path;
 
 /// Appends each status to `metrics.csv` and to a TensorBoard event file under `tensorboard/`.
@@ -106,7 +106,7 @@ mod tests {
                 .write(&status, &runs)
                 .unwrap();
         }
-        let rows = rally_runs::metrics::read_metrics(&dir.path().join("metrics.csv")).unwrap();
+        let rows = rally_records::metrics::read_metrics(&dir.path().join("metrics.csv")).unwrap();
         assert_eq!(rows.len(), 2);
         assert_eq!((rows[1].version, rows[1].env_steps), (3, 15));
         assert_eq!(rows[1].rolling().map(|r| r.runs), Some(0));

@@ -1,8 +1,8 @@
 //! Finished training runs as the actors report them: one row each in `runs.csv`
-//! ([`rally_runs::TrainingRun`]), stage exploration, and the rolling figures of `metrics.csv`.
+//! ([`rally_records::TrainingRun`]), stage exploration, and the rolling figures of `metrics.csv`.
 
 use rally_bus::RunStats;
-use rally_runs::{Rolling, RunsCsv, StageSegments, TrainingRun};
+use rally_records::{Rolling, RunsCsv, StageSegments, TrainingRun};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 
@@ -18,9 +18,9 @@ pub struct TrainingRuns {
 }
 
 /// A record error as the I/O error the learner reports (with the run folder's path).
-pub(crate) fn to_io(err: rally_runs::RecordsError) -> std::io::Error {
+pub(crate) fn to_io(err: rally_records::RecordsError) -> std::io::Error {
     match err {
-        rally_runs::RecordsError::Io { error, .. } => error,
+        rally_records::RecordsError::Io { error, .. } => error,
         other => std::io::Error::other(other.to_string()),
     }
 }
@@ -139,7 +139,7 @@ mod tests {
         // Spans 10..70 of a 100 m stage: segments 2..=14 of 20.
         assert!((runs.exploration()["coast"] - 13.0 / 20.0).abs() < 1e-9);
         runs.flush().unwrap();
-        let rows = rally_runs::training::read_runs(&dir.path().join("runs.csv")).unwrap();
+        let rows = rally_records::training::read_runs(&dir.path().join("runs.csv")).unwrap();
         assert_eq!(rows.len(), 3);
         assert_eq!((rows[2].env_steps, rows[2].actor.as_str()), (2000, "a_b"));
     }

@@ -3,7 +3,7 @@
 //!
 //! Every picture is a PNG with a title, axes with units and a legend. Text uses DejaVu Sans,
 //! compiled in ([`font`]), so nothing depends on the fonts of the machine. [`run_folder`]
-//! draws a run folder's pictures from its records (read with `rally_runs`), [`stage_map`] the
+//! draws a run folder's pictures from its records (read with `rally_records`), [`stage_map`] the
 //! top-down map of a stage.
 
 mod canvas;
@@ -33,7 +33,7 @@ pub enum PlotError {
     },
     /// A record of the run folder that cannot be read.
     #[error(transparent)]
-    Records(#[from] rally_runs::RecordsError),
+    Records(#[from] rally_records::RecordsError),
     /// A stage the records name that cannot be loaded.
     #[error("cannot load stage {name:?}: {message}")]
     Stage { name: String, message: String },

@@ -1,14 +1,14 @@
 //! The pictures of a run folder (`rally plot`): training curves from `metrics.csv`, crash maps
 //! and exploration of the training runs from `runs.csv`, and the crash map of each evaluation
-//! under `eval/`. The records are read with `rally_runs`; stages are loaded with `rally_sim`.
+//! under `eval/`. The records are read with `rally_records`; stages are loaded with `rally_sim`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use rally_runs::metrics::read_metrics;
-use rally_runs::segments::{exploration_curve, stages};
-use rally_runs::training::read_runs;
-use rally_runs::{files, EvalSummary, MetricsRow, Rolling, StageSegments, TrainingRun};
+use rally_records::metrics::read_metrics;
+use rally_records::segments::{exploration_curve, stages};
+use rally_records::training::read_runs;
+use rally_records::{files, EvalSummary, MetricsRow, Rolling, StageSegments, TrainingRun};
 use rally_sim::Stage;
 
 use crate::{line_chart, Chart, PlotError, Series};

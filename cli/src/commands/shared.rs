@@ -8,7 +8,7 @@ use rally_actor::{GradDtype, Respawn};
 use rally_agent::{EncoderKind, HeadKind, RewardKind};
 use rally_cluster::experiment::Console;
 use rally_cluster::{Overrides, RunConfig};
-use rally_runs::EvalRun;
+use rally_records::EvalRun;
 use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
 use std::path::PathBuf;
 

@@ -11,8 +11,8 @@ use crate::time::utc_timestamp;
 use crate::ClusterError;
 use rally_agent::ActorCritic;
 use rally_eval::{EvalConfig, EvalReport, EvalStart};
-use rally_runs::metrics::read_metrics;
-use rally_runs::EvalRun;
+use rally_records::metrics::read_metrics;
+use rally_records::EvalRun;
 use rally_sim::Stage;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -179,7 +179,7 @@ pub fn compare(
             )?;
             evals.push(report);
         }
-        let curve = read_metrics(&run_dir.join(rally_runs::files::METRICS))?
+        let curve = read_metrics(&run_dir.join(rally_records::files::METRICS))?
             .into_iter()
             .filter(|row| row.runs_total > 0)
             .map(|row| {

@@ -1,0 +1,324 @@
+//! An evaluation's records (`rally eval`, experiments): `summary.json` (the whole report) and
+//! its `runs.csv` (one row per run), both written and read here.
+
+use crate::figures::{hits_per_km, DrivenRun, DrivingFigures};
+use crate::segments::StageSegments;
+use crate::table::read_rows;
+use crate::RecordsError;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// One evaluation run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalRun {
+    pub run: usize,
+    pub start_m: f64,
+    pub end_m: f64,
+    /// Progress along the stage, m (0 for a car that went backwards).
+    pub distance_m: f64,
+    /// Game frames (30 per second).
+    pub steps: u32,
+    pub time_s: f64,
+    /// Time average of the speed, km/h.
+    pub avg_speed_kmh: f64,
+    pub max_speed_kmh: f64,
+    pub hits: u32,
+    /// A [`crate::RunEnd`] name.
+    pub end_reason: String,
+    /// The crash rule ([`crate::is_crash`]) on `end_reason`.
+    pub crashed: bool,
+    pub end_x_m: f64,
+    pub end_y_m: f64,
+}
+
+impl EvalRun {
+    /// The run with its metres, seconds and speeds to 2 decimals, as `runs.csv` holds them.
+    fn rounded(&self) -> EvalRun {
+        let r = |x: f64| (x * 100.0).round() / 100.0;
+        EvalRun {
+            start_m: r(self.start_m),
+            end_m: r(self.end_m),
+            distance_m: r(self.distance_m),
+            time_s: r(self.time_s),
+            avg_speed_kmh: r(self.avg_speed_kmh),
+            max_speed_kmh: r(self.max_speed_kmh),
+            end_x_m: r(self.end_x_m),
+            end_y_m: r(self.end_y_m),
+            ..self.clone()
+        }
+    }
+}
+
+impl DrivenRun for EvalRun {
+    fn distance_m(&self) -> f64 {
+        self.distance_m
+    }
+    fn avg_speed_kmh(&self) -> f64 {
+        self.avg_speed_kmh
+    }
+    fn steps(&self) -> u64 {
+        u64::from(self.steps)
+    }
+    fn hits(&self) -> u64 {
+        u64::from(self.hits)
+    }
+}
+
+/// The paper's figures over an evaluation's runs ([`crate::figures`] defines the means).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EvalFigures {
+    pub runs: usize,
+    pub total_km: f64,
+    pub mean_distance_m: f64,
+    pub std_distance_m: f64,
+    /// Time average of the speed over all steps of all runs, km/h.
+    pub mean_speed_kmh: f64,
+    pub hits: u64,
+    /// Hits per km driven; `None` when nothing was driven.
+    pub hits_per_km: Option<f64>,
+    pub crashes: u64,
+    pub finished: usize,
+    /// Share of the stage driven by at least one run, 0 to 1.
+    pub exploration: f64,
+}
+
+impl EvalFigures {
+    pub fn from_runs(runs: &[EvalRun], segments: &StageSegments) -> EvalFigures {
+        let driving = DrivingFigures::from_runs(runs, runs.len() as u64);
+        let mean = driving.mean_distance_m;
+        let var = if runs.is_empty() {
+            0.0
+        } else {
+            runs.iter()
+                .map(|r| (r.distance_m.max(0.0) - mean).powi(2))
+                .sum::<f64>()
+                / runs.len() as f64
+        };
+        let hits: u64 = runs.iter().map(DrivenRun::hits).sum();
+        EvalFigures {
+            runs: runs.len(),
+            total_km: driving.total_km(),
+            mean_distance_m: mean,
+            std_distance_m: var.sqrt(),
+            mean_speed_kmh: driving.mean_speed_kmh,
+            hits,
+            hits_per_km: hits_per_km(hits, driving.total_km() * 1000.0),
+            crashes: runs.iter().filter(|r| r.crashed).count() as u64,
+            finished: runs
+                .iter()
+                .filter(|r| r.end_reason == crate::RunEnd::Finished.to_string())
+                .count(),
+            exploration: segments.exploration(),
+        }
+    }
+
+    /// Hits per km as the tables print it (`n/a` when nothing was driven).
+    pub fn hits_per_km_text(&self, decimals: usize) -> String {
+        self.hits_per_km
+            .map_or_else(|| "n/a".to_string(), |h| format!("{h:.decimals$}"))
+    }
+}
+
+/// Everything an evaluation found: `summary.json`. `C` is the evaluation's configuration
+/// (`rally_eval::EvalConfig` when written; any JSON when only read).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary<C = serde_json::Value> {
+    pub stage: String,
+    pub model: String,
+    pub config: C,
+    pub figures: EvalFigures,
+    pub runs: Vec<EvalRun>,
+    pub segments: StageSegments,
+}
+
+impl<C> EvalSummary<C> {
+    /// The figures as a small aligned table for a terminal or a markdown file.
+    pub fn table(&self) -> String {
+        let f = &self.figures;
+        format!(
+            "| stage | runs | mean distance/run (m) | std (m) | mean speed (km/h) | hits/km | crashes | finished | exploration |\n\
+             | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n\
+             | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.1}% |\n",
+            self.stage,
+            f.runs,
+            f.mean_distance_m,
+            f.std_distance_m,
+            f.mean_speed_kmh,
+            f.hits_per_km_text(2),
+            f.crashes,
+            f.finished,
+            f.exploration * 100.0
+        )
+    }
+
+    /// One line per run, with a header (values to 2 decimals).
+    pub fn runs_csv(&self) -> Result<String, RecordsError> {
+        let mut writer = csv::Writer::from_writer(Vec::new());
+        let error = |err: csv::Error| RecordsError::Data {
+            path: crate::files::RUNS.into(),
+            message: err.to_string(),
+        };
+        for run in &self.runs {
+            writer.serialize(run.rounded()).map_err(error)?;
+        }
+        if self.runs.is_empty() {
+            writer.write_record(EVAL_RUNS_HEADER).map_err(error)?;
+        }
+        let bytes = writer.into_inner().map_err(|err| RecordsError::Data {
+            path: crate::files::RUNS.into(),
+            message: err.to_string(),
+        })?;
+        Ok(String::from_utf8_lossy(&bytes).into_owned())
+    }
+}
+
+/// The columns of an evaluation's `runs.csv` (the fields of [`EvalRun`]).
+const EVAL_RUNS_HEADER: [&str; 13] = [
+    "run",
+    "start_m",
+    "end_m",
+    "distance_m",
+    "steps",
+    "time_s",
+    "avg_speed_kmh",
+    "max_speed_kmh",
+    "hits",
+    "end_reason",
+    "crashed",
+    "end_x_m",
+    "end_y_m",
+];
+
+impl<C: Serialize> EvalSummary<C> {
+    /// Writes `summary.json` (everything) and `runs.csv` into `dir`, creating it.
+    pub fn write(&self, dir: &Path) -> Result<(), RecordsError> {
+        std::fs::create_dir_all(dir).map_err(RecordsError::io(dir))?;
+        let summary = dir.join(crate::files::EVAL_SUMMARY);
+        let json = serde_json::to_string_pretty(self).map_err(|err| RecordsError::Json {
+            path: summary.clone(),
+            message: err.to_string(),
+        })?;
+        std::fs::write(&summary, json).map_err(RecordsError::io(&summary))?;
+        let runs = dir.join(crate::files::RUNS);
+        std::fs::write(&runs, self.runs_csv()?).map_err(RecordsError::io(&runs))
+    }
+}
+
+impl<C: DeserializeOwned> EvalSummary<C> {
+    /// Reads and checks a `summary.json`: the segment crashes must add up to the crashes
+    /// counted.
+    pub fn read(path: &Path) -> Result<EvalSummary<C>, RecordsError> {
+        let text = std::fs::read_to_string(path).map_err(RecordsError::io(path))?;
+        let summary: EvalSummary<C> =
+            serde_json::from_str(&text).map_err(|e| RecordsError::Json {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+        let in_segments = summary.segments.total_crashes();
+        let segment_m = summary.segments.segment_m;
+        if in_segments != summary.figures.crashes || !(segment_m.is_finite() && segment_m > 0.0) {
+            return Err(RecordsError::Data {
+                path: path.to_path_buf(),
+                message: format!(
+                    "segments hold {in_segments} crashes (segment_m {segment_m}), figures.crashes says {}",
+                    summary.figures.crashes
+                ),
+            });
+        }
+        Ok(summary)
+    }
+}
+
+/// Reads an evaluation's `runs.csv`.
+pub fn read_eval_runs(path: &Path) -> Result<Vec<EvalRun>, RecordsError> {
+    read_rows(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(distance_m: f64, steps: u32, speed: f64, hits: u32, crashed: bool) -> EvalRun {
+        EvalRun {
+            run: 0,
+            start_m: 0.0,
+            end_m: distance_m,
+            distance_m,
+            steps,
+            time_s: 1.0 / 3.0,
+            avg_speed_kmh: speed,
+            max_speed_kmh: speed,
+            hits,
+            end_reason: if crashed { "stuck" } else { "finished" }.into(),
+            crashed,
+            end_x_m: 0.0,
+            end_y_m: 0.0,
+        }
+    }
+
+    #[test]
+    fn figures_weight_speed_by_time_and_hits_by_distance() {
+        let runs = [
+            record(1000.0, 100, 60.0, 2, true),
+            record(3000.0, 300, 20.0, 1, false),
+        ];
+        let f = EvalFigures::from_runs(&runs, &StageSegments::new(4000.0));
+        assert_eq!(f.runs, 2);
+        assert!((f.mean_distance_m - 2000.0).abs() < 1e-9);
+        assert!((f.std_distance_m - 1000.0).abs() < 1e-9);
+        assert!((f.mean_speed_kmh - 30.0).abs() < 1e-9);
+        assert_eq!(f.hits_per_km, Some(0.75));
+        assert_eq!((f.crashes, f.finished), (1, 1));
+        let nothing =
+            EvalFigures::from_runs(&[record(0.0, 10, 0.0, 1, true)], &StageSegments::new(10.0));
+        assert_eq!(nothing.hits_per_km, None);
+        assert_eq!(nothing.hits_per_km_text(2), "n/a");
+    }
+
+    #[test]
+    fn a_summary_writes_reads_back_and_checks_its_crashes() {
+        let dir = tempfile::tempdir().unwrap();
+        let runs = vec![
+            record(12.346, 10, 30.0, 0, true),
+            record(4.0, 5, 10.0, 0, false),
+        ];
+        let mut segments = StageSegments::new(20.0);
+        segments.add_crash(12.346);
+        let summary = EvalSummary {
+            stage: "coast".into(),
+            model: "mnih/discrete".into(),
+            config: serde_json::json!({"runs": 2}),
+            figures: EvalFigures::from_runs(&runs, &segments),
+            runs,
+            segments,
+        };
+        summary.write(dir.path()).unwrap();
+        let back: EvalSummary = EvalSummary::read(&dir.path().join("summary.json")).unwrap();
+        assert_eq!(back, summary);
+        let csv = std::fs::read_to_string(dir.path().join("runs.csv")).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], EVAL_RUNS_HEADER.join(","));
+        assert_eq!(
+            lines[1],
+            "0,0.0,12.35,12.35,10,0.33,30.0,30.0,0,stuck,true,0.0,0.0"
+        );
+        assert_eq!(
+            read_eval_runs(&dir.path().join("runs.csv")).unwrap().len(),
+            2
+        );
+
+        let p = dir.path().join("summary.json");
+        let text = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&p, text.replace("\"crashes\": 1", "\"crashes\": 5")).unwrap();
+        let msg = EvalSummary::<serde_json::Value>::read(&p)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("summary.json") && msg.contains('5'), "{msg}");
+        std::fs::write(&p, "{").unwrap();
+        assert!(EvalSummary::<serde_json::Value>::read(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("summary.json"));
+    }
+}

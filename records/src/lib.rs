@@ -1,0 +1,36 @@
+//! The run folder's records, one home for each: `runs.csv` (finished training runs),
+//! `metrics.csv` (the learner's curves) and evaluation summaries, with the rules they share.
+//!
+//! Every file is read and written here with serde types ([`csv`] for the tables, JSON for
+//! summaries), so a column has one name in one place. [`segments`] cuts a stage into the
+//! paper's 5 m segments, [`end`] holds the crash rule, [`figures`] the driving figures (how
+//! speeds, distances and hits over a set of runs are averaged).
+
+pub mod end;
+mod error;
+pub mod eval;
+pub mod figures;
+mod fixed;
+pub mod metrics;
+pub mod segments;
+mod table;
+pub mod training;
+
+pub use end::{is_crash, RunEnd};
+pub use error::RecordsError;
+pub use eval::{EvalFigures, EvalRun, EvalSummary};
+pub use figures::{DrivenRun, DrivingFigures};
+pub use metrics::{MetricsCsv, MetricsRow, Rolling};
+pub use segments::{StageSegments, SEGMENT_M};
+pub use table::read_rows as read_csv;
+pub use training::{RunsCsv, TrainingRun};
+
+/// The file names in a run folder.
+pub mod files {
+    /// One row per finished training run (written by the learner).
+    pub const RUNS: &str = "runs.csv";
+    /// One row per learner status (written by the learner).
+    pub const METRICS: &str = "metrics.csv";
+    /// An evaluation's whole report (in `eval/<stage>-v<version>/`, beside its own `runs.csv`).
+    pub const EVAL_SUMMARY: &str = "summary.json";
+}

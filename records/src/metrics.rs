@@ -1,0 +1,177 @@
+//! `metrics.csv`: one row per learner status (about one a second): throughput, the driving
+//! figures of the last finished runs, the rolling figures and the stage exploration.
+
+use crate::fixed;
+use crate::table::{read_rows, Appender};
+use crate::RecordsError;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Mean and standard deviation over the runs of the last env steps (each run counts once).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Rolling {
+    pub runs: u64,
+    pub speed_mean_kmh: f64,
+    pub speed_std_kmh: f64,
+    pub distance_mean_m: f64,
+    pub distance_std_m: f64,
+}
+
+/// One row of `metrics.csv`. Reading, only the driving columns are required: columns added
+/// after a run was written are absent there (0, or `None` for the rolling figures).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MetricsRow {
+    #[serde(serialize_with = "fixed::d1")]
+    pub uptime_s: f64,
+    #[serde(default)]
+    pub version: u64,
+    pub env_steps: u64,
+    #[serde(default, serialize_with = "fixed::d2")]
+    pub updates_per_s: f64,
+    #[serde(default, serialize_with = "fixed::d1")]
+    pub env_steps_per_s: f64,
+    #[serde(default, serialize_with = "fixed::d0")]
+    pub bytes_per_update: f64,
+    #[serde(default, serialize_with = "fixed::d2")]
+    pub mean_staleness: f64,
+    #[serde(default)]
+    pub actors_alive: u64,
+    #[serde(default)]
+    pub dropped_total: u64,
+    /// Training runs finished so far; the `mean_*` figures mean nothing while it is 0.
+    pub runs_total: u64,
+    /// [`crate::DrivingFigures`] of the last finished training runs (the learner's window).
+    #[serde(serialize_with = "fixed::d1")]
+    pub mean_distance_m: f64,
+    #[serde(serialize_with = "fixed::d2")]
+    pub mean_speed_kmh: f64,
+    #[serde(serialize_with = "fixed::d3")]
+    pub hits_per_km: f64,
+    #[serde(serialize_with = "fixed::d3")]
+    pub mean_reward: f64,
+    #[serde(default)]
+    pub gradients_received: u64,
+    #[serde(default)]
+    pub updates_applied: u64,
+    #[serde(default)]
+    pub rolling_runs: Option<u64>,
+    #[serde(default, serialize_with = "fixed::opt_d2")]
+    pub rolling_speed_mean_kmh: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d2")]
+    pub rolling_speed_std_kmh: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d1")]
+    pub rolling_distance_mean_m: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d1")]
+    pub rolling_distance_std_m: Option<f64>,
+    /// Share 0..1 of the stage driven so far (the mean over stages when there are several).
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub exploration: Option<f64>,
+}
+
+impl MetricsRow {
+    /// The rolling figures, when the row has them all.
+    pub fn rolling(&self) -> Option<Rolling> {
+        Some(Rolling {
+            runs: self.rolling_runs?,
+            speed_mean_kmh: self.rolling_speed_mean_kmh?,
+            speed_std_kmh: self.rolling_speed_std_kmh?,
+            distance_mean_m: self.rolling_distance_mean_m?,
+            distance_std_m: self.rolling_distance_std_m?,
+        })
+    }
+
+    pub fn set_rolling(&mut self, rolling: Rolling) {
+        self.rolling_runs = Some(rolling.runs);
+        self.rolling_speed_mean_kmh = Some(rolling.speed_mean_kmh);
+        self.rolling_speed_std_kmh = Some(rolling.speed_std_kmh);
+        self.rolling_distance_mean_m = Some(rolling.distance_mean_m);
+        self.rolling_distance_std_m = Some(rolling.distance_std_m);
+    }
+}
+
+/// Appends rows to a run folder's `metrics.csv` (a resumed run continues its curves), each
+/// flushed at once so a crash loses nothing written.
+pub struct MetricsCsv(Appender);
+
+impl MetricsCsv {
+    pub fn open(run_dir: &Path) -> Result<MetricsCsv, RecordsError> {
+        Appender::open(&run_dir.join(crate::files::METRICS)).map(MetricsCsv)
+    }
+
+    pub fn append(&mut self, row: &MetricsRow) -> Result<(), RecordsError> {
+        self.0.append(row)?;
+        self.0.flush()
+    }
+}
+
+/// Reads a `metrics.csv`.
+pub fn read_metrics(path: &Path) -> Result<Vec<MetricsRow>, RecordsError> {
+    read_rows(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The header `metrics.csv` has always had.
+    const HEADER: &str = "uptime_s,version,env_steps,updates_per_s,env_steps_per_s,\
+bytes_per_update,mean_staleness,actors_alive,dropped_total,runs_total,mean_distance_m,\
+mean_speed_kmh,hits_per_km,mean_reward,gradients_received,updates_applied,rolling_runs,\
+rolling_speed_mean_kmh,rolling_speed_std_kmh,rolling_distance_mean_m,rolling_distance_std_m,\
+exploration";
+
+    #[test]
+    fn rows_follow_the_header_and_a_reopen_appends() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut row = MetricsRow {
+            uptime_s: 2.0,
+            version: 3,
+            env_steps: 15,
+            runs_total: 1,
+            mean_speed_kmh: 12.346,
+            exploration: Some(0.5),
+            ..Default::default()
+        };
+        row.set_rolling(Rolling {
+            runs: 2,
+            ..Default::default()
+        });
+        for _ in 0..2 {
+            MetricsCsv::open(dir.path()).unwrap().append(&row).unwrap();
+        }
+        let path = dir.path().join("metrics.csv");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 3, "{text}");
+        assert_eq!(lines[0], HEADER);
+        assert_eq!(
+            lines[1],
+            "2.0,3,15,0.00,0.0,0,0.00,0,0,1,0.0,12.35,0.000,0.000,0,0,2,0.00,0.00,0.0,0.0,0.5000"
+        );
+        let back = read_metrics(&path).unwrap();
+        assert_eq!(back[1].rolling().map(|r| r.runs), Some(2));
+        assert_eq!(back[0].exploration, Some(0.5));
+    }
+
+    #[test]
+    fn old_metrics_without_rolling_columns_still_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("metrics.csv");
+        std::fs::write(
+            &p,
+            "uptime_s,version,env_steps,updates_per_s,env_steps_per_s,bytes_per_update,mean_staleness,actors_alive,dropped_total,runs_total,mean_distance_m,mean_speed_kmh,hits_per_km,mean_reward\n\
+             1.0,3,120,2.0,100.0,1000,0.5,1,0,0,0.0,0.0,0.000,0.000\n\
+             2.0,6,240,2.0,100.0,1000,0.5,1,0,2,35.5,20.25,1.500,0.100\n",
+        )
+        .unwrap();
+        let rows = read_metrics(&p).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1].env_steps, 240);
+        assert_eq!(rows[1].mean_distance_m, 35.5);
+        assert!(rows[1].rolling().is_none() && rows[1].exploration.is_none());
+
+        std::fs::write(&p, "uptime_s,env_steps\n1.0\n").unwrap();
+        let msg = read_metrics(&p).unwrap_err().to_string();
+        assert!(msg.contains("line 2") && msg.contains("1 fields"), "{msg}");
+    }
+}
