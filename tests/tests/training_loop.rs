@@ -161,16 +161,18 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     assert!(run.steps > 0, "{run:?}");
     assert!(!run.end_reason.is_empty(), "{run:?}");
 
+    // (The checkpoint writer's temporary file, `.ckpt-*.tmp.<pid>`, may be there mid-write.)
     let checkpoint = wait_for("a periodic checkpoint", PATIENCE, || {
         std::fs::read_dir(run_dir.join("checkpoints"))
             .ok()?
             .flatten()
-            .next()
+            .find(|entry| !entry.file_name().to_string_lossy().starts_with('.'))
     });
-    assert!(checkpoint
-        .file_name()
-        .to_string_lossy()
-        .ends_with(".safetensors"));
+    let name = checkpoint.file_name().to_string_lossy().into_owned();
+    assert!(
+        name.starts_with("ckpt-") && name.ends_with(".safetensors"),
+        "{name}"
+    );
 
     // Stop the actor first so that nothing changes the weights after the learner's last word.
     actor.stop(Duration::from_secs(20));
@@ -219,6 +221,8 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
         actor: "evil".into(),
         worker: 0,
         model: weights.model.clone(),
+        // This learner's: gradients of another incarnation are dropped before the value check.
+        incarnation: weights.incarnation,
         env_steps: 5,
         rollouts: 1,
         tensors: weights
