@@ -105,6 +105,9 @@ mod tests {
     fn the_default_name_is_one_key_chunk_ending_in_the_pid() {
         let name = default_actor_name();
         assert!(rally_bus::is_key_chunk(&name), "{name}");
-        assert!(name.ends_with(&format!("-{}", std::process::id())), "{name}");
+        assert!(
+            name.ends_with(&format!("-{}", std::process::id())),
+            "{name}"
+        );
     }
 }

@@ -245,11 +245,17 @@ mod tests {
 
         let mut wrong_model = good.clone();
         wrong_model.model = "paper/discrete".into();
-        assert_eq!(check(&mut guard, &wrong_model), Err(WeightsRefusal::WrongModel));
+        assert_eq!(
+            check(&mut guard, &wrong_model),
+            Err(WeightsRefusal::WrongModel)
+        );
 
         let mut wrong_shape = good.clone();
         wrong_shape.tensors[0].shape.push(1);
-        assert_eq!(check(&mut guard, &wrong_shape), Err(WeightsRefusal::Mismatch));
+        assert_eq!(
+            check(&mut guard, &wrong_shape),
+            Err(WeightsRefusal::Mismatch)
+        );
         let mut missing = good.clone();
         missing.tensors.pop();
         assert_eq!(check(&mut guard, &missing), Err(WeightsRefusal::Mismatch));
@@ -260,7 +266,10 @@ mod tests {
 
         let mut unnamed = good.clone();
         unnamed.incarnation = 0;
-        assert_eq!(check(&mut guard, &unnamed), Err(WeightsRefusal::NoIncarnation));
+        assert_eq!(
+            check(&mut guard, &unnamed),
+            Err(WeightsRefusal::NoIncarnation)
+        );
 
         assert_eq!(
             guard

@@ -81,18 +81,24 @@ struct Receiver {
 impl Receiver {
     fn run(self) -> Result<(), ActorError> {
         // Built on this thread: tch networks do not move between threads.
-        let mut guard = WeightsGuard::new(&self.model_cfg)
-            .map_err(|err| ActorError::Weights(format!("cannot build the checking network: {err}")))?;
+        let mut guard = WeightsGuard::new(&self.model_cfg).map_err(|err| {
+            ActorError::Weights(format!("cannot build the checking network: {err}"))
+        })?;
         let mut drops = DropLog::new("weights", Duration::from_secs(5));
         let mut held: Option<Held> = None;
         let mut last_query: Option<Instant> = None;
         while !self.shutdown.is_cancelled() {
-            let waiting = held.is_none() && last_query.is_none_or(|at| at.elapsed() > Duration::from_secs(2));
+            let waiting =
+                held.is_none() && last_query.is_none_or(|at| at.elapsed() > Duration::from_secs(2));
             if waiting || self.learner_appeared.swap(false, Ordering::Relaxed) {
                 last_query = Some(Instant::now());
                 match query_latest_weights(&self.session, &self.keys, Duration::from_secs(1)) {
-                    Ok(Some(bytes)) => self.take(&bytes, Source::Query, &mut guard, &mut held, &mut drops),
-                    Ok(None) if held.is_none() => tracing::info!("waiting for the learner's weights"),
+                    Ok(Some(bytes)) => {
+                        self.take(&bytes, Source::Query, &mut guard, &mut held, &mut drops)
+                    }
+                    Ok(None) if held.is_none() => {
+                        tracing::info!("waiting for the learner's weights")
+                    }
                     Ok(None) => {}
                     Err(err) => tracing::warn!("weights query failed: {err}"),
                 }
@@ -100,7 +106,13 @@ impl Receiver {
             match self.subscriber.recv_timeout(Duration::from_millis(100)) {
                 Ok(Some(sample)) => {
                     let bytes = sample.payload().to_bytes();
-                    self.take(&bytes, Source::Subscription, &mut guard, &mut held, &mut drops);
+                    self.take(
+                        &bytes,
+                        Source::Subscription,
+                        &mut guard,
+                        &mut held,
+                        &mut drops,
+                    );
                 }
                 Ok(None) => {}
                 Err(_) => break,
@@ -137,7 +149,8 @@ impl Receiver {
                     );
                 }
                 if source == Source::Subscription {
-                    self.counters.record_weights_latency(weights.published_unix_ns);
+                    self.counters
+                        .record_weights_latency(weights.published_unix_ns);
                 }
                 *held = Some(Held {
                     incarnation,

@@ -253,12 +253,7 @@ impl Worker {
     }
 
     /// Computes and publishes the rollout's gradients; returns the LSTM state to carry on with.
-    fn learn(
-        &self,
-        model: &mut ActorCritic,
-        rollout: &Rollout,
-        base: Loaded,
-    ) -> Option<LstmState> {
+    fn learn(&self, model: &mut ActorCritic, rollout: &Rollout, base: Loaded) -> Option<LstmState> {
         let (grads, stats, next_state) = match compute_gradients(model, rollout, &self.a3c) {
             Ok(computed) => computed,
             Err(err) => {
@@ -276,8 +271,7 @@ impl Worker {
             rollouts: 1,
             stats,
         };
-        let mut message =
-            codec::encode_gradients(&grads, self.config.grad_dtype.to_proto(), &meta);
+        let mut message = codec::encode_gradients(&grads, self.config.grad_dtype.to_proto(), &meta);
         message.incarnation = base.incarnation;
         let bytes = message.encode_to_vec();
         let key = self.keys.grads(&self.config.name, self.index);

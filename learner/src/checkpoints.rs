@@ -238,7 +238,10 @@ mod tests {
 
         let resumed = resume_newest(&model, &optim, dir.path()).unwrap().unwrap();
         assert_eq!(resumed.version(), 0);
-        assert!(!torn.exists(), "the torn checkpoint is still where eval would pick it");
+        assert!(
+            !torn.exists(),
+            "the torn checkpoint is still where eval would pick it"
+        );
         assert!(dir
             .path()
             .join("checkpoints/ckpt-000000000050.safetensors.unreadable")

@@ -37,8 +37,8 @@ pub fn check_and_apply(
     bytes: &[u8],
     max_staleness: u64,
 ) -> Result<Applied, Dropped> {
-    let grads =
-        Gradients::decode(bytes).map_err(|err| Dropped::new(DropReason::Malformed, err.to_string()))?;
+    let grads = Gradients::decode(bytes)
+        .map_err(|err| Dropped::new(DropReason::Malformed, err.to_string()))?;
     if grads.model != trainer.model_id() {
         return Err(Dropped::new(
             DropReason::WrongModel,
@@ -130,20 +130,18 @@ mod tests {
         // From an actor still on the weights of the learner before a restart, whose version
         // was ahead of ours: other_incarnation, not future_version, and nothing applied.
         let before = Incarnation::draw();
-        let dropped = check_and_apply(&mut trainer, me, &zero_grads(&model, before.id, 900), 32)
-            .unwrap_err();
+        let dropped =
+            check_and_apply(&mut trainer, me, &zero_grads(&model, before.id, 900), 32).unwrap_err();
         assert_eq!(dropped.reason, DropReason::OtherIncarnation);
         // No incarnation at all (a sender from before incarnations).
-        let dropped =
-            check_and_apply(&mut trainer, me, &zero_grads(&model, 0, 1), 32).unwrap_err();
+        let dropped = check_and_apply(&mut trainer, me, &zero_grads(&model, 0, 1), 32).unwrap_err();
         assert_eq!(dropped.reason, DropReason::OtherIncarnation);
         assert_eq!(trainer.version(), 1);
 
-        let dropped = check_and_apply(&mut trainer, me, &zero_grads(&model, me.id, 5), 32)
-            .unwrap_err();
-        assert_eq!(dropped.reason, DropReason::FutureVersion);
         let dropped =
-            check_and_apply(&mut trainer, me, b"\xff\xff not protobuf", 32).unwrap_err();
+            check_and_apply(&mut trainer, me, &zero_grads(&model, me.id, 5), 32).unwrap_err();
+        assert_eq!(dropped.reason, DropReason::FutureVersion);
+        let dropped = check_and_apply(&mut trainer, me, b"\xff\xff not protobuf", 32).unwrap_err();
         assert_eq!(dropped.reason, DropReason::Malformed);
         assert_eq!(trainer.version(), 1);
     }

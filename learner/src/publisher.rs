@@ -57,7 +57,11 @@ impl WeightsPublisher {
     }
 
     /// Puts the weights when the version changed or they were wanted, at most once per interval.
-    pub fn publish_if_due(&mut self, session: &Session, trainer: &Trainer) -> Result<(), LearnerError> {
+    pub fn publish_if_due(
+        &mut self,
+        session: &Session,
+        trainer: &Trainer,
+    ) -> Result<(), LearnerError> {
         let changed = self.published_version != Some(trainer.version());
         let waited = self.last_put.is_none_or(|at| at.elapsed() >= self.interval);
         if (changed || self.wanted) && waited {

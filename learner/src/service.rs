@@ -135,7 +135,8 @@ impl<'a> Learner<'a> {
             self.take_gradients(&sample);
         }
         self.weights.publish_if_due(self.session, &self.trainer)?;
-        if self.last_status.elapsed() >= Duration::from_millis(self.config.status_interval_ms.max(1))
+        if self.last_status.elapsed()
+            >= Duration::from_millis(self.config.status_interval_ms.max(1))
         {
             self.publish_status();
         }

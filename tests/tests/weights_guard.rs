@@ -17,7 +17,9 @@ const ACTOR: &str = "guarded";
 const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
 const PATIENCE: Duration = Duration::from_secs(60);
 
-fn next_status(sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>) -> Option<Value> {
+fn next_status(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) -> Option<Value> {
     let sample = sub
         .recv_timeout(Duration::from_millis(200))
         .ok()
@@ -126,8 +128,13 @@ fn forged_nan_and_old_incarnation_weights_are_refused_and_training_goes_on() {
     wait_for("the actor's first applied gradients", PATIENCE, || {
         next_status(&status).filter(|s| applied(s) >= 1)
     });
-    let real = wait_for("the learner's weights", PATIENCE, || query_weights(&session));
-    assert_ne!(real.incarnation, 0, "the learner's weights name no incarnation");
+    let real = wait_for("the learner's weights", PATIENCE, || {
+        query_weights(&session)
+    });
+    assert_ne!(
+        real.incarnation, 0,
+        "the learner's weights name no incarnation"
+    );
 
     // One kind at a time: the actor's subscription keeps only the newest sample, so each is
     // put again until the actor has said it refused it (the put may also precede the moment
@@ -135,25 +142,38 @@ fn forged_nan_and_old_incarnation_weights_are_refused_and_training_goes_on() {
     let key = format!("rally/{RUN}/weights");
     for (reason, forged) in forgeries(&real) {
         let bytes = forged.encode_to_vec();
-        wait_for(&format!("the actor to refuse {reason} weights"), PATIENCE, || {
-            session
-                .put(&key, bytes.clone())
-                .congestion_control(CongestionControl::Block)
-                .wait()
-                .expect("a put");
-            std::thread::sleep(Duration::from_millis(300));
-            refusal_logged(&actor.output(), reason).then_some(())
-        });
+        wait_for(
+            &format!("the actor to refuse {reason} weights"),
+            PATIENCE,
+            || {
+                session
+                    .put(&key, bytes.clone())
+                    .congestion_control(CongestionControl::Block)
+                    .wait()
+                    .expect("a put");
+                std::thread::sleep(Duration::from_millis(300));
+                refusal_logged(&actor.output(), reason).then_some(())
+            },
+        );
     }
 
     // Training goes on, on the learner's weights: more of the actor's gradients are applied and
     // none is dropped as it would be after a forgery had been taken (computed on weights of
     // another incarnation, or ahead of the learner, or NaN).
-    let before = wait_for("a status after the forgeries", PATIENCE, || next_status(&status));
-    let after = wait_for("more gradients applied after the forgeries", PATIENCE, || {
-        next_status(&status).filter(|s| applied(s) >= applied(&before) + 3)
+    let before = wait_for("a status after the forgeries", PATIENCE, || {
+        next_status(&status)
     });
-    for reason in ["other_incarnation", "future_version", "non_finite", "mismatch"] {
+    let after = wait_for(
+        "more gradients applied after the forgeries",
+        PATIENCE,
+        || next_status(&status).filter(|s| applied(s) >= applied(&before) + 3),
+    );
+    for reason in [
+        "other_incarnation",
+        "future_version",
+        "non_finite",
+        "mismatch",
+    ] {
         assert_eq!(dropped(&after, reason), 0, "{reason}: {after}");
     }
     let log = actor.output();
@@ -161,8 +181,14 @@ fn forged_nan_and_old_incarnation_weights_are_refused_and_training_goes_on() {
         .lines()
         .filter(|line| line.contains("following learner incarnation"))
         .collect();
-    assert_eq!(followed.len(), 1, "the actor switched learners: {followed:?}");
-    let incarnation = after["incarnation"].as_str().expect("the status's incarnation");
+    assert_eq!(
+        followed.len(),
+        1,
+        "the actor switched learners: {followed:?}"
+    );
+    let incarnation = after["incarnation"]
+        .as_str()
+        .expect("the status's incarnation");
     assert_eq!(incarnation, format!("{:016x}", real.incarnation));
     assert!(followed[0].contains(incarnation), "{}", followed[0]);
 
@@ -174,6 +200,9 @@ fn forged_nan_and_old_incarnation_weights_are_refused_and_training_goes_on() {
         .find(|line| line.contains("weights refused while running"))
         .unwrap_or_else(|| panic!("no refusal tally in the actor's log:\n{log}"));
     for (reason, _) in forgeries(&real) {
-        assert!(tally.contains(&format!("\"{reason}\"")), "{reason} missing: {tally}");
+        assert!(
+            tally.contains(&format!("\"{reason}\"")),
+            "{reason} missing: {tally}"
+        );
     }
 }
