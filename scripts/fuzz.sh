@@ -7,16 +7,18 @@
 #   scripts/fuzz.sh [CASES]          # default 20000 cases per property
 #
 # PROPTEST_MAX_SHRINK_ITERS and the other PROPTEST_* variables work as proptest documents.
+# Extra packages can be named in FUZZ_PACKAGES (as -p flags) to reuse a build made with them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cases="${1:-${PROPTEST_CASES:-20000}}"
-export PROPTEST_CASES="$cases"
+packages=(-p rally-game-bridge -p rally-agent ${FUZZ_PACKAGES:-})
+filter='binary(fuzz) | binary(codec_fuzz)'
 # Build first, so that the time printed is the fuzzing alone.
-cargo build --tests -p rally-game-bridge -p rally-agent
+cargo nextest run "${packages[@]}" -E "$filter" --no-run
 start=$(date +%s)
 status=0
-cargo test -p rally-game-bridge --test fuzz -- --nocapture --test-threads 2 || status=$?
-cargo test -p rally-agent --test codec_fuzz -- --nocapture --test-threads 2 || status=$?
+PROPTEST_CASES="$cases" cargo nextest run "${packages[@]}" -E "$filter" --no-capture \
+    --no-fail-fast || status=$?
 end=$(date +%s)
 echo "fuzz.sh: PROPTEST_CASES=$cases per property, $((end - start)) s, exit $status"
 exit "$status"

@@ -223,7 +223,8 @@ fn parse<'a>(
     path: &Path,
     bytes: &'a [u8],
 ) -> Result<(SafeTensors<'a>, HashMap<String, String>), AgentError> {
-    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| err(path, why_unreadable(bytes, e)))?;
+    let (_, meta) =
+        SafeTensors::read_metadata(bytes).map_err(|e| err(path, why_unreadable(bytes, e)))?;
     let st = SafeTensors::deserialize(bytes).map_err(|e| err(path, why_unreadable(bytes, e)))?;
     Ok((st, meta.metadata().clone().unwrap_or_default()))
 }
@@ -278,7 +279,9 @@ fn expected_size(bytes: &[u8]) -> Option<usize> {
         .filter_map(|(_, info)| info.get("data_offsets")?.get(1)?.as_u64())
         .max()
         .unwrap_or(0);
-    8usize.checked_add(n)?.checked_add(usize::try_from(data_end).ok()?)
+    8usize
+        .checked_add(n)?
+        .checked_add(usize::try_from(data_end).ok()?)
 }
 
 /// The model config, optimizer config and counters of a checkpoint (to build the model to load
@@ -309,7 +312,10 @@ fn view_to_tensor(
     if v.dtype() != StDtype::F32 {
         return Err(err(
             path,
-            format!("dtype mismatch for {name}: expected F32, got {:?}", v.dtype()),
+            format!(
+                "dtype mismatch for {name}: expected F32, got {:?}",
+                v.dtype()
+            ),
         ));
     }
     let t = Tensor::from_data_size(v.data(), &shape, Kind::Float);

@@ -66,7 +66,12 @@ fn rewrite(
     edit(&mut tensors);
     let views: Vec<(String, TensorView)> = tensors
         .iter()
-        .map(|(n, dt, shape, data)| (n.clone(), TensorView::new(*dt, shape.clone(), data).unwrap()))
+        .map(|(n, dt, shape, data)| {
+            (
+                n.clone(),
+                TensorView::new(*dt, shape.clone(), data).unwrap(),
+            )
+        })
         .collect();
     let metadata: Option<HashMap<String, String>> = meta.metadata().clone();
     safetensors::serialize(views, metadata).unwrap()
@@ -83,7 +88,10 @@ fn files_that_are_not_checkpoints_say_so() {
     let err = load_error(&write("empty.safetensors", b""));
     assert!(err.contains("empty file"), "{err}");
     let err = load_error(&write("tiny.safetensors", b"abc"));
-    assert!(err.contains("3 bytes") && err.contains("not a safetensors file"), "{err}");
+    assert!(
+        err.contains("3 bytes") && err.contains("not a safetensors file"),
+        "{err}"
+    );
     let err = load_error(&write(
         "notes.safetensors",
         b"these are my notes, not a network\n",

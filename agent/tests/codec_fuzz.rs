@@ -7,7 +7,6 @@
 
 use std::cell::RefCell;
 
-use rally_proto::Message;
 use proptest::prelude::*;
 use proptest::sample::Index;
 use proptest::test_runner::{Config, TestCaseError, TestRunner};
@@ -17,6 +16,7 @@ use rally_agent::codec::{
 use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig};
 use rally_agent::{Dtype, Gradients};
 use rally_proto::bus;
+use rally_proto::Message;
 use tch::{Device, Tensor};
 
 /// A small network, so that a case costs little: 36x36 images, an LSTM of 8.
@@ -88,7 +88,8 @@ fn mutation() -> impl Strategy<Value = Mutation> {
             proptest::collection::vec(prop_oneof![-2i64..300, any::<i64>()], 0..5)
         )
             .prop_map(|(i, s)| Mutation::Shape(i, s)),
-        (any::<Index>(), prop_oneof![-1i32..5, any::<i32>()]).prop_map(|(i, d)| Mutation::Dtype(i, d)),
+        (any::<Index>(), prop_oneof![-1i32..5, any::<i32>()])
+            .prop_map(|(i, d)| Mutation::Dtype(i, d)),
         (any::<Index>(), any::<Index>()).prop_map(|(i, at)| Mutation::Truncate(i, at)),
         (any::<Index>(), proptest::collection::vec(any::<u8>(), 1..9))
             .prop_map(|(i, b)| Mutation::Extend(i, b)),
@@ -214,7 +215,10 @@ fn weights_messages_with_one_fault_are_refused_and_change_nothing() {
             match load_weights(&mut model, &msg) {
                 Ok(()) => {
                     prop_assert!(faulty.is_empty(), "accepted despite {faulty:?}");
-                    prop_assert!(!unchanged(&model, &before), "a valid message changed nothing");
+                    prop_assert!(
+                        !unchanged(&model, &before),
+                        "a valid message changed nothing"
+                    );
                     // Put the model back for the next case.
                     tch::no_grad(|| {
                         for ((_, p), b) in model.parameters().iter().zip(&before) {
@@ -228,7 +232,10 @@ fn weights_messages_with_one_fault_are_refused_and_change_nothing() {
                         faulty.iter().any(|m| expected_refusal(m, &err)),
                         "{faulty:?} refused as {err}"
                     );
-                    prop_assert!(unchanged(&model, &before), "a refused message changed the model");
+                    prop_assert!(
+                        unchanged(&model, &before),
+                        "a refused message changed the model"
+                    );
                 }
             }
             Ok(())
@@ -291,7 +298,11 @@ fn non_finite_values_are_found_where_they_are() {
         "one non-finite value",
         (any::<Index>(), any::<Index>(), any::<bool>(), any::<bool>()),
         |(tensor, at, bf16, nan)| {
-            let mut msg = if bf16 { valid_bf16.clone() } else { valid_f32.clone() };
+            let mut msg = if bf16 {
+                valid_bf16.clone()
+            } else {
+                valid_f32.clone()
+            };
             let i = tensor.index(msg.tensors.len());
             let t = &mut msg.tensors[i];
             let width = if bf16 { 2 } else { 4 };
@@ -300,12 +311,19 @@ fn non_finite_values_are_found_where_they_are() {
             let bytes = bits.to_le_bytes();
             t.data[width * k..width * k + width].copy_from_slice(&bytes[4 - width..]);
             let name = t.name.clone();
-            match decode_gradients(&model, &bus::Gradients {
-                model: msg.model.clone(),
-                tensors: msg.tensors.clone(),
-                ..Default::default()
-            }) {
-                Err(CodecError::NonFinite { name: got, index, value }) => {
+            match decode_gradients(
+                &model,
+                &bus::Gradients {
+                    model: msg.model.clone(),
+                    tensors: msg.tensors.clone(),
+                    ..Default::default()
+                },
+            ) {
+                Err(CodecError::NonFinite {
+                    name: got,
+                    index,
+                    value,
+                }) => {
                     prop_assert_eq!(got, name);
                     prop_assert_eq!(index, k);
                     prop_assert!(!value.is_finite());
@@ -342,23 +360,27 @@ fn random_and_corrupted_bytes_never_panic_the_decoders() {
                 bytes
             }),
     ];
-    run_property("weights, gradients and run stats from raw bytes", bytes, |bytes| {
-        let mut model = model.borrow_mut();
-        if let Ok(weights) = bus::Weights::decode(bytes.as_slice()) {
-            if load_weights(&mut model, &weights).is_ok() {
-                // Only possible when the corruption hit tensor values and left them finite.
-                for (_, p) in model.parameters() {
-                    prop_assert!(p.isfinite().all().int64_value(&[]) == 1);
+    run_property(
+        "weights, gradients and run stats from raw bytes",
+        bytes,
+        |bytes| {
+            let mut model = model.borrow_mut();
+            if let Ok(weights) = bus::Weights::decode(bytes.as_slice()) {
+                if load_weights(&mut model, &weights).is_ok() {
+                    // Only possible when the corruption hit tensor values and left them finite.
+                    for (_, p) in model.parameters() {
+                        prop_assert!(p.isfinite().all().int64_value(&[]) == 1);
+                    }
                 }
             }
-        }
-        if let Ok(grads) = bus::Gradients::decode(bytes.as_slice()) {
-            if let Ok(decoded) = decode_gradients(&model, &grads) {
-                prop_assert!(decoded.all_finite());
+            if let Ok(grads) = bus::Gradients::decode(bytes.as_slice()) {
+                if let Ok(decoded) = decode_gradients(&model, &grads) {
+                    prop_assert!(decoded.all_finite());
+                }
             }
-        }
-        // Run stats are plain protobuf: decoding either works or says why.
-        let _ = bus::RunStats::decode(bytes.as_slice());
-        Ok(())
-    });
+            // Run stats are plain protobuf: decoding either works or says why.
+            let _ = bus::RunStats::decode(bytes.as_slice());
+            Ok(())
+        },
+    );
 }

@@ -245,7 +245,11 @@ mod tests {
             }
             other => panic!("expected TooLarge, got {other:?}"),
         }
-        assert_eq!(reader.len(), wire.len() - HEADER_LEN, "read past the header");
+        assert_eq!(
+            reader.len(),
+            wire.len() - HEADER_LEN,
+            "read past the header"
+        );
     }
 
     #[test]
@@ -288,10 +292,14 @@ mod tests {
             assert_eq!(reader.next().await.unwrap().unwrap(), hello());
         }
         let third = reader.next().await.unwrap();
-        assert!(matches!(third, Err(FrameError::TooLarge { len: 65537, .. })));
+        assert!(matches!(
+            third,
+            Err(FrameError::TooLarge { len: 65537, .. })
+        ));
 
         let cut = encode_frame(&hello());
-        let mut reader = FramedRead::new(&cut[..cut.len() - 1], FrameCodec::<ClientMessage>::new(64));
+        let mut reader =
+            FramedRead::new(&cut[..cut.len() - 1], FrameCodec::<ClientMessage>::new(64));
         let truncated = reader.next().await.unwrap();
         assert!(
             matches!(truncated, Err(FrameError::Truncated { .. })),

@@ -227,7 +227,10 @@ impl GameSession {
     }
 
     fn image_side(&self, field: &str, requested: u32) -> Result<u32, ProtocolError> {
-        let (min, max) = (*self.limits.image_side.start(), *self.limits.image_side.end());
+        let (min, max) = (
+            *self.limits.image_side.start(),
+            *self.limits.image_side.end(),
+        );
         // Zero is protobuf's unset value and must always be safe: the default side, brought into
         // this server's range (a server started with --max-image-side 64 gives 64).
         let side = if requested == 0 {

@@ -5,10 +5,11 @@
 
 mod common;
 
+use bytes::BytesMut;
 use common::*;
-use prost::Message;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestCaseError, TestRunner};
+use prost::Message;
 use rally_game_bridge::frame::{
     self, FrameCodec, FrameError, HEADER_LEN, MAX_CLIENT_FRAME_LEN, MAX_SERVER_FRAME_LEN,
 };
@@ -21,7 +22,6 @@ use rally_proto::game::{
 use std::io::Write;
 use std::net::{Shutdown, SocketAddr, TcpStream};
 use std::sync::{Arc, OnceLock};
-use bytes::BytesMut;
 use tokio_util::codec::Decoder;
 
 /// Image sides the fuzzed sessions accept: small, so that a valid Hello renders cheaply.
@@ -70,16 +70,16 @@ fn small_or_any_i32() -> impl Strategy<Value = i32> {
 
 /// A Hello that is valid on a fuzzing server (version 1, default stage, small image).
 fn valid_hello() -> impl Strategy<Value = Hello> {
-    (prop_oneof![Just(0u32), FUZZ_SIDES], 0i32..3, any::<u64>()).prop_map(|(side, respawn, seed)| {
-        Hello {
+    (prop_oneof![Just(0u32), FUZZ_SIDES], 0i32..3, any::<u64>()).prop_map(
+        |(side, respawn, seed)| Hello {
             protocol_version: PROTOCOL_VERSION,
             image_width: side,
             image_height: side,
             respawn,
             seed,
             ..Default::default()
-        }
-    })
+        },
+    )
 }
 
 /// Any Hello: wrong versions, unknown stages and paths, sizes out of range, unknown respawns.
@@ -261,7 +261,14 @@ fn truncated_frames_say_how_much_arrived() {
             match frame::read_frame::<ClientMessage>(&mut reader, MAX_CLIENT_FRAME_LEN) {
                 Err(FrameError::Truncated { received, expected }) => {
                     prop_assert_eq!(received, cut);
-                    prop_assert_eq!(expected, if cut < HEADER_LEN { HEADER_LEN } else { wire.len() });
+                    prop_assert_eq!(
+                        expected,
+                        if cut < HEADER_LEN {
+                            HEADER_LEN
+                        } else {
+                            wire.len()
+                        }
+                    );
                 }
                 other => prop_assert!(false, "cut at {cut} of {}: {other:?}", wire.len()),
             }
@@ -306,8 +313,12 @@ fn garbage_bodies_in_valid_frames_decode_or_are_refused() {
             wire.extend([0xde, 0xad]); // the start of the next frame: must not be read
             let mut reader = wire.as_slice();
             match frame::read_frame::<ClientMessage>(&mut reader, MAX_CLIENT_FRAME_LEN) {
-                Ok(message) => prop_assert_eq!(Some(message), ClientMessage::decode(&body[..]).ok()),
-                Err(FrameError::Decode(_)) => prop_assert!(ClientMessage::decode(&body[..]).is_err()),
+                Ok(message) => {
+                    prop_assert_eq!(Some(message), ClientMessage::decode(&body[..]).ok())
+                }
+                Err(FrameError::Decode(_)) => {
+                    prop_assert!(ClientMessage::decode(&body[..]).is_err())
+                }
                 Err(other) => prop_assert!(false, "{other:?}"),
             }
             prop_assert_eq!(reader, &[0xde, 0xad][..]);
@@ -452,24 +463,28 @@ fn a_server_answers_random_bytes_with_an_error_and_keeps_serving() {
 fn a_server_answers_random_conversations_in_order() {
     let server = fuzz_server();
     let addr = server.local_addr();
-    run_property("server over TCP, conversations", conversation(), |messages| {
-        let bytes: Vec<u8> = messages.iter().flat_map(frame::encode_frame).collect();
-        let answers = exchange(addr, &bytes)?;
-        // One answer per message up to the first refusal or Close; a refusal is last.
-        prop_assert!(answers.len() <= messages.len().max(1));
-        for (i, answer) in answers.iter().enumerate() {
-            if is_error(answer) {
-                prop_assert_eq!(i + 1, answers.len(), "an answer after an Error");
-                let Some(server_message::Body::Error(error)) = &answer.body else {
-                    unreachable!()
-                };
-                prop_assert!(
-                    !matches!(error.code(), ErrorCode::Unspecified | ErrorCode::Internal),
-                    "{error:?}"
-                );
+    run_property(
+        "server over TCP, conversations",
+        conversation(),
+        |messages| {
+            let bytes: Vec<u8> = messages.iter().flat_map(frame::encode_frame).collect();
+            let answers = exchange(addr, &bytes)?;
+            // One answer per message up to the first refusal or Close; a refusal is last.
+            prop_assert!(answers.len() <= messages.len().max(1));
+            for (i, answer) in answers.iter().enumerate() {
+                if is_error(answer) {
+                    prop_assert_eq!(i + 1, answers.len(), "an answer after an Error");
+                    let Some(server_message::Body::Error(error)) = &answer.body else {
+                        unreachable!()
+                    };
+                    prop_assert!(
+                        !matches!(error.code(), ErrorCode::Unspecified | ErrorCode::Internal),
+                        "{error:?}"
+                    );
+                }
             }
-        }
-        Ok(())
-    });
+            Ok(())
+        },
+    );
     assert_still_serves(addr);
 }

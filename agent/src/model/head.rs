@@ -76,7 +76,6 @@ impl ActorCritic {
         }
     }
 
-
     /// Action probabilities (discrete head; the brake and hand brake probabilities after the two
     /// means for the continuous one) and the value of one observation, under `no_grad`, without
     /// choosing: for monitoring and evaluation.

@@ -46,7 +46,6 @@ impl ActorCritic {
         };
         Ok((action, value, next))
     }
-
 }
 
 fn pick_class<R: Rng + ?Sized>(logits: &[f32], sampling: Sampling, rng: &mut R) -> u32 {
@@ -118,7 +117,6 @@ mod tests {
     use crate::model::{EncoderKind, ModelConfig};
     use rand::SeedableRng;
     use tch::Kind;
-
 
     #[test]
     fn act_is_deterministic_given_the_rng_and_carries_state() {
