@@ -1,6 +1,11 @@
 //! End-to-end tests of rally: real processes, real TCP, real zenoh sessions.
 //! Helpers to find the built binary and wait for things; the tests live in tests/.
 
+pub mod cluster;
+pub mod netlab;
+pub mod status;
+pub mod tls;
+
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -110,6 +115,19 @@ impl Service {
         }
     }
 
+    /// The process id, while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// `kill -9`: the process ends at once, with no chance to save or say goodbye.
+    pub fn kill(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+
     /// Sends SIGTERM and waits for a clean exit; panics (with the log) if it does not come.
     pub fn stop(&mut self, timeout: Duration) {
         let Some(mut child) = self.child.take() else {
@@ -151,9 +169,10 @@ impl Drop for Service {
         if let Some(mut child) = self.child.take() {
             let _ = child.kill();
             let _ = child.wait();
-            if std::thread::panicking() {
-                eprintln!("--- {} output ---\n{}", self.name, self.output());
-            }
+        }
+        // Also the output of a process that was killed or stopped before the failure.
+        if std::thread::panicking() {
+            eprintln!("--- {} output ---\n{}", self.name, self.output());
         }
     }
 }

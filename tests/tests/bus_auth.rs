@@ -3,50 +3,16 @@
 //! right credentials sees the status and its gradients reach the learner; peers with no or
 //! wrong credentials get no session, and what they publish is never received.
 
+use rally_tests::tls::make_certificates;
 use rally_tests::{free_port, wait_for, Service};
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
 use std::time::{Duration, Instant};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 const RUN: &str = "auth";
 const PATIENCE: Duration = Duration::from_secs(60);
-
-/// A CA and a learner certificate for 127.0.0.1 (the name actors verify), made with openssl.
-/// `None` when openssl is not installed.
-fn make_certificates(dir: &Path) -> Option<()> {
-    let openssl = |args: &str| {
-        let out = Command::new("openssl")
-            .args(args.split_whitespace())
-            .current_dir(dir)
-            .output()
-            .ok()?;
-        assert!(
-            out.status.success(),
-            "openssl {args} failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        Some(())
-    };
-    std::fs::write(
-        dir.join("san.ext"),
-        "subjectAltName=IP:127.0.0.1,DNS:localhost",
-    )
-    .unwrap();
-    openssl(
-        "req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=rally-test-ca \
-         -keyout ca-key.pem -out ca.pem",
-    )?;
-    openssl(
-        "req -newkey rsa:2048 -nodes -subj /CN=learner -keyout learner-key.pem -out learner.csr",
-    )?;
-    openssl(
-        "x509 -req -in learner.csr -CA ca.pem -CAkey ca-key.pem -CAcreateserial -days 2 \
-         -extfile san.ext -out learner.pem",
-    )
-}
 
 /// The `transport` section of a protected peer: TLS only, and `credentials` (user, password)
 /// if any; the learner's also names its certificate and the dictionary it accepts.

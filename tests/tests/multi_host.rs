@@ -5,10 +5,12 @@
 //!
 //! Needs root (or CAP_NET_ADMIN) for `ip netns`; without it the test says so and is skipped.
 
+use rally_tests::cluster::{start_actor_host, SMALL_MODEL as MODEL};
+use rally_tests::netlab::lab_or_skip;
+use rally_tests::status::{alive, applied, version};
 use rally_tests::{free_port, wait_for, zenoh_session, Service};
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -16,183 +18,17 @@ use zenoh::sample::Sample;
 use zenoh::Wait;
 
 const RUN: &str = "hosts";
-const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
 const PATIENCE: Duration = Duration::from_secs(60);
 /// zenoh's default link lease: a peer that is cut off is declared gone after this.
 const LEASE: Duration = Duration::from_secs(10);
-
-/// Runs `ip <args>`; the error says which command failed and what ip said.
-fn ip(args: &[&str]) -> Result<(), String> {
-    let out = Command::new("ip")
-        .args(args)
-        .output()
-        .map_err(|e| format!("cannot run ip: {e}"))?;
-    if out.status.success() {
-        Ok(())
-    } else {
-        Err(format!(
-            "ip {} failed: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&out.stderr).trim()
-        ))
-    }
-}
-
-/// Network namespaces ("hosts") and veth links between them; deleted on drop, even when the
-/// test fails. Link `n` joins two namespaces (or one and this test's), on subnet 10.<base>.n.0/24.
-struct NetLab {
-    id: u32,
-    namespaces: Vec<String>,
-    base: u32,
-    /// The namespace of each link's first end, by link number (1-based).
-    link_owners: Vec<String>,
-}
-
-impl NetLab {
-    /// Namespaces `rally<id>-<name>` with their loopback up, or why they cannot be made.
-    /// `base` picks the subnets; concurrent tests use different ones.
-    fn new(names: &[&str], base: u32) -> Result<NetLab, String> {
-        let id = std::process::id();
-        let mut lab = NetLab {
-            id,
-            namespaces: Vec::new(),
-            base,
-            link_owners: Vec::new(),
-        };
-        for name in names {
-            let netns = format!("rally{}-{name}", id % 100_000);
-            let _ = ip(&["netns", "del", &netns]);
-            ip(&["netns", "add", &netns])?;
-            lab.namespaces.push(netns.clone());
-            ip(&["-n", &netns, "link", "set", "lo", "up"])?;
-        }
-        Ok(lab)
-    }
-
-    /// The next link, from namespace `first` (address .1) to namespace `second` or, when
-    /// `None`, to this test's own namespace (address .2). No routes beyond the link: hosts
-    /// not linked directly cannot reach each other.
-    fn link(&mut self, first: usize, second: Option<usize>) -> Result<(), String> {
-        let n = self.link_owners.len() as u32 + 1;
-        let (first_end, second_end) = (self.device(n, 1), self.device(n, 2));
-        let first_ns = self.namespaces[first].clone();
-        ip(&[
-            "link",
-            "add",
-            &first_end,
-            "type",
-            "veth",
-            "peer",
-            "name",
-            &second_end,
-        ])?;
-        self.link_owners.push(first_ns.clone());
-        ip(&["link", "set", &first_end, "netns", &first_ns])?;
-        let mut second_ns = Vec::new();
-        if let Some(index) = second {
-            ip(&["link", "set", &second_end, "netns", &self.namespaces[index]])?;
-            second_ns = vec!["-n", self.namespaces[index].as_str()];
-        }
-        for (netns, dev, host) in [
-            (vec!["-n", first_ns.as_str()], &first_end, 1),
-            (second_ns, &second_end, 2),
-        ] {
-            let address = format!("{}/24", self.address(n, host));
-            ip(&[netns.as_slice(), &["addr", "add", &address, "dev", dev]].concat())?;
-            ip(&[netns.as_slice(), &["link", "set", dev, "up"]].concat())?;
-        }
-        Ok(())
-    }
-
-    fn device(&self, link: u32, end: u32) -> String {
-        format!("v{link}{end}-{}", self.id)
-    }
-
-    /// The address of end `host` (1 or 2) of link `link`.
-    fn address(&self, link: u32, host: u32) -> String {
-        format!("10.{}.{link}.{host}", self.base)
-    }
-
-    fn netns(&self, index: usize) -> &str {
-        &self.namespaces[index]
-    }
-
-    /// Takes link `link` down or up at its first end (a pulled cable, as far as TCP can tell).
-    fn set_link(&self, link: u32, up: bool) {
-        let netns = &self.link_owners[link as usize - 1];
-        let state = if up { "up" } else { "down" };
-        ip(&["-n", netns, "link", "set", &self.device(link, 1), state]).unwrap();
-    }
-}
-
-impl Drop for NetLab {
-    fn drop(&mut self) {
-        // Deleting a namespace deletes its veth ends, and with them their peers.
-        for netns in &self.namespaces {
-            if let Err(err) = ip(&["netns", "del", netns]) {
-                eprintln!("cleanup: {err}");
-            }
-        }
-    }
-}
-
-/// A game server on the host's loopback and an actor named `name` joining the bus with the
-/// flags `bus`.
-fn start_actor_host(netns: &str, bus: &[&str], name: &str, logs: &Path) -> [Service; 2] {
-    let game = Service::start_in_netns(
-        netns,
-        &format!("game-{name}"),
-        logs,
-        &["game", "--listen", "127.0.0.1:9000", "--track", "coast"],
-    );
-    let mut args = vec![
-        "actor",
-        "--run",
-        RUN,
-        "--name",
-        name,
-        "--workers",
-        "1",
-        "--game",
-        "127.0.0.1:9000",
-        "--track",
-        "coast",
-    ];
-    args.extend(bus);
-    args.extend(MODEL);
-    let actor = Service::start_in_netns(netns, &format!("actor-{name}"), logs, &args);
-    [game, actor]
-}
-
-/// The lab, or `None` after saying why the test is skipped.
-fn lab_or_skip(names: &[&str], base: u32) -> Option<NetLab> {
-    match NetLab::new(names, base) {
-        Ok(lab) => Some(lab),
-        Err(why) => {
-            eprintln!("skipped: cannot make network namespaces (needs root): {why}");
-            None
-        }
-    }
-}
 
 fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
     let sample = sub.recv_timeout(Duration::from_millis(200)).ok()??;
     serde_json::from_slice(&sample.payload().to_bytes()).ok()
 }
 
-fn applied(status: &Value, worker: &str) -> u64 {
-    status["applied_by_worker"][worker].as_u64().unwrap_or(0)
-}
 
-fn version(status: &Value) -> u64 {
-    status["version"].as_u64().unwrap_or(0)
-}
 
-fn alive(status: &Value, actor: &str) -> bool {
-    status["actors_alive"]
-        .as_array()
-        .is_some_and(|actors| actors.iter().any(|a| a == actor))
-}
 
 #[test]
 fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
@@ -218,8 +54,8 @@ fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
     learner_args.extend(MODEL);
     let _learner = Service::start_in_netns(lab.netns(0), "learner", logs, &learner_args);
     let to_learner = |link| format!("tcp/{}:7447", lab.address(link, 1));
-    let _host_a = start_actor_host(lab.netns(1), &["--connect", &to_learner(1)], "a", logs);
-    let _host_b = start_actor_host(lab.netns(2), &["--connect", &to_learner(2)], "b", logs);
+    let _host_a = start_actor_host(lab.netns(1), RUN, &["--connect", &to_learner(1)], "a", logs);
+    let _host_b = start_actor_host(lab.netns(2), RUN, &["--connect", &to_learner(2)], "b", logs);
 
     let session = zenoh_session(&to_learner(3));
     let status = session
@@ -319,6 +155,7 @@ fn a_router_joins_a_learner_and_an_actor_that_cannot_reach_each_other() {
     let _learner = Service::start_in_netns(lab.netns(0), "learner", logs, &learner_args);
     let _host_a = start_actor_host(
         lab.netns(1),
+        RUN,
         &["--connect", &to_router(2), "--zenoh-config", &actor_region],
         "a",
         logs,

@@ -1,0 +1,94 @@
+//! The learner's status (JSON on `rally/<run>/status`, once a second) as a test reads it.
+
+use serde_json::Value;
+use std::time::{Duration, Instant};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+use zenoh::Wait;
+
+/// A subscription to a run's status.
+pub struct StatusFeed {
+    subscriber: Subscriber<FifoChannelHandler<Sample>>,
+}
+
+impl StatusFeed {
+    pub fn subscribe(session: &zenoh::Session, run: &str) -> StatusFeed {
+        let subscriber = session
+            .declare_subscriber(format!("rally/{run}/status"))
+            .wait()
+            .expect("a subscription to the status");
+        StatusFeed { subscriber }
+    }
+
+    /// The next status within 200 ms, if one came and parsed.
+    pub fn next(&self) -> Option<Value> {
+        let sample = self
+            .subscriber
+            .recv_timeout(Duration::from_millis(200))
+            .ok()??;
+        serde_json::from_slice(&sample.payload().to_bytes()).ok()
+    }
+
+    /// The first status that satisfies `done`; panics after `timeout` naming `what` and
+    /// showing the last status seen.
+    pub fn wait(&self, what: &str, timeout: Duration, mut done: impl FnMut(&Value) -> bool) -> Value {
+        let deadline = Instant::now() + timeout;
+        let mut last = Value::Null;
+        while Instant::now() < deadline {
+            if let Some(status) = self.next() {
+                if done(&status) {
+                    return status;
+                }
+                last = status;
+            }
+        }
+        panic!("timed out after {timeout:?} waiting for {what}; last status: {last}");
+    }
+
+    /// The newest status that arrives within `window` (the last word before a fault).
+    pub fn latest(&self, window: Duration) -> Option<Value> {
+        let deadline = Instant::now() + window;
+        let mut last = None;
+        while Instant::now() < deadline {
+            if let Some(status) = self.next() {
+                last = Some(status);
+            }
+        }
+        last
+    }
+}
+
+/// Gradients applied by this learner process from `<actor>/<worker>`.
+pub fn applied(status: &Value, worker: &str) -> u64 {
+    status["applied_by_worker"][worker].as_u64().unwrap_or(0)
+}
+
+/// The weights version.
+pub fn version(status: &Value) -> u64 {
+    status["version"].as_u64().unwrap_or(0)
+}
+
+/// Gradients applied by this learner process.
+pub fn updates_applied(status: &Value) -> u64 {
+    status["updates_applied"].as_u64().unwrap_or(0)
+}
+
+/// Gradients dropped by this learner process for `reason`.
+pub fn dropped(status: &Value, reason: &str) -> u64 {
+    status["dropped"][reason].as_u64().unwrap_or(0)
+}
+
+/// Gradients dropped by this learner process, all reasons.
+pub fn dropped_total(status: &Value) -> u64 {
+    status["dropped"]
+        .as_object()
+        .map_or(0, |reasons| reasons.values().filter_map(Value::as_u64).sum())
+}
+
+/// Whether the actor `actor`'s liveliness token is present.
+pub fn alive(status: &Value, actor: &str) -> bool {
+    status["actors_alive"]
+        .as_array()
+        .is_some_and(|actors| actors.iter().any(|a| a == actor))
+}

@@ -1,0 +1,288 @@
+//! The fault matrix (docs/reliability.md) with real processes: `kill -9` of a game server, of
+//! an actor and of the learner, each started again with the same command, and a silent cut of
+//! an actor host's network (packets dropped, links up: only zenoh's lease notices) and its
+//! healing. Each case prints how long the cluster took to recover (the first gradient applied
+//! from the part that failed), the updates lost and whether learning went on, and asserts them.
+//!
+//! The network case needs root for `ip netns` and iptables (it skips itself, saying so,
+//! without) and takes about a minute (a 10 s lease, then recovery): it is ignored by default
+//! (tests/tests/multi_host.rs covers a pulled link in the default suite). Run it with
+//! `cargo nextest run -p rally-tests --run-ignored ignored-only -E 'test(fault)'`.
+
+use rally_tests::cluster::{start_actor_host, LoopbackRun};
+use rally_tests::netlab::lab_or_skip;
+use rally_tests::status::{
+    alive, applied, dropped, dropped_total, updates_applied, version, StatusFeed,
+};
+use rally_tests::{wait_for, zenoh_session, Service};
+use serde_json::Value;
+use std::time::{Duration, Instant};
+
+const PATIENCE: Duration = Duration::from_secs(60);
+/// How long a killed game server or actor may take to be working again after its restart
+/// (process start, reconnection backoff, a first rollout), on a small shared machine.
+const PART_RECOVERY: Duration = Duration::from_secs(30);
+/// The issue's "done when": a learner killed and started again trains within 10 s.
+const LEARNER_RECOVERY: Duration = Duration::from_secs(10);
+
+/// What one fault cost, printed in the form of docs/reliability.md's table.
+struct Recovery {
+    case: &'static str,
+    /// From the restart (or the healing) to the first gradient applied from the failed part.
+    recover: Duration,
+    /// Weights versions the learner went back (0 unless the learner itself was lost).
+    versions_lost: u64,
+    /// Gradients the learner dropped between the fault and the recovery, by reason.
+    drops: Value,
+    /// Version when the part failed and when it was back.
+    versions: (u64, u64),
+}
+
+impl Recovery {
+    fn print(&self) {
+        eprintln!(
+            "FAULT {}: recovered {:.1} s after the restart; versions lost {}; drops meanwhile {}; \
+             version {} -> {}",
+            self.case,
+            self.recover.as_secs_f64(),
+            self.versions_lost,
+            self.drops,
+            self.versions.0,
+            self.versions.1
+        );
+    }
+}
+
+/// The drop counts of `after` less those of `before` (same learner process), non-zero only.
+fn drops_between(before: &Value, after: &Value) -> Value {
+    let mut delta = serde_json::Map::new();
+    if let Some(reasons) = after["dropped"].as_object() {
+        for (reason, count) in reasons {
+            let grew = count.as_u64().unwrap_or(0).saturating_sub(dropped(before, reason));
+            if grew > 0 {
+                delta.insert(reason.clone(), grew.into());
+            }
+        }
+    }
+    Value::Object(delta)
+}
+
+/// A game server and then the actor, each killed with SIGKILL and started again the same
+/// way (the game on the same port): the other worker trains on meanwhile, the failed part's
+/// gradients are applied again, and the weights version never goes back.
+#[test]
+fn fault_killed_game_and_killed_actor_are_restarted_and_training_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = LoopbackRun::new(dir.path(), "faults", 2);
+    let mut games = run.start_games();
+    let _learner = run.start_learner("learner", &[]);
+    let mut actor = run.start_actor("actor", "e2e", 2);
+    let session = zenoh_session(&run.endpoint);
+    let feed = StatusFeed::subscribe(&session, &run.run);
+    feed.wait("both workers training", PATIENCE, |s| {
+        applied(s, "e2e/0") >= 2 && applied(s, "e2e/1") >= 2
+    });
+
+    // kill -9 the game of worker 1; its worker loses the connection and retries.
+    games[1].kill();
+    let killed_at = Instant::now();
+    std::thread::sleep(Duration::from_millis(1500));
+    let at_kill = feed.latest(Duration::from_millis(1200)).unwrap();
+    games[1] = run.start_game(1, "game-1-restarted");
+    let restarted = Instant::now();
+    let back = feed.wait("worker 1 training on the restarted game", PATIENCE, |s| {
+        applied(s, "e2e/1") > applied(&at_kill, "e2e/1")
+    });
+    let game = Recovery {
+        case: "game kill -9",
+        recover: restarted.elapsed(),
+        versions_lost: 0,
+        drops: drops_between(&at_kill, &back),
+        versions: (version(&at_kill), version(&back)),
+    };
+    game.print();
+    eprintln!(
+        "  worker 0 applied {} -> {} during the {:.1} s outage",
+        applied(&at_kill, "e2e/0"),
+        applied(&back, "e2e/0"),
+        (restarted - killed_at).as_secs_f64()
+    );
+    assert!(game.recover <= PART_RECOVERY, "game recovery too slow");
+    assert!(version(&back) > version(&at_kill));
+    assert!(applied(&back, "e2e/0") > applied(&at_kill, "e2e/0"));
+
+    // kill -9 the actor: its liveliness token goes with its TCP connection.
+    actor.kill();
+    let killed_at = Instant::now();
+    let gone = feed.wait("the killed actor declared gone", PATIENCE, |s| {
+        !alive(s, "e2e")
+    });
+    let noticed = killed_at.elapsed();
+    let at_kill = feed.latest(Duration::from_millis(1200)).unwrap_or(gone);
+    let _actor = run.start_actor("actor-restarted", "e2e", 2);
+    let restarted = Instant::now();
+    let back = feed.wait("the restarted actor's gradients", PATIENCE, |s| {
+        applied(s, "e2e/0") > applied(&at_kill, "e2e/0")
+            && applied(s, "e2e/1") > applied(&at_kill, "e2e/1")
+    });
+    let actor = Recovery {
+        case: "actor kill -9",
+        recover: restarted.elapsed(),
+        versions_lost: 0,
+        drops: drops_between(&at_kill, &back),
+        versions: (version(&at_kill), version(&back)),
+    };
+    actor.print();
+    eprintln!(
+        "  the learner noticed the kill after {:.1} s",
+        noticed.as_secs_f64()
+    );
+    assert!(actor.recover <= PART_RECOVERY, "actor recovery too slow");
+    assert!(version(&back) > version(&at_kill));
+    assert!(alive(&back, "e2e"), "{back}");
+    let went_on = feed.wait("training to go on", PATIENCE, |s| {
+        version(s) >= version(&back) + 5
+    });
+    assert!(version(&went_on) > version(&back));
+}
+
+/// kill -9 of the learner mid-run, then the same command again: it resumes its newest
+/// checkpoint, the running actor adopts its weights, and gradients of both workers are applied
+/// within 10 s of the restart, with no other step.
+#[test]
+fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = LoopbackRun::new(dir.path(), "relearn", 2);
+    let _games = run.start_games();
+    // Checkpoints every 3 s, so a checkpoint exists and the run has gone on past it.
+    let learner_flags = ["--checkpoint-minutes", "0.05"];
+    let mut learner = run.start_learner("learner", &learner_flags);
+    let _actor = run.start_actor("actor", "e2e", 2);
+    let session = zenoh_session(&run.endpoint);
+    let feed = StatusFeed::subscribe(&session, &run.run);
+    feed.wait("both workers training", PATIENCE, |s| {
+        applied(s, "e2e/0") >= 2 && applied(s, "e2e/1") >= 2
+    });
+    wait_for("a checkpoint", PATIENCE, || {
+        std::fs::read_dir(run.run_dir.join("checkpoints"))
+            .ok()?
+            .flatten()
+            .next()
+    });
+    let before = feed.latest(Duration::from_millis(1200)).unwrap();
+
+    learner.kill();
+    let killed_at = Instant::now();
+    // The actors keep computing on their (newer) weights meanwhile.
+    std::thread::sleep(Duration::from_secs(1));
+    while feed.next().is_some() {}
+    let _learner = run.start_learner("learner-restarted", &learner_flags);
+    let restarted = Instant::now();
+    let first = feed.wait("the restarted learner's status", PATIENCE, |_| true);
+    let resumed_from = version(&first) - updates_applied(&first);
+    let back = feed.wait(
+        "gradients of both workers applied by the restarted learner",
+        Duration::from_secs(40),
+        |s| applied(s, "e2e/0") >= 1 && applied(s, "e2e/1") >= 1,
+    );
+    let recovery = Recovery {
+        case: "learner kill -9",
+        recover: restarted.elapsed(),
+        versions_lost: version(&before).saturating_sub(resumed_from),
+        drops: back["dropped"].clone(),
+        versions: (version(&before), version(&back)),
+    };
+    recovery.print();
+    eprintln!(
+        "  down {:.1} s; resumed from version {resumed_from} (last seen {})",
+        (restarted - killed_at).as_secs_f64(),
+        version(&before)
+    );
+    assert!(
+        recovery.recover <= LEARNER_RECOVERY,
+        "the restarted learner applied gradients of both workers only after {:?}: {back}",
+        recovery.recover
+    );
+    let went_on = feed.wait("training to go on", PATIENCE, |s| {
+        updates_applied(s) >= updates_applied(&back) + 10
+    });
+    // What is dropped now is only the odd stale gradient, not the whole stream.
+    let late_drops = dropped_total(&went_on) - dropped_total(&back);
+    let late_applied = updates_applied(&went_on) - updates_applied(&back);
+    eprintln!("  afterwards: {late_applied} applied, {late_drops} dropped");
+    assert!(late_drops < late_applied, "{went_on}");
+}
+
+/// Actor host b's packets are dropped both ways (the links stay up): the learner declares b
+/// gone when zenoh's lease expires and trains on with a; once the packets flow again, b's
+/// gradients are applied again.
+#[test]
+#[ignore = "a 10 s lease and a reconnection: about a minute; needs root for ip netns"]
+fn fault_silent_network_cut_of_an_actor_host_heals() {
+    // Hosts 0 learner, 1 a, 2 b. Links 1: learner-a, 2: learner-b, 3: learner-this test.
+    let Some(mut lab) = lab_or_skip(&["learner", "a", "b"], 200 + std::process::id() % 50) else {
+        return;
+    };
+    lab.link(0, Some(1)).unwrap();
+    lab.link(0, Some(2)).unwrap();
+    lab.link(0, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path();
+    let run = "cut";
+    let run_dir = logs.join("run");
+    let mut learner_args = vec![
+        "learner",
+        "--run",
+        run,
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+        "--listen",
+        "tcp/0.0.0.0:7447",
+    ];
+    learner_args.extend(rally_tests::cluster::SMALL_MODEL);
+    let _learner = Service::start_in_netns(lab.netns(0), "learner", logs, &learner_args);
+    let to_learner = |link| format!("tcp/{}:7447", lab.address(link, 1));
+    let _host_a = start_actor_host(lab.netns(1), run, &["--connect", &to_learner(1)], "a", logs);
+    let _host_b = start_actor_host(lab.netns(2), run, &["--connect", &to_learner(2)], "b", logs);
+    let session = zenoh_session(&to_learner(3));
+    let feed = StatusFeed::subscribe(&session, run);
+    let at_cut = feed.wait("both hosts training", PATIENCE, |s| {
+        applied(s, "a/0") >= 2 && applied(s, "b/0") >= 2
+    });
+
+    lab.drop_packets(2, true).unwrap();
+    let cut_at = Instant::now();
+    let gone = feed.wait("b declared gone", PATIENCE, |s| !alive(s, "b"));
+    let noticed = cut_at.elapsed();
+    let while_cut = feed.wait("training to go on without b", PATIENCE, |s| {
+        version(s) >= version(&gone) + 3 && applied(s, "a/0") > applied(&gone, "a/0")
+    });
+    assert_eq!(
+        applied(&while_cut, "b/0"),
+        applied(&gone, "b/0"),
+        "gradients of b applied while its packets were dropped: {while_cut}"
+    );
+
+    lab.drop_packets(2, false).unwrap();
+    let healed = Instant::now();
+    let back = feed.wait("b training again", PATIENCE, |s| {
+        alive(s, "b") && applied(s, "b/0") > applied(&while_cut, "b/0")
+    });
+    let recovery = Recovery {
+        case: "actor host network cut",
+        recover: healed.elapsed(),
+        versions_lost: 0,
+        drops: drops_between(&at_cut, &back),
+        versions: (version(&at_cut), version(&back)),
+    };
+    recovery.print();
+    eprintln!(
+        "  b declared gone {:.1} s after the cut; cut for {:.1} s; a/0 applied {} -> {} meanwhile",
+        noticed.as_secs_f64(),
+        (healed - cut_at).as_secs_f64(),
+        applied(&at_cut, "a/0"),
+        applied(&while_cut, "a/0")
+    );
+    assert!(recovery.recover <= PART_RECOVERY, "b's recovery too slow");
+    assert!(version(&back) > version(&at_cut));
+}
