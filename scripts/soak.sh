@@ -27,7 +27,7 @@ if ! [[ $minutes =~ ^[0-9]+([.][0-9]+)?$ ]] || [[ $minutes == 0 ]]; then
 fi
 mkdir -p "$dir"
 csv=$dir/memory.csv
-echo "minute,utc,pid,process,rss_kib,peak_rss_kib,threads" >"$csv"
+echo "minute,utc,pid,process,rss_kib,peak_rss_kib,threads" >"$csv"  # minute: since the start
 
 "$rally" train --track coast --minutes "$minutes" --no-progress --name "soak-$stamp" \
     --runs-dir "$dir" "$@" >"$dir/train.log" 2>&1 &
@@ -47,7 +47,8 @@ tree() {
 
 # One CSV row per process: VmRSS, VmHWM (peak) and Threads from /proc/<pid>/status.
 sample() {
-    local minute=$1 utc pid name
+    local minute utc pid name
+    minute=$(awk -v s="$1" -v i="$interval" 'BEGIN { printf "%g", s * i / 60 }')
     utc=$(date -u +%H:%M:%S)
     for pid in $(tree "$train"); do
         [[ -r /proc/$pid/status ]] || continue
@@ -60,12 +61,12 @@ sample() {
 }
 
 started=$(date +%s)
-minute=0
+samples=0
 while kill -0 "$train" 2>/dev/null; do
-    sample "$minute"
-    minute=$((minute + 1))
+    sample "$samples"
+    samples=$((samples + 1))
     # Sleep to the next whole interval since the start, so samples do not drift.
-    next=$((started + minute * interval))
+    next=$((started + samples * interval))
     while kill -0 "$train" 2>/dev/null && (($(date +%s) < next)); do
         sleep 1
     done
@@ -84,7 +85,7 @@ awk -F, 'NR > 1 {
         if ($5 < min[key]) min[key] = $5
         if ($5 > max[key]) max[key] = $5
         last[key] = $5; peak[key] = $6; threads[key] = $7
-        if ($1 == 10) at10[key] = $5
+        if ($1 >= 10 && !(key in at10)) at10[key] = $5
     }
     END {
         for (i = 1; i <= keys; i++) {
