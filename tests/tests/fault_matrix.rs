@@ -178,7 +178,11 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
     while feed.next().is_some() {}
     let _learner = run.start_learner("learner-restarted", &learner_flags);
     let restarted = Instant::now();
-    let first = feed.wait("the restarted learner's status", PATIENCE, |_| true);
+    // A status of the new learner process (its own incarnation; draining above is the
+    // fallback for a learner that names none).
+    let first = feed.wait("the restarted learner's status", PATIENCE, |s| {
+        s["incarnation"] != before["incarnation"] || s["incarnation"].is_null()
+    });
     let resumed_from = version(&first) - updates_applied(&first);
     let back = feed.wait(
         "gradients of both workers applied by the restarted learner",
