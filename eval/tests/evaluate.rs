@@ -45,6 +45,6 @@ fn report_figures_add_up_over_real_runs() {
     let starts: std::collections::BTreeSet<i64> =
         report.runs.iter().map(|r| r.start_m as i64).collect();
     assert!(starts.len() > 1, "random starts differ: {starts:?}");
-    assert_eq!(report.runs_csv().lines().count(), 5);
+    assert_eq!(report.runs_csv().unwrap().lines().count(), 5);
     assert!(report.table().contains("coast"));
 }
