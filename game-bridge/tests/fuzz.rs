@@ -239,7 +239,11 @@ fn random_bytes_never_panic_the_decoders_and_both_agree() {
                 buffer.extend_from_slice(&rest[..n]);
                 rest = &rest[n..];
             };
-            prop_assert_eq!(&got, &expected);
+            // Compared as bytes: a NaN control is not equal to itself.
+            let bytes_of = |messages: &[ClientMessage]| -> Vec<Vec<u8>> {
+                messages.iter().map(Message::encode_to_vec).collect()
+            };
+            prop_assert_eq!(bytes_of(&got), bytes_of(&expected));
             prop_assert!(
                 same_kind(&err, &expected_err),
                 "codec: {err}, blocking: {expected_err}"
@@ -399,6 +403,21 @@ fn fuzz_server() -> ServerHandle {
     .expect("server starts")
 }
 
+/// The fuzzing server still serves: a fresh client gets through Hello, Reset and a Step.
+fn still_serves(addr: SocketAddr) {
+    let options = rally_game_bridge::SessionOptions {
+        image_width: 32,
+        image_height: 32,
+        ..Default::default()
+    };
+    let (mut client, _) =
+        rally_game_bridge::GameClient::connect(addr, &options, TIMEOUT).expect("a new client");
+    client
+        .reset(rally_game_bridge::ResetTo::Start)
+        .expect("reset");
+    assert_eq!(client.step_class(2).expect("step").frame, 1);
+}
+
 /// Sends `bytes`, closes the sending side, and reads every answer until the server closes.
 /// Every answer must be a well-formed server message.
 fn exchange(addr: SocketAddr, bytes: &[u8]) -> Result<Vec<ServerMessage>, TestCaseError> {
@@ -452,11 +471,11 @@ fn a_server_answers_random_bytes_with_an_error_and_keeps_serving() {
             .iter()
             .any(|m| matches!(m.body, Some(Body::Close(_))));
         if !matches!(framing, FrameError::Closed) && !closed_first {
-            prop_assert_eq!(errors, 1, "{framing} went unanswered: {answers:?}");
+            prop_assert_eq!(errors, 1, "{} went unanswered: {:?}", framing, answers);
         }
         Ok(())
     });
-    assert_still_serves(addr);
+    still_serves(addr);
 }
 
 #[test]
@@ -486,5 +505,5 @@ fn a_server_answers_random_conversations_in_order() {
             Ok(())
         },
     );
-    assert_still_serves(addr);
+    still_serves(addr);
 }
