@@ -61,7 +61,8 @@ fn unchanged(model: &ActorCritic, before: &[Tensor]) -> bool {
         .all(|((_, t), b)| t.equal(b))
 }
 
-/// One thing wrong with a message's tensors (or its model id).
+/// One thing wrong with a message's tensors (or its model id). One per case: two could cancel
+/// out (a duplicate, then the duplicate dropped; bf16, then f32 again).
 #[derive(Clone, Debug)]
 enum Mutation {
     ModelId(String),
@@ -202,7 +203,7 @@ fn weights_messages_with_one_fault_are_refused_and_change_nothing() {
     let valid = encode_weights(&source, 5, 100, Dtype::F32);
     run_property(
         "weights with one fault",
-        proptest::collection::vec(mutation(), 1..3),
+        proptest::collection::vec(mutation(), 1..2),
         |mutations| {
             let mut msg = valid.clone();
             let mut faulty = Vec::new();
@@ -214,17 +215,15 @@ fn weights_messages_with_one_fault_are_refused_and_change_nothing() {
             let mut model = model.borrow_mut();
             match load_weights(&mut model, &msg) {
                 Ok(()) => {
-                    prop_assert!(faulty.is_empty(), "accepted despite {faulty:?}");
-                    prop_assert!(
-                        !unchanged(&model, &before),
-                        "a valid message changed nothing"
-                    );
-                    // Put the model back for the next case.
+                    let changed = !unchanged(&model, &before);
+                    // Put the model back for the next case first (also when this one fails).
                     tch::no_grad(|| {
                         for ((_, p), b) in model.parameters().iter().zip(&before) {
                             p.shallow_clone().copy_(b);
                         }
                     });
+                    prop_assert!(faulty.is_empty(), "accepted despite {faulty:?}");
+                    prop_assert!(changed, "a valid message changed nothing");
                 }
                 Err(err) => {
                     prop_assert!(!faulty.is_empty(), "refused a valid message: {err}");
@@ -260,7 +259,7 @@ fn gradients_messages_with_one_fault_are_refused() {
     let valid = encode_gradients(&grads, Dtype::F32, &meta);
     run_property(
         "gradients with one fault",
-        proptest::collection::vec(mutation(), 1..3),
+        proptest::collection::vec(mutation(), 1..2),
         |mutations| {
             let mut msg = valid.clone();
             let mut faulty = Vec::new();
