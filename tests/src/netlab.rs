@@ -121,9 +121,10 @@ impl NetLab {
             let dev = self.device(link, end);
             let rule = [action, "INPUT", "-i", dev.as_str(), "-j", "DROP"];
             match netns {
-                Some(netns) => {
-                    run("ip", &[&["netns", "exec", netns.as_str(), "iptables"], &rule[..]].concat())?
-                }
+                Some(netns) => run(
+                    "ip",
+                    &[&["netns", "exec", netns.as_str(), "iptables"], &rule[..]].concat(),
+                )?,
                 None => run("iptables", &rule)?,
             }
         }

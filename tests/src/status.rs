@@ -32,7 +32,12 @@ impl StatusFeed {
 
     /// The first status that satisfies `done`; panics after `timeout` naming `what` and
     /// showing the last status seen.
-    pub fn wait(&self, what: &str, timeout: Duration, mut done: impl FnMut(&Value) -> bool) -> Value {
+    pub fn wait(
+        &self,
+        what: &str,
+        timeout: Duration,
+        mut done: impl FnMut(&Value) -> bool,
+    ) -> Value {
         let deadline = Instant::now() + timeout;
         let mut last = Value::Null;
         while Instant::now() < deadline {
@@ -81,9 +86,9 @@ pub fn dropped(status: &Value, reason: &str) -> u64 {
 
 /// Gradients dropped by this learner process, all reasons.
 pub fn dropped_total(status: &Value) -> u64 {
-    status["dropped"]
-        .as_object()
-        .map_or(0, |reasons| reasons.values().filter_map(Value::as_u64).sum())
+    status["dropped"].as_object().map_or(0, |reasons| {
+        reasons.values().filter_map(Value::as_u64).sum()
+    })
 }
 
 /// Whether the actor `actor`'s liveliness token is present.

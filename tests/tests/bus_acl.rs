@@ -25,14 +25,15 @@ fn role_config(dir: &Path, role: &str) -> PathBuf {
     let template = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenoh-acl.json5");
     let mut text = std::fs::read_to_string(&template).unwrap();
     let etc = format!("{}/", dir.join("tls").display());
+    let users = dir.join("users.txt").display().to_string();
     let replacements = [
         ("/etc/rally/tls/", etc.as_str()),
-        (
-            "/etc/rally/zenoh-users.txt",
-            dir.join("users.txt").to_str().unwrap(),
-        ),
+        ("/etc/rally/zenoh-users.txt", users.as_str()),
         ("user: \"learner\"", &format!("user: \"{role}\"")),
-        ("password: \"CHANGE-ME\"", &format!("password: \"{role}-secret\"")),
+        (
+            "password: \"CHANGE-ME\"",
+            &format!("password: \"{role}-secret\""),
+        ),
     ];
     for (from, to) in replacements {
         assert!(text.contains(from), "{} lacks {from}", template.display());
@@ -85,7 +86,10 @@ fn put_when_matched(session: &zenoh::Session, key: &str, payload: &str) {
 }
 
 /// Every (key, payload) received within `window`.
-fn received(sub: &Subscriber<FifoChannelHandler<Sample>>, window: Duration) -> Vec<(String, String)> {
+fn received(
+    sub: &Subscriber<FifoChannelHandler<Sample>>,
+    window: Duration,
+) -> Vec<(String, String)> {
     let deadline = Instant::now() + window;
     let mut got = Vec::new();
     while Instant::now() < deadline {
@@ -140,19 +144,29 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
     });
     eprintln!("trained under the ACL: {trained}");
     // ... but its gradients do not reach the learner, where an actor's do (and are counted).
-    put_when_matched(&monitor, &format!("rally/{RUN}/grads/monitor/0"), "not gradients");
+    put_when_matched(
+        &monitor,
+        &format!("rally/{RUN}/grads/monitor/0"),
+        "not gradients",
+    );
     let actor_peer = wait_for("an actor peer's session with the learner", PATIENCE, || {
         let session = peer(dir, "actor", None, Some(&run.endpoint));
         connected(&session).then_some(session)
     });
-    put_when_matched(&actor_peer, &format!("rally/{RUN}/grads/intruder/0"), "not gradients");
+    put_when_matched(
+        &actor_peer,
+        &format!("rally/{RUN}/grads/intruder/0"),
+        "not gradients",
+    );
     let counted = feed.wait("the actor peer's bytes counted", PATIENCE, |s| {
         dropped(s, "malformed") >= 1
     });
-    let settled = feed
-        .latest(Duration::from_secs(2))
-        .unwrap_or(counted);
-    assert_eq!(dropped(&settled, "malformed"), 1, "a monitor's put arrived: {settled}");
+    let settled = feed.latest(Duration::from_secs(2)).unwrap_or(counted);
+    assert_eq!(
+        dropped(&settled, "malformed"),
+        1,
+        "a monitor's put arrived: {settled}"
+    );
     assert_eq!(applied(&settled, "monitor/0"), 0, "{settled}");
 
     // A subscriber to everything of the run (as an actor is to the weights), protected by its
@@ -169,12 +183,17 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
             connected(&session).then_some(session)
         })
     };
-    let (as_learner, as_actor, as_monitor) = (connect("learner"), connect("actor"), connect("monitor"));
+    let (as_learner, as_actor, as_monitor) =
+        (connect("learner"), connect("actor"), connect("monitor"));
     let key = |suffix: &str| format!("rally/{RUN}/{suffix}");
     put_when_matched(&as_actor, &key("weights"), "forged by an actor");
     put_when_matched(&as_actor, &key("status"), "status by an actor");
     put_when_matched(&as_monitor, &key("weights"), "forged by a monitor");
-    put_when_matched(&as_monitor, &key("grads/monitor/0"), "gradients by a monitor");
+    put_when_matched(
+        &as_monitor,
+        &key("grads/monitor/0"),
+        "gradients by a monitor",
+    );
     put_when_matched(&as_monitor, &key("stats/monitor/0"), "stats by a monitor");
     // What each role may publish, sent after the refused puts on the same links.
     put_when_matched(&as_actor, &key("grads/e2e/0"), "gradients by an actor");

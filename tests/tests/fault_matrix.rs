@@ -5,9 +5,7 @@
 //! from the part that failed), the updates lost and whether learning went on, and asserts them.
 //!
 //! The network case needs root for `ip netns` and iptables (it skips itself, saying so,
-//! without) and takes about a minute (a 10 s lease, then recovery): it is ignored by default
-//! (tests/tests/multi_host.rs covers a pulled link in the default suite). Run it with
-//! `cargo nextest run -p rally-tests --run-ignored ignored-only -E 'test(fault)'`.
+//! without). Each test takes 15-30 s (debug build, 2 cores).
 
 use rally_tests::cluster::{start_actor_host, LoopbackRun};
 use rally_tests::netlab::lab_or_skip;
@@ -41,7 +39,7 @@ struct Recovery {
 impl Recovery {
     fn print(&self) {
         eprintln!(
-            "FAULT {}: recovered {:.1} s after the restart; versions lost {}; drops meanwhile {}; \
+            "FAULT {}: recovered {:.1} s after the restart (or healing); versions lost {}; drops meanwhile {}; \
              version {} -> {}",
             self.case,
             self.recover.as_secs_f64(),
@@ -58,7 +56,10 @@ fn drops_between(before: &Value, after: &Value) -> Value {
     let mut delta = serde_json::Map::new();
     if let Some(reasons) = after["dropped"].as_object() {
         for (reason, count) in reasons {
-            let grew = count.as_u64().unwrap_or(0).saturating_sub(dropped(before, reason));
+            let grew = count
+                .as_u64()
+                .unwrap_or(0)
+                .saturating_sub(dropped(before, reason));
             if grew > 0 {
                 delta.insert(reason.clone(), grew.into());
             }
@@ -221,7 +222,6 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
 /// gone when zenoh's lease expires and trains on with a; once the packets flow again, b's
 /// gradients are applied again.
 #[test]
-#[ignore = "a 10 s lease and a reconnection: about a minute; needs root for ip netns"]
 fn fault_silent_network_cut_of_an_actor_host_heals() {
     // Hosts 0 learner, 1 a, 2 b. Links 1: learner-a, 2: learner-b, 3: learner-this test.
     let Some(mut lab) = lab_or_skip(&["learner", "a", "b"], 200 + std::process::id() % 50) else {

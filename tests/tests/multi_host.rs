@@ -27,9 +27,6 @@ fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
     serde_json::from_slice(&sample.payload().to_bytes()).ok()
 }
 
-
-
-
 #[test]
 fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
     // Hosts 0 learner, 1 a, 2 b. Links 1: learner-a, 2: learner-b, 3: learner-this test.
