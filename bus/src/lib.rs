@@ -14,11 +14,11 @@ mod status;
 pub use config::BusConfig;
 pub use drops::{DropLog, DropReason};
 pub use error::{one_line, zenoh_error, BusError};
-/// Averages over a window of finished runs: one definition, in the records crate.
-pub use rally_records::DrivingFigures;
 pub use incarnation::{unix_ns, Incarnation};
 pub use keys::{is_key_chunk, Keys};
 pub use publish::{put_lossy, put_reliable, query_latest_weights};
+/// Averages over a window of finished runs: one definition, in the records crate.
+pub use rally_records::DrivingFigures;
 pub use status::Status;
 
 pub use rally_proto::bus::{Dtype, Gradients, RunStats, Tensor, Weights};

@@ -112,7 +112,10 @@ mod tests {
             .context("cannot join the bus");
         assert_eq!(
             error_lines(&err),
-            ["error: cannot join the bus", "  caused by: cannot open session: connection refused"]
+            [
+                "error: cannot join the bus",
+                "  caused by: cannot open session: connection refused"
+            ]
         );
     }
 

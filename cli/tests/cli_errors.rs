@@ -37,8 +37,15 @@ fn a_closed_pipe_ends_quietly_instead_of_panicking() {
     drop(child.stdout.take());
     let output = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!stderr.contains("panicked"), "panicked on a closed pipe:\n{stderr}");
-    assert_ne!(output.status.code(), Some(101), "exit 101 (a panic):\n{stderr}");
+    assert!(
+        !stderr.contains("panicked"),
+        "panicked on a closed pipe:\n{stderr}"
+    );
+    assert_ne!(
+        output.status.code(),
+        Some(101),
+        "exit 101 (a panic):\n{stderr}"
+    );
 }
 
 #[test]
@@ -51,13 +58,20 @@ fn monitor_with_a_wrong_endpoint_fails_soon_and_names_it() {
         .unwrap();
     let said = text(&output);
     assert!(!output.status.success(), "monitor succeeded:\n{said}");
-    assert!(said.contains(&endpoint), "the error does not name {endpoint}:\n{said}");
+    assert!(
+        said.contains(&endpoint),
+        "the error does not name {endpoint}:\n{said}"
+    );
     assert!(
         start.elapsed() < Duration::from_secs(25),
         "took {:?}: a wrong endpoint must not wait for the status timeout",
         start.elapsed()
     );
-    assert_eq!(said.lines().filter(|l| l.starts_with("error:")).count(), 1, "{said}");
+    assert_eq!(
+        said.lines().filter(|l| l.starts_with("error:")).count(),
+        1,
+        "{said}"
+    );
 }
 
 #[test]
@@ -81,7 +95,10 @@ fn redirected_logs_carry_no_colour_codes() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("INFO"), "no log line to check:\n{stderr}");
-    assert!(!stderr.contains('\u{1b}'), "ANSI escape in redirected stderr:\n{stderr:?}");
+    assert!(
+        !stderr.contains('\u{1b}'),
+        "ANSI escape in redirected stderr:\n{stderr:?}"
+    );
 }
 
 #[test]

@@ -16,7 +16,9 @@ pub fn run(_args: Args) -> Result<()> {
             println!("libtorch version: {version}");
             println!("libtorch loaded:  {}", lib.display());
         }
-        None => println!("libtorch version: unknown (libtorch_cpu not found among the mapped libraries)"),
+        None => println!(
+            "libtorch version: unknown (libtorch_cpu not found among the mapped libraries)"
+        ),
     }
     println!("libtorch threads: {}", tch::get_num_threads());
     let cuda = tch::Cuda::is_available();
@@ -49,7 +51,13 @@ fn torch_version(lib: &Path) -> Option<String> {
     let root = lib.parent()?.parent()?;
     if let Ok(text) = std::fs::read_to_string(root.join("version.py")) {
         let line = text.lines().find(|l| l.starts_with("__version__"))?;
-        return Some(line.split('=').nth(1)?.trim().trim_matches(['\'', '"']).to_string());
+        return Some(
+            line.split('=')
+                .nth(1)?
+                .trim()
+                .trim_matches(['\'', '"'])
+                .to_string(),
+        );
     }
     let text = std::fs::read_to_string(root.join("build-version")).ok()?;
     Some(text.trim().to_string())
