@@ -102,11 +102,10 @@ fn received(
 }
 
 #[test]
-// Known failure, under investigation (docs/reliability.md): with the merged tree of 15 Dec 2026
-// the actor's gradients never reach the learner under the ACL when the processes' working
-// directory is not the workspace root (as under nextest); it passes from the root and with the
-// binary built before the merge. Run it by hand: `cargo nextest run --run-ignored all -E 'binary(bus_acl)'`.
-#[ignore = "known failure outside the workspace root; see docs/reliability.md"]
+// Known intermittent failure, under investigation (docs/reliability.md): with the merged tree of
+// 15 Dec 2026 the actor's gradients sometimes never reach the learner under the ACL (about 5 of 8
+// tries here). Run it by hand: `cargo nextest run --run-ignored all -E 'binary(bus_acl)'`.
+#[ignore = "intermittent: gradients sometimes never reach the learner under the ACL; see docs/reliability.md"]
 fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let dir = dir.path();
