@@ -43,7 +43,7 @@ pub fn checkpoints_newest_first(run_dir: &Path) -> Vec<(u64, PathBuf)> {
             Some((version_of(&path)?, path))
         })
         .collect();
-    found.sort_by(|a, b| b.0.cmp(&a.0));
+    found.sort_by_key(|b| std::cmp::Reverse(b.0));
     found
 }
 
