@@ -64,6 +64,8 @@ services:
       - --connect=tcp/learner:7447
       - --name=machine-a
       - --workers=5
+      # One game per worker: the paper's 9 game instances on 2 machines.
+      - --envs-per-worker=1
       - --seed=100
       - --game=game-a0:9000
       - --game=game-a1:9000
@@ -96,6 +98,7 @@ services:
       - --connect=tcp/learner:7447
       - --name=machine-b
       - --workers=4
+      - --envs-per-worker=1
       - --seed=200
       - --game=game-b0:9000
       - --game=game-b1:9000

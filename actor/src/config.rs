@@ -1,9 +1,15 @@
 //! The actor's own settings (the network and the A3C loss have theirs in the agent crate).
 
-use rally_agent::RewardKind;
+use rally_agent::{DeviceChoice, RewardKind};
 use rally_bus::Dtype;
 use rally_proto::game::RespawnStrategy;
 use serde::{Deserialize, Serialize};
+
+/// Games per worker by default: measured in docs/throughput.md.
+pub const DEFAULT_ENVS_PER_WORKER: usize = 4;
+
+/// The most games one worker may drive.
+pub const MAX_ENVS_PER_WORKER: usize = 64;
 
 /// Where a run starts after a reset.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -50,8 +56,14 @@ impl GradDtype {
 pub struct ActorConfig {
     /// This actor's name on the bus (one key chunk); unique per process.
     pub name: String,
-    /// Worker threads; worker i drives `games[i % games.len()]`.
+    /// Worker threads.
     pub workers: usize,
+    /// Games each worker drives, one forward pass for all of them per decision and one
+    /// gradient over their rollouts per update. Game k of worker i is
+    /// `games[(i * envs_per_worker + k) % games.len()]` (a game server serves several sessions).
+    pub envs_per_worker: usize,
+    /// Where the workers' networks run.
+    pub device: DeviceChoice,
     /// Game server addresses (`host:port`).
     pub games: Vec<String>,
     /// Stage name or file asked of the game servers; empty: the server's default.
@@ -74,6 +86,8 @@ impl Default for ActorConfig {
         ActorConfig {
             name: default_actor_name(),
             workers: 2,
+            envs_per_worker: DEFAULT_ENVS_PER_WORKER,
+            device: DeviceChoice::default(),
             games: Vec::new(),
             stage: "coast".into(),
             respawn: Respawn::default(),
@@ -97,9 +111,28 @@ pub fn default_actor_name() -> String {
     format!("{host}-{}", std::process::id())
 }
 
+impl ActorConfig {
+    /// The game server address of game `env` of worker `worker`.
+    pub fn game_addr(&self, worker: usize, env: usize) -> &str {
+        &self.games[(worker * self.envs_per_worker + env) % self.games.len()]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_worker_spreads_its_games_over_the_servers() {
+        let config = ActorConfig {
+            games: vec!["a:1".into(), "b:1".into(), "c:1".into()],
+            envs_per_worker: 2,
+            ..ActorConfig::default()
+        };
+        let of = |w| (config.game_addr(w, 0), config.game_addr(w, 1));
+        assert_eq!(of(0), ("a:1", "b:1"));
+        assert_eq!(of(1), ("c:1", "a:1"));
+    }
 
     #[test]
     fn the_default_name_is_one_key_chunk_ending_in_the_pid() {

@@ -1,5 +1,6 @@
-//! The actor service: N workers, each with a local copy of the network and its own game,
-//! that take the newest weights, drive rollouts and publish A3C gradients.
+//! The actor service: N workers, each with a local copy of the network and E games of its own,
+//! that take the newest weights, drive rollouts (one forward pass for the E games per decision)
+//! and publish A3C gradients.
 //!
 //! [`run`] starts the weights receiver (subscription, queries, and the guard that refuses
 //! forged, broken or stale-learner weights), declares the actor's liveliness token, runs the
@@ -15,10 +16,13 @@ mod service;
 mod weights;
 mod worker;
 
-pub use config::{default_actor_name, ActorConfig, GradDtype, Respawn};
+pub use config::{
+    default_actor_name, ActorConfig, GradDtype, Respawn, DEFAULT_ENVS_PER_WORKER,
+    MAX_ENVS_PER_WORKER,
+};
 pub use counters::{ActorCounters, ActorReport};
 pub use guard::WeightsRefusal;
-pub use run_stats::end_reason_name;
+pub use run_stats::run_stats;
 pub use service::run;
 pub use weights::LatestWeights;
 

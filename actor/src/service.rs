@@ -1,7 +1,7 @@
 //! The actor process: checks its settings, starts the weights receiver and the workers,
 //! declares its liveliness token, and joins them all on shutdown.
 
-use crate::config::ActorConfig;
+use crate::config::{ActorConfig, MAX_ENVS_PER_WORKER};
 use crate::counters::{ActorCounters, ActorReport};
 use crate::weights::LatestWeights;
 use crate::worker::Worker;
@@ -43,11 +43,18 @@ pub fn run(
         .wait()
         .map_err(|err| zenoh_error("declare liveliness token", &alive_key, err))?;
 
+    let device = config
+        .device
+        .resolve()
+        .map_err(|err| ActorError::Config(err.to_string()))?;
     let mut handles = Vec::with_capacity(config.workers);
     for index in 0..config.workers {
         let worker = Worker {
             index: index as u32,
-            game_addr: config.games[index % config.games.len()].clone(),
+            game_addrs: (0..config.envs_per_worker)
+                .map(|env| config.game_addr(index, env).to_string())
+                .collect(),
+            device,
             session: session.clone(),
             keys: keys.clone(),
             model_cfg: model_cfg.clone(),
@@ -69,6 +76,8 @@ pub fn run(
     tracing::info!(
         actor = config.name,
         workers = config.workers,
+        envs_per_worker = config.envs_per_worker,
+        device = ?device,
         model = model_cfg.id(),
         "actor started"
     );
@@ -115,6 +124,19 @@ fn check(config: &ActorConfig) -> Result<(), ActorError> {
         return Err(ActorError::Config(
             "action_repeat must be at least 1".into(),
         ));
+    }
+    if !(1..=MAX_ENVS_PER_WORKER).contains(&config.envs_per_worker) {
+        return Err(ActorError::Config(format!(
+            "envs_per_worker must be 1 to {MAX_ENVS_PER_WORKER}, got {}",
+            config.envs_per_worker
+        )));
+    }
+    if config.action_repeat as usize > rally_game_bridge::MAX_STEP_REPEAT as usize {
+        return Err(ActorError::Config(format!(
+            "action_repeat must be at most {} (the game's cap), got {}",
+            rally_game_bridge::MAX_STEP_REPEAT,
+            config.action_repeat
+        )));
     }
     if !rally_bus::is_key_chunk(&config.name) {
         return Err(ActorError::Config(format!(

@@ -1,34 +1,37 @@
-//! One actor-learner: its own network copy and game connection; rollouts in, gradients out.
+//! One actor-learner: its own network copy and E game connections; one forward pass for the
+//! E games per decision, one gradient over their rollouts per update.
 
 use crate::config::ActorConfig;
 use crate::counters::ActorCounters;
-use crate::run_stats::RunTracker;
+use crate::run_stats::run_stats;
 use crate::weights::LatestWeights;
 use prost::Message;
 use rally_agent::codec::{self, GradientsMeta};
 use rally_agent::{
-    compute_gradients, A3cConfig, Action, ActorCritic, AgentError, LstmState, ModelConfig,
-    PolicyInput, Rollout, RolloutStep, Sampling,
+    compute_batch_gradients, A3cConfig, ActorCritic, AgentError, LstmState, ModelConfig, Rollout,
+    RolloutStep, Sampling,
 };
-use rally_bus::{put_reliable, Keys, RunStats, Session};
-use rally_game_bridge::{Backoff, ClientError, GameClient, ResetTo, SessionOptions};
-use rally_proto::game::Welcome;
+use rally_bus::{put_reliable, Keys, Session};
+use rally_game_bridge::{Backoff, GameClient, ResetTo, SessionOptions};
+use rally_runner::{decide_batch, Episode, FinishedRun, RunnerConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tokio_util::sync::CancellationToken;
 
 /// Everything one worker thread needs.
 pub struct Worker {
     pub index: u32,
-    pub game_addr: String,
+    /// One game server address per game this worker drives (`envs_per_worker` of them).
+    pub game_addrs: Vec<String>,
     pub session: Session,
     pub keys: Keys,
     pub model_cfg: ModelConfig,
     pub a3c: A3cConfig,
     pub config: ActorConfig,
+    pub device: tch::Device,
     pub latest: Arc<LatestWeights>,
     pub counters: Arc<ActorCounters>,
     pub shutdown: CancellationToken,
@@ -41,41 +44,57 @@ struct Loaded {
     version: u64,
 }
 
-/// Why the current game session ended early.
-enum Interrupt {
-    /// The game connection failed: reconnect and start a new run.
-    Game(ClientError),
-    Shutdown,
+/// One game being driven: its episode, which of the worker's games it is, and the part of the
+/// current rollout it has driven so far.
+struct Driven {
+    slot: usize,
+    episode: Episode<GameClient>,
+    segment: Segment,
 }
 
+/// The steps of one game since the rollout began or its run restarted.
+struct Segment {
+    initial_state: LstmState,
+    steps: Vec<RolloutStep>,
+}
+
+impl Segment {
+    fn new(episode: &Episode<GameClient>) -> Self {
+        Self {
+            initial_state: episode.state().detached(),
+            steps: Vec::new(),
+        }
+    }
+}
+
+/// Between reconnect attempts of a lost game while the worker's other games are driven.
+const RECONNECT_EVERY: Duration = Duration::from_secs(1);
+
 impl Worker {
-    /// Drives the game until shutdown. Only a network that cannot be built ends it early.
+    /// Drives the games until shutdown. Only a network that cannot be built ends it early.
     pub fn run(self) -> Result<(), AgentError> {
-        let mut model = ActorCritic::try_new(&self.model_cfg, tch::Device::Cpu)?;
-        let seed = self.config.seed.wrapping_add(u64::from(self.index));
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut model = ActorCritic::try_new(&self.model_cfg, self.device)?;
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.config.seed.wrapping_add(u64::from(self.index)));
         let mut loaded: Option<Loaded> = None;
+        let mut games: Vec<Driven> = Vec::new();
+        // When each missing game may be tried next.
+        let mut missing: Vec<(usize, Instant)> = (0..self.game_addrs.len())
+            .map(|slot| (slot, Instant::now()))
+            .collect();
         while !self.shutdown.is_cancelled() {
             if !self.load_newest(&mut model, &mut loaded) {
                 self.pause(Duration::from_millis(100));
                 continue;
             }
-            let Some((client, welcome)) = self.connect(seed) else {
+            self.reconnect(&model, &mut games, &mut missing);
+            if games.is_empty() {
                 continue;
-            };
-            match self.drive(client, &welcome, &mut model, &mut loaded, &mut rng) {
-                Interrupt::Shutdown => break,
-                Interrupt::Game(err) => {
-                    tracing::warn!(
-                        worker = self.index,
-                        "game {} lost ({err}); reconnecting",
-                        self.game_addr
-                    );
-                    self.counters
-                        .game_reconnects
-                        .fetch_add(1, Ordering::Relaxed);
-                }
             }
+            self.rollout(&mut model, &mut games, &mut missing, &mut loaded, &mut rng);
+        }
+        for game in games {
+            let _ = game.episode.into_env().close();
         }
         Ok(())
     }
@@ -109,166 +128,227 @@ impl Worker {
         }
     }
 
-    fn connect(&self, seed: u64) -> Option<(GameClient, Welcome)> {
+    /// Tries the missing games whose turn it is. With no game left the worker has nothing else
+    /// to do, so it waits on one with backoff; otherwise each gets one quick try.
+    fn reconnect(
+        &self,
+        model: &ActorCritic,
+        games: &mut Vec<Driven>,
+        missing: &mut Vec<(usize, Instant)>,
+    ) {
+        let now = Instant::now();
+        let mut i = 0;
+        while i < missing.len() {
+            let (slot, due) = missing[i];
+            if due > now || self.shutdown.is_cancelled() {
+                i += 1;
+                continue;
+            }
+            match self.connect(model, slot, games.is_empty()) {
+                Some(episode) => {
+                    missing.swap_remove(i);
+                    games.push(Driven {
+                        slot,
+                        segment: Segment::new(&episode),
+                        episode,
+                    });
+                }
+                None => {
+                    missing[i].1 = Instant::now() + RECONNECT_EVERY;
+                    i += 1;
+                }
+            }
+        }
+        if games.is_empty() {
+            self.pause(RECONNECT_EVERY);
+        }
+    }
+
+    /// A new game session on game `slot`, reset for its first run.
+    fn connect(
+        &self,
+        model: &ActorCritic,
+        slot: usize,
+        patient: bool,
+    ) -> Option<Episode<GameClient>> {
+        let addr = self.game_addrs[slot].as_str();
+        let envs = self.game_addrs.len() as u64;
         let options = SessionOptions {
             stage: self.config.stage.clone(),
             image_width: self.model_cfg.image_width as u32,
             image_height: self.model_cfg.image_height as u32,
             respawn: self.config.respawn.to_proto(),
-            seed,
-            client_name: format!("{}/{}", self.config.name, self.index),
+            // One seed per game of the actor: worker i's games are i * E .. i * E + E - 1.
+            seed: self
+                .config
+                .seed
+                .wrapping_add(u64::from(self.index) * envs + slot as u64),
+            client_name: format!("{}/{}/{slot}", self.config.name, self.index),
         };
         let timeout = Duration::from_millis(self.config.game_timeout_ms);
-        match GameClient::connect_with_backoff(
-            self.game_addr.as_str(),
-            &options,
-            timeout,
+        let connected = if patient {
             // Short attempts, so that a shutdown is noticed between them.
-            &Backoff {
+            let backoff = Backoff {
                 give_up_after: Some(Duration::from_secs(5)),
                 ..Backoff::default()
-            },
-        ) {
-            Ok(connected) => Some(connected),
+            };
+            GameClient::connect_with_backoff(addr, &options, timeout, &backoff)
+        } else {
+            GameClient::connect(addr, &options, timeout.min(Duration::from_secs(1)))
+        };
+        let runner = RunnerConfig {
+            action_repeat: self.config.action_repeat,
+            reward: Some(self.config.reward),
+            max_frames_per_run: 0,
+        };
+        let started = connected
+            .map_err(rally_game_bridge::EnvError::from)
+            .map_err(rally_runner::RunnerError::from)
+            .and_then(|(client, _welcome)| Episode::start(client, runner, model, ResetTo::Default));
+        match started {
+            Ok(episode) => Some(episode),
             Err(err) => {
-                tracing::warn!(
-                    worker = self.index,
-                    "cannot reach game {}: {err}",
-                    self.game_addr
-                );
-                self.pause(Duration::from_secs(1));
+                tracing::warn!(worker = self.index, "cannot start a game on {addr}: {err}");
                 None
             }
         }
     }
 
-    /// Runs after runs on one game connection, a rollout of t_max steps at a time.
-    fn drive(
+    /// Up to t_max decisions of every game, then one gradient over their rollouts. A game whose
+    /// run ends resets at once and goes on in a new rollout; a game that fails is dropped (its
+    /// unfinished rollout with it) and reconnected later.
+    fn rollout(
         &self,
-        mut client: GameClient,
-        welcome: &Welcome,
         model: &mut ActorCritic,
+        games: &mut Vec<Driven>,
+        missing: &mut Vec<(usize, Instant)>,
         loaded: &mut Option<Loaded>,
         rng: &mut ChaCha8Rng,
-    ) -> Interrupt {
-        let t_max = self.a3c.t_max.max(1);
-        let mut frame = match client.reset(ResetTo::Default) {
-            Ok(frame) => frame,
-            Err(err) => return Interrupt::Game(err),
-        };
-        let mut run = RunTracker::new(&frame.telemetry);
-        let mut state = model.initial_state();
-        let mut prev_action: Option<Action> = None;
-        loop {
-            if self.shutdown.is_cancelled() {
-                let _ = client.close();
-                return Interrupt::Shutdown;
+    ) {
+        self.load_newest(model, loaded);
+        // The gradients name the weights the rollouts were driven with, even if newer ones come
+        // meanwhile; the learner drops them if those were another incarnation's. (Rollouts start
+        // only once weights are loaded; an incarnation of 0 would be dropped.)
+        let base = loaded.unwrap_or(Loaded {
+            incarnation: 0,
+            version: 0,
+        });
+        for game in games.iter_mut() {
+            game.segment = Segment::new(&game.episode);
+        }
+        let mut rollouts = Vec::new();
+        for _ in 0..self.a3c.t_max.max(1) {
+            if self.shutdown.is_cancelled() || games.is_empty() {
+                return;
             }
-            self.load_newest(model, loaded);
-            // The rollout's gradients name the weights it starts on, even if newer ones come
-            // meanwhile; the learner drops them if those were another incarnation's.
-            // (`drive` starts only once weights are loaded; an incarnation of 0 would be dropped.)
-            let base = loaded.unwrap_or(Loaded {
-                incarnation: 0,
-                version: 0,
-            });
-            let initial_state = state.detached();
-            let mut steps = Vec::with_capacity(t_max);
-            let mut policy_state = state;
-            for _ in 0..t_max {
-                let observation = PolicyInput {
-                    image: std::mem::take(&mut frame.image),
-                    speed_mps: frame.telemetry.speed_mps,
-                    prev_action,
-                };
-                let (action, _value, next_state) =
-                    match model.act(&observation, &policy_state, Sampling::Sample, rng) {
-                        Ok(acted) => acted,
-                        Err(err) => {
-                            tracing::warn!(worker = self.index, "policy failed: {err}");
-                            return Interrupt::Game(ClientError::Broken);
-                        }
-                    };
-                // The action holds for action_repeat frames (fewer if the run ends); the
-                // rewards of those frames add up to the step's.
-                let mut reward = 0.0;
-                for _ in 0..self.config.action_repeat.max(1) {
-                    let stepped = match action {
-                        Action::Class(class) => client.step_class(class),
-                        Action::Continuous(controls) => client.step(controls),
-                    };
-                    frame = match stepped {
-                        Ok(next) => next,
-                        Err(err) => return Interrupt::Game(err),
-                    };
-                    let t = &frame.telemetry;
-                    let frame_reward = self.config.reward.reward(
-                        t.speed_mps,
-                        t.heading_error_rad,
-                        t.lateral_offset_m,
-                        t.road_width_m,
-                    );
-                    run.step(t, frame_reward);
-                    reward += frame_reward;
-                    if frame.done {
-                        break;
+            let mut episodes: Vec<Episode<GameClient>> = Vec::new();
+            // decide_batch wants the episodes side by side; move them out and back.
+            let (slots, segments): (Vec<usize>, Vec<Segment>) = games
+                .drain(..)
+                .map(|game| {
+                    episodes.push(game.episode);
+                    (game.slot, game.segment)
+                })
+                .unzip();
+            let decisions = match decide_batch(model, &mut episodes, Sampling::Sample, rng) {
+                Ok(decisions) => decisions,
+                Err(err) => {
+                    // A network that cannot act: drop the games, start again from fresh ones.
+                    tracing::warn!(worker = self.index, "policy failed: {err}");
+                    missing.extend(slots.iter().map(|&slot| (slot, Instant::now())));
+                    return;
+                }
+            };
+            for (((episode, slot), mut segment), decision) in
+                episodes.into_iter().zip(slots).zip(segments).zip(decisions)
+            {
+                let decision = match decision {
+                    Ok(decision) => decision,
+                    Err(err) => {
+                        self.lost(slot, "", &err, missing);
+                        continue;
                     }
-                }
-                steps.push(RolloutStep {
-                    observation,
-                    action,
-                    reward,
-                });
-                policy_state = next_state;
-                prev_action = Some(action);
-                if frame.done {
-                    break;
-                }
-            }
-            let done = frame.done;
-            let rollout = Rollout {
-                initial_state,
-                steps,
-                bootstrap: (!done).then(|| PolicyInput {
-                    image: frame.image.clone(),
-                    speed_mps: frame.telemetry.speed_mps,
-                    prev_action,
-                }),
-            };
-            state = match self.learn(model, &rollout, base) {
-                Some(next_state) => next_state,
-                None => policy_state.detached(),
-            };
-            if done {
-                self.publish_run(run.finish(&frame, welcome, loaded.map(|l| l.version)));
-                frame = match client.reset(ResetTo::Default) {
-                    Ok(first) => first,
-                    Err(err) => return Interrupt::Game(err),
                 };
-                run = RunTracker::new(&frame.telemetry);
-                state = model.initial_state();
-                prev_action = None;
+                segment.steps.push(RolloutStep {
+                    observation: decision.observation,
+                    action: decision.action,
+                    reward: decision.reward,
+                });
+                let mut episode = episode;
+                if let Some(run) = decision.finished {
+                    self.publish_run(&run, &episode, loaded.map(|l| l.version));
+                    rollouts.push(Rollout {
+                        initial_state: segment.initial_state,
+                        steps: segment.steps,
+                        bootstrap: None,
+                    });
+                    if let Err(err) = episode.reset(ResetTo::Default) {
+                        self.lost(slot, " at reset", &err, missing);
+                        continue;
+                    }
+                    segment = Segment::new(&episode);
+                }
+                games.push(Driven {
+                    slot,
+                    episode,
+                    segment,
+                });
             }
+        }
+        for game in games.iter_mut() {
+            let segment = std::mem::replace(&mut game.segment, Segment::new(&game.episode));
+            if !segment.steps.is_empty() {
+                rollouts.push(Rollout {
+                    initial_state: segment.initial_state,
+                    steps: segment.steps,
+                    bootstrap: Some(game.episode.observation()),
+                });
+            }
+        }
+        if !rollouts.is_empty() {
+            self.learn(model, &rollouts, base);
         }
     }
 
-    /// Computes and publishes the rollout's gradients; returns the LSTM state to carry on with.
-    fn learn(&self, model: &mut ActorCritic, rollout: &Rollout, base: Loaded) -> Option<LstmState> {
-        let (grads, stats, next_state) = match compute_gradients(model, rollout, &self.a3c) {
+    /// Game `slot` failed (`when`, e.g. " at reset"): counted, and reconnected from now on.
+    fn lost(
+        &self,
+        slot: usize,
+        when: &str,
+        err: &dyn std::fmt::Display,
+        missing: &mut Vec<(usize, Instant)>,
+    ) {
+        tracing::warn!(
+            worker = self.index,
+            "game {} lost{when} ({err}); reconnecting",
+            self.game_addrs[slot]
+        );
+        self.counters
+            .game_reconnects
+            .fetch_add(1, Ordering::Relaxed);
+        missing.push((slot, Instant::now()));
+    }
+
+    /// Computes and publishes the rollouts' gradients, summed into one message.
+    fn learn(&self, model: &mut ActorCritic, rollouts: &[Rollout], base: Loaded) {
+        let (grads, stats, _states) = match compute_batch_gradients(model, rollouts, &self.a3c) {
             Ok(computed) => computed,
             Err(err) => {
-                tracing::warn!(worker = self.index, "no gradients for this rollout: {err}");
-                return None;
+                tracing::warn!(
+                    worker = self.index,
+                    "no gradients for these rollouts: {err}"
+                );
+                return;
             }
         };
-        let steps = rollout.steps.len() as u32;
+        let steps: u32 = rollouts.iter().map(|r| r.steps.len() as u32).sum();
         let meta = GradientsMeta {
             base_version: base.version,
             actor: self.config.name.clone(),
             worker: self.index,
             model: model.id(),
             env_steps: steps,
-            rollouts: 1,
+            rollouts: rollouts.len() as u32,
             stats,
         };
         let mut message = codec::encode_gradients(&grads, self.config.grad_dtype.to_proto(), &meta);
@@ -284,10 +364,10 @@ impl Worker {
             }
             Err(err) => tracing::warn!(worker = self.index, "cannot publish gradients: {err}"),
         }
-        Some(next_state)
     }
 
-    fn publish_run(&self, mut stats: RunStats) {
+    fn publish_run(&self, run: &FinishedRun, episode: &Episode<GameClient>, version: Option<u64>) {
+        let mut stats = run_stats(run, episode.env().welcome(), version);
         stats.actor = self.config.name.clone();
         stats.worker = self.index;
         self.counters.runs.fetch_add(1, Ordering::Relaxed);

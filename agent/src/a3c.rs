@@ -1,4 +1,5 @@
-//! The A3C loss over one rollout (Mnih et al. 2016, algorithm S3) and its clipped gradients.
+//! The A3C loss over one rollout or a batch of them (Mnih et al. 2016, algorithm S3) and its
+//! clipped gradients.
 //!
 //! For a rollout of T <= t_max steps with rewards r_t, values V_t = V(s_t) and actions a_t:
 //!
@@ -12,6 +13,9 @@
 //! total       = policy_loss - entropy_beta * entropy + value_loss_coef * value_loss
 //! ```
 //!
+//! A batch of rollouts (a worker's E games, see [`compute_batch_gradients`]) sums `total` over
+//! its rollouts, each with its own returns and bootstrap: one gradient, clipped once.
+//!
 //! Sums over steps, not means (as in Mnih et al.'s accumulated gradients): every env step weighs
 //! the same whatever the rollout's length. The gradient of `total` is then clipped to a global
 //! L2 norm of `max_grad_norm` (PyTorch's `clip_grad_norm_`: scaled by
@@ -21,7 +25,7 @@ use tch::{Kind, Tensor};
 
 use crate::actions::Action;
 use crate::error::AgentError;
-use crate::model::{ActorCritic, LstmState, PolicyInput};
+use crate::model::{ActorCritic, LstmState, PolicyInput, Unrolled};
 
 /// A3C hyper-parameters; defaults after Mnih et al. 2016 and common practice.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -212,37 +216,60 @@ pub fn compute_gradients(
     rollout: &Rollout,
     config: &A3cConfig,
 ) -> Result<(Gradients, LossStats, LstmState), AgentError> {
-    let n = rollout.steps.len();
-    if n == 0 {
+    let (grads, stats, mut states) =
+        compute_batch_gradients(model, std::slice::from_ref(rollout), config)?;
+    Ok((grads, stats, states.remove(0)))
+}
+
+/// [`compute_gradients`] of several rollouts (of one worker's games) as one update: the loss is
+/// the sum of the rollouts' losses, so the gradient is the sum of their gradients, clipped once.
+/// The forward pass batches them (see [`ActorCritic::unroll_many`]). Returns the state after each
+/// rollout, in order.
+pub fn compute_batch_gradients(
+    model: &mut ActorCritic,
+    rollouts: &[Rollout],
+    config: &A3cConfig,
+) -> Result<(Gradients, LossStats, Vec<LstmState>), AgentError> {
+    if rollouts.is_empty() || rollouts.iter().any(|r| r.steps.is_empty()) {
         return Err(AgentError::Input("empty rollout".into()));
     }
     let device = model.device();
-    let observations: Vec<&PolicyInput> = rollout.steps.iter().map(|s| &s.observation).collect();
-    let actions: Vec<Action> = rollout.steps.iter().map(|s| s.action).collect();
+    let sequences: Vec<Vec<&PolicyInput>> = rollouts
+        .iter()
+        .map(|r| r.steps.iter().map(|s| &s.observation).collect())
+        .collect();
+    let sequence_refs: Vec<&[&PolicyInput]> = sequences.iter().map(Vec::as_slice).collect();
+    let initial: Vec<&LstmState> = rollouts.iter().map(|r| &r.initial_state).collect();
+    let actions: Vec<Action> = rollouts
+        .iter()
+        .flat_map(|r| r.steps.iter().map(|s| s.action))
+        .collect();
 
-    // Forward through the rollout, then bootstrap from the state it ends in.
-    let out = model.unroll(&observations, &rollout.initial_state)?;
-    let bootstrap = match &rollout.bootstrap {
-        None => 0.0,
-        Some(obs) => tch::no_grad(|| model.unroll(&[obs], &out.state))?
-            .values
-            .double_value(&[0]),
-    };
+    // Forward through the rollouts, then bootstrap each from the state it ends in.
+    let outs = model.unroll_many(&sequence_refs, &initial)?;
+    let bootstraps = bootstrap_values(model, rollouts, &outs)?;
 
-    // n-step returns, computed backwards in f64.
-    let mut returns = vec![0f32; n];
-    let mut r = bootstrap;
-    for t in (0..n).rev() {
-        r = rollout.steps[t].reward as f64 + config.gamma * r;
-        returns[t] = r as f32;
+    // n-step returns of each rollout, computed backwards in f64.
+    let mut returns = Vec::with_capacity(actions.len());
+    for (rollout, bootstrap) in rollouts.iter().zip(bootstraps) {
+        let mut rollout_returns = vec![0f32; rollout.steps.len()];
+        let mut r = bootstrap;
+        for t in (0..rollout.steps.len()).rev() {
+            r = rollout.steps[t].reward as f64 + config.gamma * r;
+            rollout_returns[t] = r as f32;
+        }
+        returns.extend(rollout_returns);
     }
+    let n = returns.len();
     let returns = Tensor::from_slice(&returns).to_device(device);
+    let policy = Tensor::cat(&outs.iter().map(|o| &o.policy).collect::<Vec<_>>(), 0);
+    let values = Tensor::cat(&outs.iter().map(|o| &o.values).collect::<Vec<_>>(), 0);
 
-    let (log_probs, entropies) = model.log_prob_entropy(&out.policy, &actions);
-    let advantages = (&returns - &out.values).detach();
+    let (log_probs, entropies) = model.log_prob_entropy(&policy, &actions);
+    let advantages = (&returns - &values).detach();
     let policy_loss = -(log_probs * advantages).sum(Kind::Float);
     let entropy = entropies.sum(Kind::Float);
-    let value_loss = ((&returns - &out.values).square() * 0.5).sum(Kind::Float);
+    let value_loss = ((&returns - &values).square() * 0.5).sum(Kind::Float);
     let total =
         &policy_loss - &entropy * config.entropy_beta + &value_loss * config.value_loss_coef;
 
@@ -285,5 +312,33 @@ pub fn compute_gradients(
         grad_norm: grad_norm as f32,
         steps: n as u32,
     };
-    Ok((grads, stats, out.state.detached()))
+    let states = outs.iter().map(|o| o.state.detached()).collect();
+    Ok((grads, stats, states))
+}
+
+/// V(s_T) of each rollout's bootstrap observation from the state the rollout ends in (no
+/// gradient), in one batch; 0 for a rollout that ended its episode.
+fn bootstrap_values(
+    model: &ActorCritic,
+    rollouts: &[Rollout],
+    outs: &[Unrolled],
+) -> Result<Vec<f64>, AgentError> {
+    let open: Vec<usize> = (0..rollouts.len())
+        .filter(|&i| rollouts[i].bootstrap.is_some())
+        .collect();
+    let mut values = vec![0.0; rollouts.len()];
+    if open.is_empty() {
+        return Ok(values);
+    }
+    let obs: Vec<&PolicyInput> = open
+        .iter()
+        .filter_map(|&i| rollouts[i].bootstrap.as_ref())
+        .collect();
+    let states: Vec<&LstmState> = open.iter().map(|&i| &outs[i].state).collect();
+    let stepped = tch::no_grad(|| model.step_batch(&obs, &LstmState::cat(&states)))?;
+    let bootstrapped = Vec::<f32>::try_from(stepped.values.to_device(tch::Device::Cpu))?;
+    for (&i, v) in open.iter().zip(bootstrapped) {
+        values[i] = f64::from(v);
+    }
+    Ok(values)
 }

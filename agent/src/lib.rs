@@ -9,6 +9,7 @@
 //! - [`optim`]: RMSProp with shared statistics and a linearly annealed learning rate.
 //! - [`codec`]: weights and gradients to and from the bus messages (f32 or bf16).
 //! - [`checkpoint`]: safetensors checkpoints that PyTorch loads.
+//! - [`device`]: [`DeviceChoice`], CPU or CUDA.
 //! - [`saliency`]: guided backpropagation of a policy output to the input image.
 //!
 //! A model is one [`tch::nn::VarStore`]: keep one per thread and move bytes (the codecs) between
@@ -19,6 +20,7 @@ pub mod a3c;
 pub mod actions;
 pub mod checkpoint;
 pub mod codec;
+pub mod device;
 pub mod error;
 pub mod input;
 pub mod model;
@@ -26,10 +28,14 @@ pub mod optim;
 pub mod reward;
 pub mod saliency;
 
-pub use a3c::{compute_gradients, A3cConfig, Gradients, LossStats, Rollout, RolloutStep};
+pub use a3c::{
+    compute_batch_gradients, compute_gradients, A3cConfig, Gradients, LossStats, Rollout,
+    RolloutStep,
+};
 pub use actions::{Action, Controls, CONTROL_CLASSES, NUM_CLASSES};
 pub use checkpoint::Counters;
 pub use codec::{CodecError, GradientsMeta};
+pub use device::DeviceChoice;
 pub use error::AgentError;
 pub use model::{
     ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, PolicyInput, Sampling,

@@ -1,7 +1,9 @@
 //! The A3C update's behaviour around the loss (the loss itself is checked against PyTorch in
 //! pytorch_reference.rs): state carrying, clipping, errors, a few learning steps.
 
-use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
+use rally_agent::a3c::{
+    compute_batch_gradients, compute_gradients, A3cConfig, Rollout, RolloutStep,
+};
 use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, PolicyInput, Sampling};
 use rally_agent::optim::{RmsProp, RmsPropConfig};
 use rally_agent::Action;
@@ -73,6 +75,91 @@ fn act_and_the_loss_see_the_same_network() {
             state = final_state;
         }
     }
+}
+
+/// A rollout of `len` steps from a state one random step away from zeros (so that rollouts
+/// start from different states), bootstrapped unless `ended`.
+fn random_rollout(model: &ActorCritic, rng: &mut ChaCha8Rng, len: usize, ended: bool) -> Rollout {
+    let cfg = model.config().clone();
+    let warm_up = observation(&cfg, rng, None);
+    let (_, _, initial_state) = model
+        .act(&warm_up, &model.initial_state(), Sampling::Sample, rng)
+        .unwrap();
+    let steps = (0..len)
+        .map(|_| {
+            let prev = Action::Class(rng.random_range(0..32));
+            RolloutStep {
+                observation: observation(&cfg, rng, Some(prev)),
+                action: Action::Class(rng.random_range(0..32)),
+                reward: rng.random_range(-1.0..1.0),
+            }
+        })
+        .collect();
+    let bootstrap = (!ended).then(|| observation(&cfg, rng, None));
+    Rollout {
+        initial_state,
+        steps,
+        bootstrap,
+    }
+}
+
+/// A batch of rollouts is one update whose gradient is the sum of theirs: rollouts of equal
+/// length share the LSTM batch, others go alone; ended and bootstrapped ones mix.
+#[test]
+fn a_batch_of_rollouts_is_the_sum_of_its_rollouts() {
+    tch::manual_seed(8);
+    let cfg = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
+    let mut model = ActorCritic::new(&cfg, Device::Cpu);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let rollouts = vec![
+        random_rollout(&model, &mut rng, 5, false),
+        random_rollout(&model, &mut rng, 5, true),
+        random_rollout(&model, &mut rng, 2, false),
+        random_rollout(&model, &mut rng, 1, false),
+        random_rollout(&model, &mut rng, 5, false),
+    ];
+    let unclipped = A3cConfig {
+        max_grad_norm: 1e9,
+        ..Default::default()
+    };
+    let (batch, stats, states) =
+        compute_batch_gradients(&mut model, &rollouts, &unclipped).unwrap();
+    assert_eq!(stats.steps, 18);
+    assert_eq!(states.len(), rollouts.len());
+    let mut sum = None;
+    let mut total = 0.0;
+    for (rollout, state) in rollouts.iter().zip(&states) {
+        let (grads, one, alone) = compute_gradients(&mut model, rollout, &unclipped).unwrap();
+        total += f64::from(one.total);
+        let diff = (&alone.h - &state.h).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "state after the rollout differs by {diff}");
+        match &mut sum {
+            None => sum = Some(grads),
+            Some(sum) => sum.add_(&grads).unwrap(),
+        }
+    }
+    let sum = sum.unwrap();
+    assert!((f64::from(stats.total) - total).abs() < 1e-4 * (1.0 + total.abs()));
+    for ((name, a), (_, b)) in batch.iter().zip(sum.iter()) {
+        let scale = b.abs().max().double_value(&[]) + 1e-6;
+        let diff = (a - b).abs().max().double_value(&[]);
+        assert!(
+            diff <= 1e-4 * scale,
+            "{name}: differs by {diff} (max {scale})"
+        );
+    }
+    // Clipped once, as one update.
+    let (clipped, _, _) = compute_batch_gradients(
+        &mut model,
+        &rollouts,
+        &A3cConfig {
+            max_grad_norm: 0.5,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!((clipped.global_norm() - 0.5).abs() < 1e-4);
+    assert!(compute_batch_gradients(&mut model, &[], &unclipped).is_err());
 }
 
 #[test]

@@ -51,8 +51,10 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    restore_default_sigpipe();
     let cli = Cli::parse();
+    if !cli.command.uses_the_network() {
+        restore_default_sigpipe();
+    }
     logging::init();
     let result = match cli.command {
         Command::Doctor(args) => commands::doctor::run(args),
@@ -79,11 +81,29 @@ fn main() -> ExitCode {
     }
 }
 
+impl Command {
+    /// Whether the command opens sockets (zenoh, the game bridge). Those must keep Rust's
+    /// ignored SIGPIPE: with the default action a write to a peer that has just closed its
+    /// connection kills the whole process (a learner died this way whenever a monitor left).
+    fn uses_the_network(&self) -> bool {
+        matches!(
+            self,
+            Command::Train(_)
+                | Command::Learner(_)
+                | Command::Actor(_)
+                | Command::Experiment(_)
+                | Command::Monitor(_)
+                | Command::Game(_)
+        )
+    }
+}
+
 /// Rust ignores SIGPIPE, so printing into a closed pipe (`rally track list | head -1`) panics.
-/// Like other Unix tools, end quietly instead when the reader has gone.
+/// Like other Unix tools, the commands without sockets end quietly instead when the reader has
+/// gone (the monitor checks its writes instead).
 fn restore_default_sigpipe() {
     #[cfg(unix)]
-    // SAFETY: called first thing in main, before any thread exists; SIG_DFL is always valid.
+    // SAFETY: called in main before any thread exists; SIG_DFL is always valid.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }

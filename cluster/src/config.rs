@@ -198,6 +198,13 @@ impl RunConfig {
                 "actor.workers (--workers) must be at least 1".into(),
             ));
         }
+        if !(1..=rally_actor::MAX_ENVS_PER_WORKER).contains(&self.actor.envs_per_worker) {
+            return Err(ClusterError::Config(format!(
+                "actor.envs_per_worker (--envs-per-worker) must be 1 to {}, got {}",
+                rally_actor::MAX_ENVS_PER_WORKER,
+                self.actor.envs_per_worker
+            )));
+        }
         if self.a3c.t_max == 0 {
             return Err(ClusterError::Config("a3c.t_max must be at least 1".into()));
         }

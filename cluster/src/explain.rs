@@ -7,9 +7,10 @@ use crate::policy::{load_policy, run_folder_of, trained_action_repeat};
 use crate::ClusterError;
 use rally_agent::saliency::{explained_output, guided_backprop};
 use rally_agent::{Action, ActorCritic, HeadKind, LstmState, PolicyInput, Sampling};
-use rally_eval::action_controls;
+use rally_game_bridge::{LocalGame, LocalOptions, ResetTo};
 use rally_plot::RgbFrame;
-use rally_sim::{Game, GameConfig, ResetPosition, Stage};
+use rally_runner::{Episode, RunnerConfig, RunnerError};
+use rally_sim::Stage;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::fmt::Write as _;
@@ -144,69 +145,71 @@ fn drive(
     action_repeat: u32,
 ) -> Result<(Vec<Kept>, u32, String), ClusterError> {
     let cfg = model.config();
-    let mut game = Game::new(
+    let game = LocalGame::new(
         stage,
-        GameConfig {
+        &LocalOptions {
             image_width: cfg.image_width as u32,
             image_height: cfg.image_height as u32,
             seed: options.seed,
-            ..GameConfig::default()
+            ..LocalOptions::default()
         },
-    )?;
+    )
+    .map_err(runner_error)?;
+    let runner = RunnerConfig {
+        action_repeat,
+        reward: None,
+        max_frames_per_run: 0,
+    };
     let sampling = if options.greedy {
         Sampling::Greedy
     } else {
         Sampling::Sample
     };
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let mut frame = game.reset(ResetPosition::Start)?;
-    let mut state = model.initial_state();
-    let mut prev_action = None;
+    let mut episode = Episode::start(game, runner, model, ResetTo::Start).map_err(runner_error)?;
     let mut spread = Spread::new(options.frames);
     let mut step = 0u32;
     let end = loop {
-        let observation = PolicyInput {
-            image: std::mem::take(&mut frame.image),
-            speed_mps: frame.telemetry.speed_mps,
-            prev_action,
-        };
-        let (action, value, next) = model.act(&observation, &state, sampling, &mut rng)?;
-        if spread.wants(step) {
+        // What the kept step is explained with: the state and the place before the decision.
+        let before = spread.wants(step).then(|| {
+            let t = &episode.frame().telemetry;
+            (episode.state().clone(), t.distance_m, f64::from(t.time_s))
+        });
+        let decision = episode
+            .decide(model, sampling, &mut rng)
+            .map_err(runner_error)?;
+        if let Some((state, distance_m, time_s)) = before {
             let probability = match model.config().head {
                 HeadKind::Discrete => {
-                    let (p, _, _) = model.policy_and_value(&observation, &state)?;
-                    p.get(action.class() as usize).copied()
+                    let (p, _, _) = model.policy_and_value(&decision.observation, &state)?;
+                    p.get(decision.action.class() as usize).copied()
                 }
                 HeadKind::Continuous => None,
             };
             spread.push(Kept {
                 step,
-                observation,
-                state: state.clone(),
-                action,
+                observation: decision.observation,
+                state,
+                action: decision.action,
                 probability,
-                value,
-                distance_m: frame.telemetry.distance_m,
-                time_s: f64::from(frame.telemetry.time_s),
+                value: decision.value,
+                distance_m,
+                time_s,
             });
         }
-        for _ in 0..action_repeat.max(1) {
-            frame = game.step(action_controls(action))?;
-            if frame.end.is_some() {
-                break;
-            }
-        }
-        state = next;
-        prev_action = Some(action);
         step += 1;
-        if let Some(end) = frame.end {
-            break end.as_str().to_string();
+        if let Some(finished) = decision.finished {
+            break finished.end.to_string();
         }
         if options.max_steps > 0 && step >= options.max_steps {
             break "step_limit".to_string();
         }
     };
     Ok((spread.pick(), step, end))
+}
+
+fn runner_error(err: impl Into<RunnerError>) -> ClusterError {
+    ClusterError::Process(format!("driving the run: {}", err.into()))
 }
 
 fn explain_frames(

@@ -147,14 +147,20 @@ fn newest_run(runs_dir: &Path) -> Result<String, ClusterError> {
         })
 }
 
-/// Game servers on loopback ephemeral ports, one per worker.
-pub fn start_local_games(count: usize, stage: &str) -> Result<Vec<ServerHandle>, ClusterError> {
+/// Game servers on loopback ephemeral ports, one per worker, each serving `sessions` games at
+/// once (the worker's games, plus one for a reconnect that overlaps the old session's end).
+pub fn start_local_games(
+    count: usize,
+    sessions: usize,
+    stage: &str,
+) -> Result<Vec<ServerHandle>, ClusterError> {
     (0..count)
         .map(|_| {
             let config = ServerConfig {
                 listen: "127.0.0.1:0".parse().expect("a literal address"),
                 default_stage: stage.to_string(),
                 allow_stage_files: true,
+                max_connections: sessions + 1,
                 ..ServerConfig::default()
             };
             ServerHandle::spawn(config).map_err(|err| {
@@ -252,15 +258,20 @@ pub fn train(
     let keys = config.keys()?;
     let mut log = RunLog::open(&run_dir.join("train.log"))?;
     log.line(&format!(
-        "start: run {} model {} workers {} track {:?} steps {:?} minutes {:?}",
+        "start: run {} model {} workers {} x {} games track {:?} steps {:?} minutes {:?}",
         config.run,
         config.model.id(),
         config.actor.workers,
+        config.actor.envs_per_worker,
         config.actor.stage,
         config.train.steps,
         config.train.minutes
     ));
-    let games = start_local_games(config.actor.workers, &config.actor.stage)?;
+    let games = start_local_games(
+        config.actor.workers,
+        config.actor.envs_per_worker,
+        &config.actor.stage,
+    )?;
     config.actor.games = games.iter().map(|g| g.local_addr().to_string()).collect();
 
     // The learner listens on a loopback port (plus any --listen, so remote actors can join);

@@ -5,10 +5,12 @@
 //! [`EvalReport`] (the records crate's summary) holds every run and the figures, and writes
 //! them as CSV and JSON.
 
-use rally_agent::{Action, ActorCritic, AgentError, PolicyInput, Sampling};
+use rally_agent::{ActorCritic, AgentError, Sampling};
+use rally_game_bridge::{LocalGame, LocalOptions, ResetTo};
 use rally_records::{EvalFigures, EvalRun, EvalSummary, StageSegments};
-use rally_sim::controls::{control_class, Controls};
-use rally_sim::{Game, GameConfig, ResetPosition, SimError, Stage, Telemetry};
+use rally_runner::{Episode, RunnerConfig, RunnerError};
+use rally_sim::controls::Controls;
+use rally_sim::{SimError, Stage, Telemetry};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -23,6 +25,8 @@ pub enum EvalError {
     Agent(#[from] AgentError),
     #[error("game: {0}")]
     Sim(#[from] SimError),
+    #[error(transparent)]
+    Runner(#[from] RunnerError),
     #[error("evaluation config: {0}")]
     Config(String),
 }
@@ -142,14 +146,6 @@ impl Default for EvalConfig {
 /// Everything an evaluation found: `summary.json` with this crate's configuration.
 pub type EvalReport = EvalSummary<EvalConfig>;
 
-/// The controls an action stands for.
-pub fn action_controls(action: Action) -> Controls {
-    match action {
-        Action::Class(class) => control_class(class).unwrap_or_default(),
-        Action::Continuous(controls) => controls,
-    }
-}
-
 /// Drives `config.runs` runs of `stage` with `model`; `on_run` sees each run as it ends.
 pub fn evaluate(
     model: &ActorCritic,
@@ -164,18 +160,43 @@ pub fn evaluate(
         return Err(EvalError::Config("action_repeat must be at least 1".into()));
     }
     let model_cfg = model.config();
-    let game_config = GameConfig {
+    let options = LocalOptions {
         image_width: model_cfg.image_width as u32,
         image_height: model_cfg.image_height as u32,
         seed: config.seed,
-        ..GameConfig::default()
+        ..LocalOptions::default()
     };
-    let mut game = Game::new(stage.clone(), game_config)?;
+    let mut game = LocalGame::new(stage.clone(), &options).map_err(RunnerError::from)?;
+    let limit = config.speed_limit;
+    if limit != SpeedLimit::None {
+        // The limiter acts on every frame, on the speed of that frame.
+        game = game.with_control_filter(Box::new(move |controls, telemetry| {
+            limit.apply(controls, telemetry)
+        }));
+    }
+    let runner = RunnerConfig {
+        action_repeat: config.action_repeat,
+        reward: None,
+        max_frames_per_run: config.max_steps_per_run,
+    };
+    let at = match config.start {
+        EvalStart::Start => ResetTo::Start,
+        EvalStart::Random => ResetTo::RandomCheckpoint,
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let mut episode = Episode::start(game, runner, model, at)?;
     let mut segments = StageSegments::new(stage.length_m());
     let mut runs = Vec::with_capacity(config.runs);
     for run in 0..config.runs {
-        let record = drive_one(model, &mut game, config, run, &mut rng)?;
+        if run > 0 {
+            episode.reset(at).map_err(RunnerError::from)?;
+        }
+        let finished = loop {
+            if let Some(finished) = episode.decide(model, config.sampling, &mut rng)?.finished {
+                break finished;
+            }
+        };
+        let record = finished.to_eval_run(run);
         segments.add_span(record.start_m, record.end_m);
         if record.crashed {
             segments.add_crash(record.end_m);
@@ -190,73 +211,6 @@ pub fn evaluate(
         figures: EvalFigures::from_runs(&runs, &segments),
         runs,
         segments,
-    })
-}
-
-fn drive_one(
-    model: &ActorCritic,
-    game: &mut Game,
-    config: &EvalConfig,
-    run: usize,
-    rng: &mut ChaCha8Rng,
-) -> Result<EvalRun, EvalError> {
-    let at = match config.start {
-        EvalStart::Start => ResetPosition::Start,
-        EvalStart::Random => ResetPosition::RandomCheckpoint,
-    };
-    let mut frame = game.reset(at)?;
-    let start_m = frame.telemetry.distance_m;
-    let mut state = model.initial_state();
-    let mut prev_action = None;
-    let (mut steps, mut speed_sum, mut max_speed) = (0u32, 0.0f64, 0.0f64);
-    let end_reason = loop {
-        let observation = PolicyInput {
-            image: std::mem::take(&mut frame.image),
-            speed_mps: frame.telemetry.speed_mps,
-            prev_action,
-        };
-        let (action, _value, next) = model.act(&observation, &state, config.sampling, rng)?;
-        state = next;
-        prev_action = Some(action);
-        let mut ended = None;
-        for _ in 0..config.action_repeat {
-            // The limiter acts on every frame, on the speed of that frame.
-            let controls = config
-                .speed_limit
-                .apply(action_controls(action), &frame.telemetry);
-            frame = game.step(controls)?;
-            steps += 1;
-            let kmh = f64::from(frame.telemetry.speed_mps.abs()) * 3.6;
-            speed_sum += kmh;
-            max_speed = max_speed.max(kmh);
-            if let Some(end) = frame.end {
-                ended = Some(end.as_str());
-                break;
-            }
-            if config.max_steps_per_run > 0 && steps >= config.max_steps_per_run {
-                ended = Some("step_limit");
-                break;
-            }
-        }
-        if let Some(reason) = ended {
-            break reason;
-        }
-    };
-    let t = &frame.telemetry;
-    Ok(EvalRun {
-        run,
-        start_m,
-        end_m: t.distance_m,
-        distance_m: (t.distance_m - start_m).max(0.0),
-        steps,
-        time_s: f64::from(steps) / f64::from(rally_sim::FRAME_RATE_HZ),
-        avg_speed_kmh: speed_sum / f64::from(steps.max(1)),
-        max_speed_kmh: max_speed,
-        hits: t.hits,
-        end_reason: end_reason.to_string(),
-        crashed: rally_records::is_crash(end_reason),
-        end_x_m: t.position.x,
-        end_y_m: t.position.y,
     })
 }
 

@@ -1,8 +1,12 @@
 //! Protocol overhead per step: a Step round trip over loopback TCP against the same game
-//! stepped in-process, both at 84x84. Overhead = round trip - in-process step.
+//! stepped in-process, both at 84x84. Overhead = round trip - in-process step. Also a Step that
+//! holds its class for `REPEAT` frames, rendering only the last: the cost per frame an action
+//! repeat saves.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use rally_game_bridge::{GameClient, ResetTo, ServerConfig, ServerHandle, SessionOptions};
+use rally_game_bridge::{
+    GameClient, ResetTo, ServerConfig, ServerHandle, SessionOptions, StepAction,
+};
 use rally_sim::controls::control_class;
 use rally_sim::{Game, GameConfig, ResetPosition, Stage};
 use std::sync::Arc;
@@ -10,6 +14,8 @@ use std::time::Duration;
 
 /// Straight ahead at half gas; both sides reset when the run ends, so they do the same work.
 const CLASS: u32 = 13;
+/// Frames per Step in the repeat benchmark.
+const REPEAT: u32 = 4;
 
 fn in_process(c: &mut Criterion) {
     let stage = Arc::new(Stage::load("coast").expect("built-in stage"));
@@ -47,6 +53,19 @@ fn over_tcp(c: &mut Criterion) {
                 client.reset(ResetTo::Start).expect("reset");
             }
             observation.image.len()
+        })
+    });
+    client.reset(ResetTo::Start).expect("reset");
+    let name = format!("step of {REPEAT} frames round trip over loopback TCP 84x84");
+    c.bench_function(&name, |b| {
+        b.iter(|| {
+            let stepped = client
+                .step_repeat(StepAction::Class(CLASS), REPEAT)
+                .expect("step");
+            if stepped.frame.done {
+                client.reset(ResetTo::Start).expect("reset");
+            }
+            stepped.frame.image.len()
         })
     });
     client.close().expect("close");

@@ -1,10 +1,14 @@
 //! The blocking client actors use: one TCP connection to one game session, lock-step.
 //!
 //! Actor workers are plain OS threads that own a model, so the client is blocking (std::net)
-//! with TCP_NODELAY and read/write timeouts. After any error the connection is unusable; call
-//! [`GameClient::connect_with_backoff`] again and start with a Reset: a new connection is a
-//! new game session, nothing of the old run survives.
+//! with TCP_NODELAY and read/write timeouts. A Step can be sent and its answer received
+//! separately ([`GameClient::send_step`], [`GameClient::receive_step`]), so that one thread
+//! drives several games at once: it sends every game its Step, then the servers run their
+//! frames in parallel while it waits for each answer. After any error the connection is
+//! unusable; call [`GameClient::connect_with_backoff`] again and start with a Reset: a new
+//! connection is a new game session, nothing of the old run survives.
 
+use crate::env::{StepAction, Stepped};
 use crate::error::ClientError;
 use crate::frame::{self, MAX_SERVER_FRAME_LEN};
 use backon::{BlockingRetryable, ExponentialBuilder};
@@ -84,6 +88,35 @@ pub struct GameFrame {
     pub end_reason: EndReason,
 }
 
+impl GameFrame {
+    /// The frame an Observation holds, and the telemetry of each frame its Step ran (empty in
+    /// a Reset's answer). The caller has checked the image size; a missing telemetry reads as
+    /// the default.
+    pub(crate) fn from_observation(observation: game::Observation) -> (Self, Vec<Telemetry>) {
+        let end_reason = EndReason::try_from(observation.end_reason).unwrap_or(EndReason::None);
+        let frame = GameFrame {
+            frame: observation.frame,
+            image: observation.image,
+            telemetry: observation.telemetry.unwrap_or_default(),
+            done: observation.done,
+            end_reason,
+        };
+        (frame, observation.frames)
+    }
+}
+
+impl Stepped {
+    /// A Step's answer. A server from before `Step.repeat` sends no `frames`: its one frame is
+    /// the observation's own.
+    pub(crate) fn from_observation(observation: game::Observation) -> Self {
+        let (frame, mut frames) = GameFrame::from_observation(observation);
+        if frames.is_empty() {
+            frames.push(frame.telemetry);
+        }
+        Self { frame, frames }
+    }
+}
+
 /// How [`GameClient::connect_with_backoff`] waits between attempts.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Backoff {
@@ -118,12 +151,16 @@ impl Backoff {
     }
 }
 
-/// A connection to one game session. Requests are lock-step: each waits for its answer.
+/// A connection to one game session. Requests are lock-step: each waits for its answer, except
+/// that a Step may be sent first and its answer received later.
 pub struct GameClient {
     reader: BufReader<TcpStream>,
     writer: BufWriter<TcpStream>,
     timeout: Duration,
+    welcome: Welcome,
     image_len: usize,
+    /// The repeat of the Step sent whose answer is still to be received.
+    step_in_flight: Option<u32>,
     /// Set by any error: the stream may hold half a message, so it is never used again.
     broken: bool,
 }
@@ -149,7 +186,9 @@ impl GameClient {
             reader: BufReader::with_capacity(64 * 1024, stream),
             writer,
             timeout,
+            welcome: Welcome::default(),
             image_len: 0,
+            step_in_flight: None,
             broken: false,
         };
         let answer = client.request(client_message::Body::Hello(options.hello()))?;
@@ -170,7 +209,13 @@ impl GameClient {
             ))));
         }
         client.image_len = welcome.image_width as usize * welcome.image_height as usize * 3;
+        client.welcome = welcome.clone();
         Ok((client, welcome))
+    }
+
+    /// The session's facts, as the server's Welcome gave them.
+    pub fn welcome(&self) -> &Welcome {
+        &self.welcome
     }
 
     /// [`connect`](Self::connect), retried with exponential backoff while the failure is
@@ -217,21 +262,77 @@ impl GameClient {
 
     /// Advances one frame with one of the 32 control classes.
     pub fn step_class(&mut self, class: u32) -> Result<GameFrame, ClientError> {
-        self.observe(client_message::Body::Step(game::Step {
-            control: Some(step::Control::ActionClass(class)),
-        }))
+        Ok(self.step_repeat(StepAction::Class(class), 1)?.frame)
     }
 
     /// Advances one frame with continuous controls.
     pub fn step(&mut self, controls: Controls) -> Result<GameFrame, ClientError> {
-        self.observe(client_message::Body::Step(game::Step {
-            control: Some(step::Control::Controls(game::Controls {
+        Ok(self.step_repeat(StepAction::Controls(controls), 1)?.frame)
+    }
+
+    /// Holds `action` for `repeat` frames (0 means 1; the server refuses more than its cap,
+    /// [`MAX_STEP_REPEAT`](crate::MAX_STEP_REPEAT) on rally servers) and returns the last
+    /// frame with the telemetry of every frame run. Fewer frames run when the run ends.
+    pub fn step_repeat(&mut self, action: StepAction, repeat: u32) -> Result<Stepped, ClientError> {
+        self.send_step(action, repeat)?;
+        self.receive_step()
+    }
+
+    /// Sends a Step without waiting for its answer; [`receive_step`](Self::receive_step)
+    /// returns it. Any other request before then is refused with
+    /// [`ClientError::StepInFlight`], since the next answer on the wire is the Step's.
+    pub fn send_step(&mut self, action: StepAction, repeat: u32) -> Result<(), ClientError> {
+        if self.broken {
+            return Err(ClientError::Broken);
+        }
+        if self.step_in_flight.is_some() {
+            return Err(ClientError::StepInFlight);
+        }
+        let control = match action {
+            StepAction::Class(class) => step::Control::ActionClass(class),
+            StepAction::Controls(controls) => step::Control::Controls(game::Controls {
                 steering: controls.steering,
                 gas: controls.gas,
                 brake: controls.brake,
                 hand_brake: controls.hand_brake,
-            })),
-        }))
+            }),
+        };
+        self.send(client_message::Body::Step(game::Step {
+            control: Some(control),
+            repeat,
+        }))?;
+        self.step_in_flight = Some(repeat.max(1));
+        Ok(())
+    }
+
+    /// Waits for the answer to the Step [`send_step`](Self::send_step) sent. Without one in
+    /// flight it fails at once with [`ClientError::NoStepInFlight`] rather than wait for an
+    /// answer that never comes.
+    pub fn receive_step(&mut self) -> Result<Stepped, ClientError> {
+        if self.broken {
+            return Err(ClientError::Broken);
+        }
+        let repeat = self
+            .step_in_flight
+            .take()
+            .ok_or(ClientError::NoStepInFlight)?;
+        let observation = self.receive_observation()?;
+        let stepped = Stepped::from_observation(observation);
+        let ran = stepped.frames.len();
+        if ran > repeat as usize {
+            return Err(self.fail(ClientError::Malformed(format!(
+                "a Step of repeat {repeat} ran {ran} frames"
+            ))));
+        }
+        // A server from before `repeat` runs one frame whatever was asked: that is not the
+        // trajectory the caller meant to play, so it is not passed off as one.
+        if ran < repeat as usize && !stepped.frame.done {
+            return Err(self.fail(ClientError::Malformed(format!(
+                "a Step of repeat {repeat} ran only {ran} frame(s) and the run goes on \
+                 (does the server predate Step.repeat?)"
+            ))));
+        }
+        Ok(stepped)
     }
 
     /// Says goodbye; the server ends the session without answering.
@@ -243,7 +344,14 @@ impl GameClient {
     }
 
     fn observe(&mut self, body: client_message::Body) -> Result<GameFrame, ClientError> {
-        let observation = match self.request(body)? {
+        self.send_request(body)?;
+        let observation = self.receive_observation()?;
+        Ok(GameFrame::from_observation(observation).0)
+    }
+
+    /// Reads the next answer, which must be an Observation of this session's image size.
+    fn receive_observation(&mut self) -> Result<game::Observation, ClientError> {
+        let observation = match self.receive()? {
             server_message::Body::Observation(observation) => observation,
             other => return Err(self.fail(unexpected("Observation", &other))),
         };
@@ -254,24 +362,31 @@ impl GameClient {
                 self.image_len
             ))));
         }
-        let Some(telemetry) = observation.telemetry else {
+        if observation.telemetry.is_none() {
             return Err(self.fail(ClientError::Malformed(
                 "observation without telemetry".into(),
             )));
-        };
-        let end_reason = EndReason::try_from(observation.end_reason).unwrap_or(EndReason::None);
-        Ok(GameFrame {
-            frame: observation.frame,
-            image: observation.image,
-            telemetry,
-            done: observation.done,
-            end_reason,
-        })
+        }
+        Ok(observation)
     }
 
     /// Sends one message and reads its answer; an `Error` answer becomes `Err`.
     fn request(&mut self, body: client_message::Body) -> Result<server_message::Body, ClientError> {
-        self.send(body)?;
+        self.send_request(body)?;
+        self.receive()
+    }
+
+    /// Sends a request that is answered at once; refused while a Step's answer is due, which
+    /// the request's answer would be mistaken for.
+    fn send_request(&mut self, body: client_message::Body) -> Result<(), ClientError> {
+        if self.step_in_flight.is_some() && !self.broken {
+            return Err(ClientError::StepInFlight);
+        }
+        self.send(body)
+    }
+
+    /// Reads the next server message; an `Error` becomes `Err`.
+    fn receive(&mut self) -> Result<server_message::Body, ClientError> {
         let answer: game::ServerMessage = frame::read_frame(&mut self.reader, MAX_SERVER_FRAME_LEN)
             .map_err(|err| self.fail(ClientError::from_frame_error(err, self.timeout)))?;
         match answer.body {

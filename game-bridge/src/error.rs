@@ -78,6 +78,13 @@ pub enum ClientError {
     /// An earlier error left this connection unusable; connect again.
     #[error("this game connection failed earlier; connect again (and Reset)")]
     Broken,
+    /// A request while a Step's answer is still to be received. Nothing was sent: the
+    /// connection is still usable.
+    #[error("a Step's answer is still to be received (receive_step) before the next request")]
+    StepInFlight,
+    /// `receive_step` without a Step sent. Nothing was read: the connection is still usable.
+    #[error("no Step is in flight: send_step first, then receive_step")]
+    NoStepInFlight,
 }
 
 impl ClientError {
@@ -91,6 +98,8 @@ impl ClientError {
                 ErrorCode::ServerBusy | ErrorCode::ShuttingDown | ErrorCode::Timeout
             ),
             Self::Malformed(_) => false,
+            // The caller's own mistake, which a new connection does not mend.
+            Self::StepInFlight | Self::NoStepInFlight => false,
         }
     }
 

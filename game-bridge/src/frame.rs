@@ -200,6 +200,7 @@ mod tests {
         let step = ClientMessage {
             body: Some(Body::Step(Step {
                 control: Some(rally_proto::game::step::Control::ActionClass(31)),
+                repeat: 0,
             })),
         };
         let mut wire = Vec::new();

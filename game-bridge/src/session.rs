@@ -2,15 +2,19 @@
 //! lock-step) around one game instance. No I/O here: the server feeds it decoded messages.
 
 use crate::error::ProtocolError;
+use crate::play::{self, Played, MAX_STEP_REPEAT};
 use rally_proto::game::{
-    self, client_message::Body, server_message, step, ErrorCode, ImageFormat, ResetKind,
-    RespawnStrategy, PROTOCOL_VERSION,
+    self, client_message::Body, server_message, step, ErrorCode, ResetKind, RespawnStrategy,
+    PROTOCOL_VERSION,
 };
 use rally_sim::controls::{self, Controls};
 use rally_sim::{Game, GameConfig, ResetPosition, Stage};
 use std::collections::HashMap;
 use std::ops::RangeInclusive;
 use std::sync::{Arc, Mutex};
+
+// The conversions moved to `play`, beside the stepping they serve; still importable from here.
+pub use crate::play::{end_reason_to_proto, surface_to_proto, telemetry_to_proto};
 
 /// Image side used when a Hello leaves the size at 0 (clamped to the server's range).
 pub const DEFAULT_IMAGE_SIDE: u32 = 84;
@@ -205,18 +209,7 @@ impl GameSession {
                 format!("the game refused: {err}"),
             )
         })?;
-        let welcome = game::Welcome {
-            protocol_version: PROTOCOL_VERSION,
-            stage: stage.name().to_string(),
-            stage_length_m: stage.length_m(),
-            checkpoints_m: stage.checkpoints_m().to_vec(),
-            image_format: ImageFormat::Rgb8 as i32,
-            image_width: width,
-            image_height: height,
-            frame_rate_hz: rally_sim::FRAME_RATE_HZ,
-            action_classes: controls::NUM_CLASSES as u32,
-            server_name: format!("rally-game-bridge {}", env!("CARGO_PKG_VERSION")),
-        };
+        let welcome = play::welcome(&stage, width, height);
         self.state = State::Playing {
             game: Box::new(game),
             respawn,
@@ -289,8 +282,8 @@ impl GameSession {
                 ResetPosition::Checkpoint(index)
             }
         };
-        let frame = game.reset(position).map_err(internal)?;
-        Ok(observe(frame, run))
+        let played = play::reset(game, position).map_err(internal)?;
+        Ok(observe(played, run))
     }
 
     fn step(&mut self, step: game::Step) -> Result<server_message::Body, ProtocolError> {
@@ -330,8 +323,22 @@ impl GameSession {
                 ))
             }
         };
-        let frame = game.step(controls).map_err(internal)?;
-        Ok(observe(frame, run))
+        // Zero is protobuf's unset value: a client from before `repeat` means one frame.
+        let repeat = match step.repeat {
+            0 => 1,
+            repeat @ 1..=MAX_STEP_REPEAT => repeat,
+            repeat => {
+                return Err(ProtocolError::new(
+                    ErrorCode::InvalidRepeat,
+                    format!(
+                        "repeat {repeat} is over this server's cap of {MAX_STEP_REPEAT} frames \
+                         per Step"
+                    ),
+                ))
+            }
+        };
+        let played = play::hold(game, controls, repeat, None).map_err(internal)?;
+        Ok(observe(played, run))
     }
 }
 
@@ -343,69 +350,12 @@ fn internal(err: rally_sim::SimError) -> ProtocolError {
     ProtocolError::new(ErrorCode::Internal, format!("the game failed: {err}"))
 }
 
-/// Turns a game frame into an Observation and records whether the run goes on.
-fn observe(frame: rally_sim::Frame, run: &mut Run) -> server_message::Body {
-    let end_reason = frame.end.map_or(game::EndReason::None, end_reason_to_proto);
-    *run = if frame.end.is_some() {
+/// The Observation as the server's answer; records whether the run goes on.
+fn observe(played: Played, run: &mut Run) -> server_message::Body {
+    *run = if played.observation.done {
         Run::Ended
     } else {
         Run::Running
     };
-    server_message::Body::Observation(game::Observation {
-        frame: frame.frame,
-        image: frame.image,
-        telemetry: Some(telemetry_to_proto(&frame.telemetry)),
-        done: frame.end.is_some(),
-        end_reason: end_reason as i32,
-    })
-}
-
-/// The game's end reason in protocol terms.
-pub fn end_reason_to_proto(reason: rally_sim::EndReason) -> game::EndReason {
-    use rally_sim::EndReason as Sim;
-    match reason {
-        Sim::Finished => game::EndReason::Finished,
-        Sim::Stuck => game::EndReason::Stuck,
-        Sim::WrongWay => game::EndReason::WrongWay,
-        Sim::OffRoad => game::EndReason::OffRoad,
-        Sim::TimeLimit => game::EndReason::TimeLimit,
-    }
-}
-
-/// The game's road surface in protocol terms.
-pub fn surface_to_proto(surface: rally_sim::world::Surface) -> game::Surface {
-    use rally_sim::world::Surface as Sim;
-    match surface {
-        Sim::Tarmac => game::Surface::Tarmac,
-        Sim::Gravel => game::Surface::Gravel,
-        Sim::Snow => game::Surface::Snow,
-        Sim::Ice => game::Surface::Ice,
-        Sim::OffRoad => game::Surface::OffRoad,
-    }
-}
-
-/// The game's telemetry in protocol terms; the fields mirror each other one to one.
-pub fn telemetry_to_proto(t: &rally_sim::Telemetry) -> game::Telemetry {
-    game::Telemetry {
-        speed_mps: t.speed_mps,
-        heading_error_rad: t.heading_error_rad,
-        lateral_offset_m: t.lateral_offset_m,
-        road_width_m: t.road_width_m,
-        distance_m: t.distance_m,
-        hits: t.hits,
-        hit_this_frame: t.hit_this_frame,
-        surface: surface_to_proto(t.surface) as i32,
-        x_m: t.position.x,
-        y_m: t.position.y,
-        z_m: t.position.z,
-        heading_rad: t.heading_rad,
-        on_road: t.on_road,
-        checkpoint: t.checkpoint,
-        curvature_per_m: t.curvature_per_m,
-        design_speed_kmh: t.design_speed_kmh,
-        slip_angle_rad: t.slip_angle_rad,
-        gear: t.gear,
-        engine_rpm: t.engine_rpm,
-        time_s: t.time_s,
-    }
+    server_message::Body::Observation(played.observation)
 }

@@ -16,6 +16,7 @@ use std::time::Duration;
 fn class_step(class: u32) -> Body {
     Body::Step(Step {
         control: Some(Control::ActionClass(class)),
+        repeat: 0,
     })
 }
 
@@ -27,6 +28,7 @@ fn controls_step(steering: f32, gas: f32, brake: f32, hand_brake: f32) -> Body {
             brake,
             hand_brake,
         })),
+        repeat: 0,
     })
 }
 
@@ -259,7 +261,13 @@ fn invalid_controls_are_refused() {
         (controls_step(1.5, 0.0, 0.0, 0.0), "steering"),
         (controls_step(0.0, f32::NAN, 0.0, 0.0), "gas"),
         (controls_step(0.0, 0.0, -0.5, 0.0), "brake"),
-        (Body::Step(Step { control: None }), "without a control"),
+        (
+            Body::Step(Step {
+                control: None,
+                repeat: 0,
+            }),
+            "without a control",
+        ),
     ];
     for (bad, named) in cases {
         let mut bodies = start();

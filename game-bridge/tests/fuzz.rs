@@ -14,7 +14,7 @@ use rally_game_bridge::frame::{
     self, FrameCodec, FrameError, HEADER_LEN, MAX_CLIENT_FRAME_LEN, MAX_SERVER_FRAME_LEN,
 };
 use rally_game_bridge::session::{GameSession, Outcome, SessionLimits, StageCatalog};
-use rally_game_bridge::{ServerConfig, ServerHandle};
+use rally_game_bridge::{ServerConfig, ServerHandle, MAX_STEP_REPEAT};
 use rally_proto::game::{
     client_message::Body, server_message, step, ClientMessage, Close, Controls, ErrorCode, Hello,
     Reset, ServerMessage, Step, PROTOCOL_VERSION,
@@ -66,6 +66,16 @@ fn small_or_any_u32(small: u32) -> impl Strategy<Value = u32> {
 
 fn small_or_any_i32() -> impl Strategy<Value = i32> {
     prop_oneof![4 => -2i32..6, 1 => any::<i32>()]
+}
+
+/// Step repeats: mostly a few frames, the edges of the cap, anything (mostly over the cap, so
+/// refused before any frame runs; a case never runs more than the cap's frames).
+fn any_repeat() -> impl Strategy<Value = u32> {
+    prop_oneof![
+        4 => 0u32..=4,
+        1 => (MAX_STEP_REPEAT - 1)..=(MAX_STEP_REPEAT + 1),
+        1 => any::<u32>(),
+    ]
 }
 
 /// A Hello that is valid on a fuzzing server (version 1, default stage, small image).
@@ -120,19 +130,22 @@ fn any_body() -> impl Strategy<Value = Option<Body>> {
         2 => any_hello().prop_map(|h| Some(Body::Hello(h))),
         4 => (small_or_any_i32(), small_or_any_u32(40))
             .prop_map(|(kind, checkpoint)| Some(Body::Reset(Reset { kind, checkpoint }))),
-        8 => prop_oneof![
-            Just(None),
-            small_or_any_u32(40).prop_map(|class| Some(step::Control::ActionClass(class))),
-            (control_value(), control_value(), control_value(), control_value()).prop_map(
-                |(steering, gas, brake, hand_brake)| Some(step::Control::Controls(Controls {
-                    steering,
-                    gas,
-                    brake,
-                    hand_brake,
-                }))
-            ),
-        ]
-        .prop_map(|control| Some(Body::Step(Step { control }))),
+        8 => (
+            prop_oneof![
+                Just(None),
+                small_or_any_u32(40).prop_map(|class| Some(step::Control::ActionClass(class))),
+                (control_value(), control_value(), control_value(), control_value()).prop_map(
+                    |(steering, gas, brake, hand_brake)| Some(step::Control::Controls(Controls {
+                        steering,
+                        gas,
+                        brake,
+                        hand_brake,
+                    }))
+                ),
+            ],
+            any_repeat(),
+        )
+            .prop_map(|(control, repeat)| Some(Body::Step(Step { control, repeat }))),
         1 => Just(Some(Body::Close(Close {}))),
     ]
 }
@@ -364,11 +377,26 @@ fn sessions_answer_every_message_or_refuse_it() {
                         image_len = Some(welcome.image_width * welcome.image_height * 3);
                     }
                     (
-                        Some(Body::Reset(_) | Body::Step(_)),
+                        Some(Body::Reset(_)),
                         Some(server_message::Body::Observation(observation)),
                     ) => {
                         prop_assert_eq!(Some(observation.image.len() as u32), image_len);
                         prop_assert!(observation.telemetry.is_some());
+                        prop_assert!(observation.frames.is_empty());
+                    }
+                    (
+                        Some(Body::Step(step)),
+                        Some(server_message::Body::Observation(observation)),
+                    ) => {
+                        prop_assert_eq!(Some(observation.image.len() as u32), image_len);
+                        let ran = observation.frames.len();
+                        prop_assert!(ran >= 1 && ran <= step.repeat.max(1) as usize);
+                        prop_assert!(ran == step.repeat.max(1) as usize || observation.done);
+                        // As bytes: telemetry holds floats.
+                        prop_assert_eq!(
+                            observation.frames.last().map(Message::encode_to_vec),
+                            observation.telemetry.as_ref().map(Message::encode_to_vec)
+                        );
                     }
                     (asked, answer) => {
                         prop_assert!(false, "{asked:?} answered with {answer:?}")

@@ -69,12 +69,13 @@ pub fn prune_checkpoints(run_dir: &Path, keep: usize) -> std::io::Result<()> {
 pub fn resume_newest(
     model_cfg: &ModelConfig,
     optim_cfg: &RmsPropConfig,
+    device: tch::Device,
     run_dir: &Path,
 ) -> Result<Option<Trainer>, LearnerError> {
     remove_leftover_temp_files(run_dir);
     let mut unreadable: Vec<(PathBuf, String)> = Vec::new();
     for (_, path) in checkpoints_newest_first(run_dir) {
-        match Trainer::resume(model_cfg, optim_cfg, &path) {
+        match Trainer::resume(model_cfg, optim_cfg, device, &path) {
             Ok(trainer) => {
                 for (bad, reason) in &unreadable {
                     set_aside(bad, reason);
@@ -211,7 +212,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         assert!(latest_checkpoint(dir.path()).is_none());
         let (model, optim) = small();
-        assert!(resume_newest(&model, &optim, dir.path()).unwrap().is_none());
+        assert!(resume_newest(&model, &optim, tch::Device::Cpu, dir.path())
+            .unwrap()
+            .is_none());
     }
 
     fn small() -> (ModelConfig, RmsPropConfig) {
@@ -225,7 +228,7 @@ mod tests {
     fn a_torn_newest_checkpoint_is_skipped_and_set_aside() {
         let dir = tempfile::tempdir().unwrap();
         let (model, optim) = small();
-        let trainer = Trainer::new(&model, &optim).unwrap();
+        let trainer = Trainer::new(&model, &optim, tch::Device::Cpu).unwrap();
         let saved = save(&trainer, dir.path(), 3).unwrap();
         assert_eq!(saved.version, 0);
         assert!(saved.bytes > 0);
@@ -236,7 +239,9 @@ mod tests {
         let leftover = checkpoint_dir(dir.path()).join(".ckpt-000000000060.safetensors.tmp.77");
         std::fs::write(&leftover, b"half").unwrap();
 
-        let resumed = resume_newest(&model, &optim, dir.path()).unwrap().unwrap();
+        let resumed = resume_newest(&model, &optim, tch::Device::Cpu, dir.path())
+            .unwrap()
+            .unwrap();
         assert_eq!(resumed.version(), 0);
         assert!(
             !torn.exists(),
@@ -258,7 +263,7 @@ mod tests {
             std::fs::write(checkpoint_path(dir.path(), version), b"header too small").unwrap();
         }
         let (model, optim) = small();
-        let err = match resume_newest(&model, &optim, dir.path()) {
+        let err = match resume_newest(&model, &optim, tch::Device::Cpu, dir.path()) {
             Err(err) => err,
             Ok(_) => panic!("garbage resumed"),
         };

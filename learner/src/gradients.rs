@@ -121,7 +121,8 @@ mod tests {
     #[test]
     fn only_this_incarnations_gradients_are_applied() {
         let model = small();
-        let mut trainer = Trainer::new(&model, &RmsPropConfig::default()).unwrap();
+        let mut trainer =
+            Trainer::new(&model, &RmsPropConfig::default(), tch::Device::Cpu).unwrap();
         let me = Incarnation::draw();
         let applied = check_and_apply(&mut trainer, me, &zero_grads(&model, me.id, 0), 32);
         assert_eq!(applied, Ok(Applied { staleness: 0 }));

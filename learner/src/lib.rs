@@ -21,6 +21,7 @@ pub use gradients::Dropped;
 pub use service::{run, LearnerReport};
 pub use validate::DropReason;
 
+use rally_agent::DeviceChoice;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -48,6 +49,8 @@ pub struct LearnerConfig {
     pub anneal_minutes: f64,
     /// Seeds the initial network of a fresh run (experiments compare variants from one seed).
     pub seed: u64,
+    /// Where the shared network and its optimizer run.
+    pub device: DeviceChoice,
 }
 
 impl Default for LearnerConfig {
@@ -62,6 +65,7 @@ impl Default for LearnerConfig {
             stats_window: 50,
             anneal_minutes: 0.0,
             seed: 0,
+            device: DeviceChoice::default(),
         }
     }
 }

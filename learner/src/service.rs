@@ -48,11 +48,13 @@ pub fn run(
     run_dir: &Path,
     shutdown: &CancellationToken,
 ) -> Result<LearnerReport, LearnerError> {
-    let trainer = match checkpoints::resume_newest(model_cfg, optim_cfg, run_dir)? {
+    let device = config.device.resolve().map_err(LearnerError::Agent)?;
+    tracing::info!(device = ?device, "the learner's network runs on {device:?}");
+    let trainer = match checkpoints::resume_newest(model_cfg, optim_cfg, device, run_dir)? {
         Some(trainer) => trainer,
         None => {
             tch::manual_seed(config.seed as i64);
-            Trainer::new(model_cfg, optim_cfg).map_err(LearnerError::Agent)?
+            Trainer::new(model_cfg, optim_cfg, device).map_err(LearnerError::Agent)?
         }
     };
     let mut learner = Learner::start(session, keys, trainer, config, run_dir)?;

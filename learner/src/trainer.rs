@@ -19,9 +19,13 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// A fresh network (version 0).
-    pub fn new(model_cfg: &ModelConfig, optim_cfg: &RmsPropConfig) -> Result<Trainer, AgentError> {
-        let model = ActorCritic::try_new(model_cfg, tch::Device::Cpu)?;
+    /// A fresh network (version 0) on `device`.
+    pub fn new(
+        model_cfg: &ModelConfig,
+        optim_cfg: &RmsPropConfig,
+        device: tch::Device,
+    ) -> Result<Trainer, AgentError> {
+        let model = ActorCritic::try_new(model_cfg, device)?;
         let optimizer = RmsProp::new(&model, optim_cfg.clone());
         Ok(Trainer {
             model_id: model_cfg.id(),
@@ -58,9 +62,10 @@ impl Trainer {
     pub fn resume(
         model_cfg: &ModelConfig,
         optim_cfg: &RmsPropConfig,
+        device: tch::Device,
         path: &Path,
     ) -> Result<Trainer, AgentError> {
-        let mut trainer = Trainer::new(model_cfg, optim_cfg)?;
+        let mut trainer = Trainer::new(model_cfg, optim_cfg, device)?;
         trainer.counters =
             checkpoint::load(path, &mut trainer.model, Some(&mut trainer.optimizer))?;
         Ok(trainer)

@@ -31,6 +31,7 @@ mod tests {
                     brake: 0.0,
                     hand_brake: 1.0,
                 })),
+                repeat: 4,
             })),
         };
         let bytes = step.encode_to_vec();
@@ -48,6 +49,10 @@ mod tests {
                 }),
                 done: true,
                 end_reason: game::EndReason::OffRoad as i32,
+                frames: vec![game::Telemetry {
+                    speed_mps: 20.5,
+                    ..Default::default()
+                }],
             })),
         };
         let bytes = obs.encode_to_vec();
@@ -110,6 +115,41 @@ mod tests {
         let old_reader = WeightsV1::decode(new_weights.encode_to_vec().as_slice()).unwrap();
         assert_eq!(old_reader.version, 9);
         assert_eq!(old_reader.model, "m");
+    }
+
+    /// Step.repeat and Observation.frames came after v1's first release: an old client's Step
+    /// reads as repeat 0 (one frame), and an old client skips the frames it does not know.
+    #[test]
+    fn step_repeat_and_observation_frames_keep_the_wire_compatible() {
+        #[derive(Clone, PartialEq, prost::Message)]
+        struct StepBeforeRepeat {
+            #[prost(uint32, optional, tag = "1")]
+            action_class: Option<u32>,
+        }
+        let old_step = StepBeforeRepeat {
+            action_class: Some(14),
+        };
+        let decoded = game::Step::decode(old_step.encode_to_vec().as_slice()).unwrap();
+        assert_eq!(decoded.repeat, 0);
+        assert_eq!(decoded.control, Some(game::step::Control::ActionClass(14)));
+
+        #[derive(Clone, PartialEq, prost::Message)]
+        struct ObservationBeforeFrames {
+            #[prost(uint64, tag = "1")]
+            frame: u64,
+            #[prost(bool, tag = "4")]
+            done: bool,
+        }
+        let new_observation = game::Observation {
+            frame: 12,
+            done: true,
+            frames: vec![game::Telemetry::default(); 4],
+            ..Default::default()
+        };
+        let old_reader =
+            ObservationBeforeFrames::decode(new_observation.encode_to_vec().as_slice()).unwrap();
+        assert_eq!(old_reader.frame, 12);
+        assert!(old_reader.done);
     }
 
     #[test]

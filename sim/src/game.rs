@@ -271,6 +271,29 @@ impl Game {
 
     /// Advances the game by one frame under `controls`.
     pub fn step(&mut self, controls: Controls) -> Result<Frame, SimError> {
+        let hit_this_frame = self.advance(controls)?;
+        Ok(self.frame(hit_this_frame))
+    }
+
+    /// [`step`](Self::step) without the camera image (the frame's image is empty), whatever
+    /// [`set_rendering`](Self::set_rendering) says: rendering costs far more than the physics,
+    /// so a caller that holds one control for several frames renders only the last, with
+    /// [`render_image`](Self::render_image). The game's state is exactly what `step` leaves.
+    pub fn step_without_image(&mut self, controls: Controls) -> Result<Frame, SimError> {
+        let hit_this_frame = self.advance(controls)?;
+        Ok(self.frame_without_image(hit_this_frame))
+    }
+
+    /// The camera image of the current frame: the image [`step`](Self::step) or
+    /// [`reset`](Self::reset) answered (or would have) for it. Renders even when rendering is
+    /// switched off, since the caller asks for it.
+    pub fn render_image(&mut self) -> Vec<u8> {
+        let telemetry = self.telemetry(false);
+        self.render(&telemetry)
+    }
+
+    /// Runs one frame's physics and the run's bookkeeping; true when a new hit began.
+    fn advance(&mut self, controls: Controls) -> Result<bool, SimError> {
         let controls = controls.validate()?;
         let run = self.run.as_ref().ok_or(SimError::NotReset)?;
         if let Some(end) = run.end {
@@ -311,7 +334,7 @@ impl Game {
         if let Some(run) = self.run.as_mut() {
             run.end = end;
         }
-        Ok(self.frame(hit_this_frame))
+        Ok(hit_this_frame)
     }
 
     fn locate(&self) -> RoadPoint {
@@ -512,35 +535,43 @@ impl Game {
     }
 
     fn frame(&mut self, hit_this_frame: bool) -> Frame {
+        let mut frame = self.frame_without_image(hit_this_frame);
+        if self.render_enabled {
+            frame.image = self.render(&frame.telemetry);
+        }
+        frame
+    }
+
+    fn frame_without_image(&self, hit_this_frame: bool) -> Frame {
         let telemetry = self.telemetry(hit_this_frame);
         let (frame, end) = self
             .run
             .as_ref()
             .map_or((0, None), |run| (run.frame, run.end));
-        let image = if self.render_enabled {
-            let mut image =
-                vec![0u8; self.config.image_width as usize * self.config.image_height as usize * 3];
-            let camera = self.camera();
-            let lighting = Lighting {
-                time_s: self.animation_phase_s + telemetry.time_s,
-                ..self.lighting
-            };
-            self.renderer.render(
-                &self.stage.scene(),
-                &camera,
-                &lighting,
-                telemetry.distance_m,
-                &mut image,
-            );
-            image
-        } else {
-            Vec::new()
-        };
         Frame {
             frame,
-            image,
+            image: Vec::new(),
             telemetry,
             end,
         }
+    }
+
+    /// The camera image of the current state; `telemetry` is this frame's.
+    fn render(&mut self, telemetry: &Telemetry) -> Vec<u8> {
+        let mut image =
+            vec![0u8; self.config.image_width as usize * self.config.image_height as usize * 3];
+        let camera = self.camera();
+        let lighting = Lighting {
+            time_s: self.animation_phase_s + telemetry.time_s,
+            ..self.lighting
+        };
+        self.renderer.render(
+            &self.stage.scene(),
+            &camera,
+            &lighting,
+            telemetry.distance_m,
+            &mut image,
+        );
+        image
     }
 }

@@ -282,3 +282,40 @@ fn the_same_seed_and_controls_give_the_same_frames() {
         "another seed, another light or start"
     );
 }
+
+/// Skipping the images of some frames changes nothing else: the telemetry of every frame and the
+/// images rendered afterwards are what stepping with images gives.
+#[test]
+fn frames_stepped_without_images_change_nothing_but_the_image() {
+    let stage = Arc::new(Stage::load("coast").unwrap());
+    let new_game = || {
+        Game::new(
+            Arc::clone(&stage),
+            GameConfig {
+                seed: 4,
+                ..GameConfig::default()
+            },
+        )
+        .unwrap()
+    };
+    let (mut with_images, mut skipping) = (new_game(), new_game());
+    let first = with_images.reset(ResetPosition::Start).unwrap();
+    skipping.reset(ResetPosition::Start).unwrap();
+    assert_eq!(skipping.render_image(), first.image, "the reset's image");
+    for i in 0..120 {
+        let full = with_images.step(scripted(i)).unwrap();
+        let bare = skipping.step_without_image(scripted(i)).unwrap();
+        assert!(bare.image.is_empty());
+        assert_eq!(
+            (bare.frame, bare.telemetry, bare.end),
+            (full.frame, full.telemetry, full.end)
+        );
+        // Render only now and then, as a Step with a repeat does.
+        if i % 7 == 6 {
+            assert!(skipping.render_image() == full.image, "image at frame {i}");
+        }
+    }
+    // Also when rendering is switched off: asked for, the image is rendered.
+    skipping.set_rendering(false);
+    assert_eq!(skipping.render_image().len(), 84 * 84 * 3);
+}

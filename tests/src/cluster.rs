@@ -97,6 +97,10 @@ impl LoopbackRun {
         for game in &self.games {
             args.extend(["--game", game.as_str()]);
         }
+        // One game per worker unless the test says otherwise: the fault tests count games.
+        if !extra.contains(&"--envs-per-worker") {
+            args.extend(["--envs-per-worker", "1"]);
+        }
         args.extend(SMALL_MODEL);
         args.extend(extra);
         Service::start(log, &self.logs, &args)
@@ -125,6 +129,8 @@ pub fn start_actor_host(
         "--name",
         name,
         "--workers",
+        "1",
+        "--envs-per-worker",
         "1",
         "--game",
         "127.0.0.1:9000",

@@ -85,11 +85,12 @@ impl Service {
         let log = log_dir.join(format!("{file_name}.log"));
         let out = File::create(&log).expect("a log file");
         let err = out.try_clone().expect("a log file handle");
+        // RALLY_TEST_LOG replaces the filter, e.g. to see zenoh's routing while debugging.
+        let filter = std::env::var("RALLY_TEST_LOG").unwrap_or_else(|_| {
+            "warn,rally=info,rally_learner=info,rally_actor=info,rally_game_bridge=info".into()
+        });
         let child = command
-            .env(
-                "RUST_LOG",
-                "warn,rally=info,rally_learner=info,rally_actor=info",
-            )
+            .env("RUST_LOG", filter)
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)

@@ -102,10 +102,6 @@ fn received(
 }
 
 #[test]
-// Known intermittent failure, under investigation (docs/reliability.md): with the merged tree of
-// 15 Dec 2026 the actor's gradients sometimes never reach the learner under the ACL (7 of 9 tries
-// here did not pass). Run it by hand: `cargo nextest run --run-ignored all -E 'binary(bus_acl)'`.
-#[ignore = "intermittent: gradients sometimes never reach the learner under the ACL; see docs/reliability.md"]
 fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let dir = dir.path();

@@ -9,8 +9,8 @@ use std::process::Command;
 /// Small images and the small encoder keep the networks fast.
 const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
 
-/// Runs `rally <args>` to completion; panics with its output unless it succeeds.
-fn rally(args: &[&str]) -> String {
+/// Runs `rally <args>` to completion: whether it succeeded, and what it printed.
+fn run_rally(args: &[&str]) -> (bool, String) {
     let output = Command::new(rally_binary())
         .args(args)
         .env("RUST_LOG", "warn")
@@ -21,7 +21,20 @@ fn rally(args: &[&str]) -> String {
         String::from_utf8_lossy(&output.stdout),
         String::from_utf8_lossy(&output.stderr)
     );
-    assert!(output.status.success(), "rally {args:?} failed:\n{text}");
+    (output.status.success(), text)
+}
+
+/// Runs `rally <args>`; panics with its output unless it succeeds.
+fn rally(args: &[&str]) -> String {
+    let (ok, text) = run_rally(args);
+    assert!(ok, "rally {args:?} failed:\n{text}");
+    text
+}
+
+/// Runs `rally <args>`; panics unless it fails, else returns what it printed.
+fn rally_fails(args: &[&str]) -> String {
+    let (ok, text) = run_rally(args);
+    assert!(!ok, "rally {args:?} succeeded:\n{text}");
     text
 }
 
@@ -212,4 +225,17 @@ fn bench_compute_prints_a_positive_limit() {
         .parse()
         .unwrap();
     assert!(per_core > 1.0, "{line}");
+    let batched = rally(&[
+        "bench",
+        "compute",
+        "--updates",
+        "1",
+        "--t-max",
+        "4",
+        "--batch",
+        "3",
+    ]);
+    assert!(batched.contains("batch 3"), "{batched}");
+    let refused = rally_fails(&["bench", "compute", "--batch", "0"]);
+    assert!(refused.contains("--batch"), "{refused}");
 }

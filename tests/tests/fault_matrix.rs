@@ -147,6 +147,93 @@ fn fault_killed_game_and_killed_actor_are_restarted_and_training_goes_on() {
     assert!(version(&went_on) > version(&back));
 }
 
+/// A worker driving three games (`--envs-per-worker 3`, one on each server) loses one to
+/// kill -9: its gradients keep coming from the other two while that server is down, and it
+/// takes up the restarted server again.
+#[test]
+fn fault_a_batched_worker_keeps_driving_its_other_games_while_one_is_down() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = LoopbackRun::new(dir.path(), "batched", 3);
+    let mut games = run.start_games();
+    let _learner = run.start_learner("learner", &[]);
+    let _actor = run.start_actor_with("actor", "e2e", 1, &["--envs-per-worker", "3"]);
+    let session = zenoh_session(&run.endpoint);
+    let feed = StatusFeed::subscribe(&session, &run.run);
+    feed.wait("the batched worker training", PATIENCE, |s| {
+        applied(s, "e2e/0") >= 2
+    });
+    for (i, game) in games.iter().enumerate() {
+        let log = game.output();
+        assert!(
+            log.contains("client connected"),
+            "game {i} has no session: {log}"
+        );
+    }
+
+    games[1].kill();
+    std::thread::sleep(Duration::from_millis(1500));
+    let at_kill = feed.latest(Duration::from_millis(1200)).unwrap();
+    let during = feed.wait("gradients from the two games left", PATIENCE, |s| {
+        applied(s, "e2e/0") >= applied(&at_kill, "e2e/0") + 3
+    });
+    games[1] = run.start_game(1, "game-1-restarted");
+    let restarted = Instant::now();
+    wait_for("a session on the restarted game", PART_RECOVERY, || {
+        games[1].output().contains("client connected").then_some(())
+    });
+    let back = feed.wait("training after the game came back", PATIENCE, |s| {
+        applied(s, "e2e/0") > applied(&during, "e2e/0")
+    });
+    eprintln!(
+        "FAULT one of a batched worker's games kill -9: applied {} -> {} while it was down; \
+         its server had a session again {:.1} s after the restart; version {} -> {}",
+        applied(&at_kill, "e2e/0"),
+        applied(&during, "e2e/0"),
+        restarted.elapsed().as_secs_f64(),
+        version(&at_kill),
+        version(&back)
+    );
+}
+
+/// Whether `pid` ignores SIGPIPE (bit 13 of /proc/<pid>/status's SigIgn mask); `None` where
+/// there is no /proc.
+fn ignores_sigpipe(pid: u32) -> Option<bool> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let mask = status.lines().find_map(|l| l.strip_prefix("SigIgn:"))?;
+    let mask = u64::from_str_radix(mask.trim(), 16).ok()?;
+    Some(mask & (1 << (13 - 1)) != 0)
+}
+
+/// The services keep SIGPIPE ignored, so a write to a peer that has just gone is an error of
+/// that link and not the death of the process. With SIGPIPE's default action (which `rally`
+/// once set for every command, for `rally track list | head`) a learner and its actor died with
+/// exit code 141 whenever a zenoh TLS peer left at the wrong moment (bus_acl failed 3 of 6 times).
+#[test]
+fn fault_services_ignore_sigpipe_so_a_vanished_peer_cannot_kill_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = LoopbackRun::new(dir.path(), "sigpipe", 1);
+    let mut games = run.start_games();
+    let mut learner = run.start_learner("learner", &[]);
+    let mut actor = run.start_actor("actor", "e2e", 1);
+    let session = zenoh_session(&run.endpoint);
+    let feed = StatusFeed::subscribe(&session, &run.run);
+    feed.wait("the actor training", PATIENCE, |s| applied(s, "e2e/0") >= 1);
+    for (name, service) in [
+        ("game", &games[0]),
+        ("learner", &learner),
+        ("actor", &actor),
+    ] {
+        let pid = service.pid().expect("running");
+        match ignores_sigpipe(pid) {
+            Some(ignored) => assert!(ignored, "rally {name} (pid {pid}) does not ignore SIGPIPE"),
+            None => eprintln!("skipped: no /proc/{pid}/status"),
+        }
+    }
+    actor.stop(PATIENCE);
+    learner.stop(PATIENCE);
+    games[0].stop(PATIENCE);
+}
+
 /// kill -9 of the learner mid-run, then the same command again: it resumes its newest
 /// checkpoint, the running actor adopts its weights, and gradients of both workers are applied
 /// within 10 s of the restart, with no other step.

@@ -5,8 +5,8 @@ use tch::{Device, Kind, Tensor};
 
 use crate::error::AgentError;
 
-/// The LSTM's hidden and cell state, each `[1, lstm_size]`, carried across the rollouts of one
-/// episode (reset to [`ActorCritic::initial_state`](super::ActorCritic::initial_state) when an episode starts). Never part of a
+/// The LSTM's hidden and cell state, each `[N, lstm_size]` with one row per game (N = 1 for one
+/// game), carried across the rollouts of one episode (reset to [`ActorCritic::initial_state`](super::ActorCritic::initial_state) when an episode starts). Never part of a
 /// graph: [`compute_gradients`](crate::a3c::compute_gradients) returns a detached copy.
 #[derive(Debug)]
 pub struct LstmState {
@@ -32,6 +32,30 @@ impl LstmState {
     /// A copy detached from any graph.
     pub fn detached(&self) -> Self {
         self.clone()
+    }
+
+    /// The states of several games as one batch, rows in the order given.
+    pub fn cat(states: &[&LstmState]) -> Self {
+        let h: Vec<&Tensor> = states.iter().map(|s| &s.h).collect();
+        let c: Vec<&Tensor> = states.iter().map(|s| &s.c).collect();
+        Self {
+            h: Tensor::cat(&h, 0),
+            c: Tensor::cat(&c, 0),
+        }
+    }
+
+    /// Row `i` of a batch: one game's state, `[1, lstm_size]`, detached.
+    pub fn row(&self, i: usize) -> Self {
+        let pick = |t: &Tensor| t.detach().narrow(0, i as i64, 1).copy();
+        Self {
+            h: pick(&self.h),
+            c: pick(&self.c),
+        }
+    }
+
+    /// Number of games (rows).
+    pub fn batch_size(&self) -> usize {
+        self.h.size().first().copied().unwrap_or(0) as usize
     }
 
     /// (h, c) as plain vectors (to move the state between threads or save it).
@@ -88,9 +112,9 @@ impl Lstm {
         LstmState { h, c }
     }
 
-    /// Consecutive steps `[T, input]` from `state` in one call: on the CPU libtorch computes the
-    /// input projection of all steps in one matrix product, then steps the recurrence. Returns
-    /// the outputs `[T, hidden]` and the state after the last step.
+    /// Consecutive steps `[T, G, input]` of G games from `state` (`[G, hidden]`) in one call:
+    /// libtorch computes the input projection of all steps in one matrix product, then steps the
+    /// recurrence. Returns the outputs `[T, G, hidden]` and the state after the last step.
     pub(super) fn sequence(&self, inputs: &Tensor, state: &LstmState) -> (Tensor, LstmState) {
         let params = [
             &self.weight_ih,
@@ -98,7 +122,7 @@ impl Lstm {
             &self.bias_ih,
             &self.bias_hh,
         ];
-        let (out, h, c) = inputs.unsqueeze(1).lstm(
+        let (out, h, c) = inputs.lstm(
             &[&state.h.unsqueeze(0), &state.c.unsqueeze(0)],
             &params,
             true,
@@ -109,7 +133,7 @@ impl Lstm {
             false,
         );
         (
-            out.squeeze_dim(1),
+            out,
             LstmState {
                 h: h.squeeze_dim(0),
                 c: c.squeeze_dim(0),

@@ -1,6 +1,7 @@
 //! The actor-critic network: its parameters and the forward pass from images, speeds and
 //! previous actions to the policy outputs and values.
 
+use std::collections::BTreeMap;
 use std::fmt;
 
 use tch::nn::{self, Module};
@@ -277,25 +278,104 @@ impl ActorCritic {
     /// unless called under `tch::no_grad`): the convolutions in one batch, then the LSTM step
     /// by step.
     pub fn unroll(&self, obs: &[&PolicyInput], state: &LstmState) -> Result<Unrolled, AgentError> {
-        if obs.is_empty() {
+        let mut one = self.unroll_many(&[obs], &[state])?;
+        Ok(one.remove(0))
+    }
+
+    /// [`unroll`](Self::unroll) for several episodes at once, `sequences[i]` from `states[i]`:
+    /// every image of every sequence through the convolutions in one batch, then the LSTM over
+    /// the sequences of equal length together. One [`Unrolled`] per sequence, in order.
+    pub fn unroll_many(
+        &self,
+        sequences: &[&[&PolicyInput]],
+        states: &[&LstmState],
+    ) -> Result<Vec<Unrolled>, AgentError> {
+        if sequences.len() != states.len() {
+            return Err(AgentError::Input(format!(
+                "{} sequences but {} LSTM states",
+                sequences.len(),
+                states.len()
+            )));
+        }
+        if sequences.is_empty() || sequences.iter().any(|s| s.is_empty()) {
             return Err(AgentError::Input("no observations to unroll".into()));
         }
-        let images: Vec<&[u8]> = obs.iter().map(|o| o.image.as_slice()).collect();
-        let features = self.encode(&self.images_tensor(&images)?);
-        let inputs = Tensor::cat(&[features, self.extras_tensor(obs)], 1);
-        let state = state.to(self.device);
-        let (hs, state) = if obs.len() == 1 {
-            let next = self.lstm_step(&inputs, &state);
-            (next.h.shallow_clone(), next)
-        } else {
-            self.lstm.sequence(&inputs, &state)
-        };
-        let (policy, values) = self.heads(&hs);
+        let all: Vec<&PolicyInput> = sequences.iter().flat_map(|s| s.iter().copied()).collect();
+        let inputs = self.lstm_inputs(&all)?;
+        let mut starts = Vec::with_capacity(sequences.len());
+        let mut start = 0i64;
+        for s in sequences {
+            starts.push(start);
+            start += s.len() as i64;
+        }
+        // Sequences of one length go through the LSTM as one batch of games.
+        let mut by_length: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        for (i, s) in sequences.iter().enumerate() {
+            by_length.entry(s.len()).or_default().push(i);
+        }
+        let mut unrolled: Vec<Option<Unrolled>> = sequences.iter().map(|_| None).collect();
+        for (len, members) in by_length {
+            let steps: Vec<Tensor> = members
+                .iter()
+                .map(|&i| inputs.narrow(0, starts[i], len as i64))
+                .collect();
+            let x = Tensor::stack(&steps, 1); // [T, G, input]
+            let group: Vec<&LstmState> = members.iter().map(|&i| states[i]).collect();
+            let state = LstmState::cat(&group).to(self.device);
+            let (hs, next) = if len == 1 {
+                let next = self.lstm_step(&x.squeeze_dim(0), &state);
+                (next.h.unsqueeze(0), next)
+            } else {
+                self.lstm.sequence(&x, &state)
+            };
+            for (g, &i) in members.iter().enumerate() {
+                let (policy, values) = self.heads(&hs.select(1, g as i64));
+                let pick = |t: &Tensor| t.narrow(0, g as i64, 1);
+                unrolled[i] = Some(Unrolled {
+                    policy,
+                    values,
+                    state: LstmState {
+                        h: pick(&next.h),
+                        c: pick(&next.c),
+                    },
+                });
+            }
+        }
+        Ok(unrolled.into_iter().flatten().collect())
+    }
+
+    /// One step of N games at once, game i's observation `obs[i]` from row i of `state`
+    /// (`[N, lstm_size]`): policy `[N, P]`, values `[N]` and the next state `[N, lstm_size]`.
+    pub fn step_batch(
+        &self,
+        obs: &[&PolicyInput],
+        state: &LstmState,
+    ) -> Result<Unrolled, AgentError> {
+        if obs.is_empty() {
+            return Err(AgentError::Input("no observations to step".into()));
+        }
+        if state.batch_size() != obs.len() {
+            return Err(AgentError::Input(format!(
+                "{} observations but an LSTM state of {} games",
+                obs.len(),
+                state.batch_size()
+            )));
+        }
+        let next = self.lstm_step(&self.lstm_inputs(obs)?, &state.to(self.device));
+        let (policy, values) = self.heads(&next.h);
         Ok(Unrolled {
             policy,
             values,
-            state,
+            state: next,
         })
+    }
+
+    /// The LSTM's inputs `[N, FC_SIZE + 1 + action_inputs]`: encoded images, speeds, previous
+    /// actions.
+    fn lstm_inputs(&self, obs: &[&PolicyInput]) -> Result<Tensor, AgentError> {
+        let images: Vec<&[u8]> = obs.iter().map(|o| o.image.as_slice()).collect();
+        let features = self.encode(&self.images_tensor(&images)?);
+        Ok(Tensor::cat(&[features, self.extras_tensor(obs)], 1))
     }
 }
 

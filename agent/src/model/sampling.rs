@@ -31,20 +31,42 @@ impl ActorCritic {
         sampling: Sampling,
         rng: &mut R,
     ) -> Result<(Action, f32, LstmState), AgentError> {
-        let (out, value, next) = tch::no_grad(|| -> Result<_, AgentError> {
-            let u = self.unroll(&[obs], state)?;
+        let (mut actions, values, next) = self.act_batch(&[obs], state, sampling, rng)?;
+        Ok((actions.remove(0), values[0], next))
+    }
+
+    /// [`act`](Self::act) for N games in one forward pass: game i's observation `obs[i]` with
+    /// row i of `state` (`[N, lstm_size]`, e.g. [`LstmState::cat`]). Returns an action and a
+    /// value per game and the next state of all of them. Actions are drawn in game order, so the
+    /// same rng gives the same actions for the same inputs.
+    pub fn act_batch<R: Rng + ?Sized>(
+        &self,
+        obs: &[&PolicyInput],
+        state: &LstmState,
+        sampling: Sampling,
+        rng: &mut R,
+    ) -> Result<(Vec<Action>, Vec<f32>, LstmState), AgentError> {
+        let (out, values, next) = tch::no_grad(|| -> Result<_, AgentError> {
+            let u = self.step_batch(obs, state)?;
             let out = Vec::<f32>::try_from(u.policy.to_device(Device::Cpu).flatten(0, -1))?;
-            Ok((out, u.values.double_value(&[0]) as f32, u.state))
+            let values = Vec::<f32>::try_from(u.values.to_device(Device::Cpu))?;
+            Ok((out, values, u.state))
         })?;
-        let action = match self.config.head {
-            HeadKind::Discrete => Action::Class(pick_class(&out, sampling, rng)),
-            HeadKind::Continuous => {
-                let log_std: Vec<f32> =
-                    Vec::<f32>::try_from(self.log_std().to_device(Device::Cpu))?;
-                Action::Continuous(pick_continuous(&out, &log_std, sampling, rng))
-            }
+        let width = self.config.head.policy_outputs() as usize;
+        let log_std = match self.config.head {
+            HeadKind::Discrete => Vec::new(),
+            HeadKind::Continuous => Vec::<f32>::try_from(self.log_std().to_device(Device::Cpu))?,
         };
-        Ok((action, value, next))
+        let actions = out
+            .chunks(width)
+            .map(|row| match self.config.head {
+                HeadKind::Discrete => Action::Class(pick_class(row, sampling, rng)),
+                HeadKind::Continuous => {
+                    Action::Continuous(pick_continuous(row, &log_std, sampling, rng))
+                }
+            })
+            .collect();
+        Ok((actions, values, next))
     }
 }
 
@@ -153,6 +175,57 @@ mod tests {
             };
             assert!(m.act(&bad, &s0, Sampling::Greedy, &mut r1).is_err());
         }
+    }
+
+    #[test]
+    fn a_batch_acts_as_its_games_would_one_by_one() {
+        tch::manual_seed(2);
+        let cfg = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
+        let m = ActorCritic::new(&cfg, Device::Cpu);
+        let games: Vec<PolicyInput> = (0..3u8)
+            .map(|g| PolicyInput {
+                image: (0..cfg.image_bytes())
+                    .map(|i| (i as u8).wrapping_mul(g + 1))
+                    .collect(),
+                speed_mps: f32::from(g) * 5.0,
+                prev_action: (g > 0).then_some(Action::Class(u32::from(g))),
+            })
+            .collect();
+        // Different states per game: one step from zeros on other inputs.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let states: Vec<LstmState> = games
+            .iter()
+            .rev()
+            .map(|o| {
+                m.act(o, &m.initial_state(), Sampling::Greedy, &mut rng)
+                    .unwrap()
+                    .2
+            })
+            .collect();
+        let refs: Vec<&PolicyInput> = games.iter().collect();
+        let state_refs: Vec<&LstmState> = states.iter().collect();
+        let (actions, values, next) = m
+            .act_batch(
+                &refs,
+                &LstmState::cat(&state_refs),
+                Sampling::Greedy,
+                &mut rng,
+            )
+            .unwrap();
+        assert_eq!(next.batch_size(), 3);
+        for (g, obs) in games.iter().enumerate() {
+            let (a, v, s) = m.act(obs, &states[g], Sampling::Greedy, &mut rng).unwrap();
+            assert_eq!(actions[g], a, "game {g}");
+            assert!(
+                (values[g] - v).abs() < 1e-5,
+                "game {g}: {} vs {v}",
+                values[g]
+            );
+            let diff = (&next.row(g).h - &s.h).abs().max().double_value(&[]);
+            assert!(diff < 1e-5, "game {g}: state differs by {diff}");
+        }
+        let wrong = m.act_batch(&refs, &states[0], Sampling::Greedy, &mut rng);
+        assert!(wrong.unwrap_err().to_string().contains("3 observations"));
     }
 
     #[test]

@@ -16,10 +16,11 @@ pub struct Args {
     /// This actor's name on the bus (default: <host>-<pid>).
     #[arg(long)]
     pub name: Option<String>,
-    /// Worker threads, one game each.
+    /// Worker threads, each driving --envs-per-worker games.
     #[arg(long)]
     pub workers: Option<usize>,
-    /// Game server address host:port (repeatable; worker i uses game i mod count).
+    /// Game server address host:port (repeatable; game k of worker i is number
+    /// i * envs_per_worker + k, modulo the count).
     #[arg(long = "game", value_name = "HOST:PORT")]
     pub games: Vec<String>,
     /// Start one game server per worker inside this process instead of using --game.
@@ -42,7 +43,11 @@ pub fn run(args: Args) -> Result<()> {
     let keys = config.keys()?;
 
     let local_servers = if args.local_games {
-        let servers = start_local_games(config.actor.workers, &config.actor.stage)?;
+        let servers = start_local_games(
+            config.actor.workers,
+            config.actor.envs_per_worker,
+            &config.actor.stage,
+        )?;
         config.actor.games = servers.iter().map(|s| s.local_addr().to_string()).collect();
         servers
     } else {

@@ -3,7 +3,7 @@
 
 use anyhow::Result;
 use clap::{Args as ClapArgs, Subcommand};
-use rally_agent::EncoderKind;
+use rally_agent::{DeviceChoice, EncoderKind};
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
@@ -13,7 +13,8 @@ pub struct Args {
 
 #[derive(Subcommand, Debug)]
 pub enum What {
-    /// Acting (batch 1) and the t_max-step update, one libtorch thread, per env step.
+    /// Acting (batched over --batch games) and the update over their t_max-step rollouts, one
+    /// libtorch thread, per env step.
     Compute(ComputeArgs),
 }
 
@@ -24,6 +25,12 @@ pub struct ComputeArgs {
     /// Steps per update (the A3C rollout length; rally train's default is 20).
     #[arg(long, default_value_t = 20)]
     pub t_max: usize,
+    /// Games per forward pass and rollouts per update (a worker's --envs-per-worker).
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Where the network runs: auto, cpu or cuda.
+    #[arg(long, default_value = "cpu")]
+    pub device: DeviceChoice,
     /// Updates timed (after 3 untimed).
     #[arg(long, default_value_t = 30)]
     pub updates: usize,
@@ -31,11 +38,17 @@ pub struct ComputeArgs {
 
 pub fn run(args: Args) -> Result<()> {
     let What::Compute(args) = args.what;
-    let limit = rally_cluster::bench::compute_limit(args.encoder, args.t_max, args.updates)?;
+    let limit = rally_cluster::bench::compute_limit(
+        args.encoder,
+        args.t_max,
+        args.batch,
+        args.updates,
+        args.device,
+    )?;
     let per_step_ms = limit.act_ms + limit.update_ms;
     println!(
-        "compute limit ({}, t_max {}, one thread): act {:.3} ms + update {:.3} ms = {per_step_ms:.3} ms per env step",
-        limit.model, limit.t_max, limit.act_ms, limit.update_ms
+        "compute limit ({} on {}, t_max {}, batch {}, one thread): act {:.3} ms + update {:.3} ms = {per_step_ms:.3} ms per env step",
+        limit.model, limit.device, limit.t_max, limit.batch, limit.act_ms, limit.update_ms
     );
     println!(
         "= {:.1} env steps/s per core, {:.1} on all {} cores (games, bridge, bus and learner not counted)",

@@ -21,11 +21,10 @@ pub fn run(_args: Args) -> Result<()> {
         ),
     }
     println!("libtorch threads: {}", tch::get_num_threads());
-    let cuda = tch::Cuda::is_available();
-    println!("CUDA available:   {cuda}");
-    if cuda {
-        println!("CUDA devices:     {}", tch::Cuda::device_count());
-    }
+    println!(
+        "devices:          {}",
+        rally_agent::device::describe_devices()
+    );
     anyhow::ensure!(sum == 6.0, "libtorch computed 1+2+3 = {sum}");
     println!("libtorch works:   1+2+3 = {sum}");
     Ok(())

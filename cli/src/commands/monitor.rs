@@ -5,6 +5,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_bus::zenoh::Wait;
 use rally_bus::Status;
+use std::io::Write as _;
 use std::time::{Duration, Instant};
 
 #[derive(ClapArgs, Debug)]
@@ -55,13 +56,23 @@ pub fn run(args: Args) -> Result<()> {
         };
         last_seen = Instant::now();
         let bytes = sample.payload().to_bytes();
-        if args.json {
-            println!("{}", String::from_utf8_lossy(&bytes));
+        let line = if args.json {
+            String::from_utf8_lossy(&bytes).into_owned()
         } else {
             match Status::from_json(&bytes) {
-                Some(status) => println!("{}", render(&status)),
-                None => eprintln!("not a status payload: {}", String::from_utf8_lossy(&bytes)),
+                Some(status) => render(&status),
+                None => {
+                    eprintln!("not a status payload: {}", String::from_utf8_lossy(&bytes));
+                    continue;
+                }
             }
+        };
+        // SIGPIPE stays ignored here (zenoh's sockets), so a reader that has gone
+        // (`rally monitor | head -1`) shows up as a broken pipe: end quietly, as `head` expects.
+        let mut out = std::io::stdout().lock();
+        match writeln!(out, "{line}").and_then(|()| out.flush()) {
+            Err(err) if err.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+            other => other.context("cannot write the status to stdout")?,
         }
         if args.once {
             return Ok(());

@@ -5,7 +5,7 @@ use anyhow::Result;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use rally_actor::{GradDtype, Respawn};
-use rally_agent::{EncoderKind, HeadKind, RewardKind};
+use rally_agent::{DeviceChoice, EncoderKind, HeadKind, RewardKind};
 use rally_cluster::experiment::Console;
 use rally_cluster::{Overrides, RunConfig};
 use rally_records::EvalRun;
@@ -60,6 +60,12 @@ pub struct CommonArgs {
     /// Seed of the initial network, the workers' policies and the games.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Games each actor worker drives (one batched forward pass for all per decision).
+    #[arg(long, value_name = "GAMES")]
+    pub envs_per_worker: Option<usize>,
+    /// Where the networks run: auto (CUDA when libtorch sees it), cpu or cuda.
+    #[arg(long)]
+    pub device: Option<DeviceChoice>,
 }
 
 impl CommonArgs {
@@ -80,7 +86,9 @@ impl CommonArgs {
             .set("actor.grad_dtype", self.grad_dtype)
             .set("actor.stage", self.track.as_ref())
             .set("actor.action_repeat", self.action_repeat)
-            .set_all(&["actor.seed", "learner.seed"], self.seed);
+            .set_all(&["actor.seed", "learner.seed"], self.seed)
+            .set("actor.envs_per_worker", self.envs_per_worker)
+            .set_all(&["actor.device", "learner.device"], self.device);
         o
     }
 

@@ -1,0 +1,267 @@
+//! One game driven by a policy ([`Episode`]), and one decision of several at once
+//! ([`decide_batch`]).
+
+use crate::figures::{end_of, FinishedRun, RunFigures};
+use rally_agent::{Action, ActorCritic, AgentError, LstmState, PolicyInput, RewardKind, Sampling};
+use rally_game_bridge::{EnvError, Environment, GameFrame, ResetTo, StepAction, Stepped};
+use rally_records::RunEnd;
+use rand::Rng;
+
+/// What stops a drive.
+#[derive(Debug, thiserror::Error)]
+pub enum RunnerError {
+    #[error("policy: {0}")]
+    Agent(#[from] AgentError),
+    #[error("game: {0}")]
+    Env(#[from] EnvError),
+    #[error("runner: {0}")]
+    Config(String),
+}
+
+/// How episodes are driven.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunnerConfig {
+    /// Game frames each decision is held for (Mnih et al.'s action repeat); the game runs them
+    /// and renders only the last.
+    pub action_repeat: u32,
+    /// The reward each frame earns; `None` computes none (evaluation).
+    pub reward: Option<RewardKind>,
+    /// A run stops (`step_limit`, not a crash) after this many frames; 0: only the game's limits.
+    pub max_frames_per_run: u32,
+}
+
+impl Default for RunnerConfig {
+    fn default() -> Self {
+        Self {
+            action_repeat: 4,
+            reward: None,
+            max_frames_per_run: 0,
+        }
+    }
+}
+
+/// One decision of one episode: what the policy saw and chose, and what it earned.
+#[derive(Debug)]
+pub struct Decision {
+    pub observation: PolicyInput,
+    pub action: Action,
+    /// The value of `observation`.
+    pub value: f32,
+    /// The rewards of the frames the action was held for, summed.
+    pub reward: f32,
+    /// Frames the game ran for it (fewer than the action repeat when the run ended).
+    pub frames: u32,
+    /// The run ended at this decision; the episode waits for [`Episode::reset`].
+    pub finished: Option<FinishedRun>,
+}
+
+/// One game and the policy's side of its current run: the frame it sees, its LSTM state, its
+/// previous action and the run's figures so far.
+pub struct Episode<E> {
+    env: E,
+    config: RunnerConfig,
+    frame: GameFrame,
+    state: LstmState,
+    prev_action: Option<Action>,
+    figures: RunFigures,
+    ended: bool,
+}
+
+impl<E: Environment> Episode<E> {
+    /// Resets `env` to `to` and starts a run with `model`'s initial state.
+    pub fn start(
+        mut env: E,
+        config: RunnerConfig,
+        model: &ActorCritic,
+        to: ResetTo,
+    ) -> Result<Self, RunnerError> {
+        if config.action_repeat == 0 {
+            return Err(RunnerError::Config(
+                "action_repeat must be at least 1".into(),
+            ));
+        }
+        let frame = env.reset(to)?;
+        Ok(Self {
+            figures: RunFigures::new(&frame.telemetry),
+            env,
+            config,
+            frame,
+            state: model.initial_state(),
+            prev_action: None,
+            ended: false,
+        })
+    }
+
+    /// Starts the next run (after one ended, or to abandon the current one).
+    pub fn reset(&mut self, to: ResetTo) -> Result<(), EnvError> {
+        self.frame = self.env.reset(to)?;
+        self.figures = RunFigures::new(&self.frame.telemetry);
+        self.state = LstmState {
+            h: self.state.h.zeros_like(),
+            c: self.state.c.zeros_like(),
+        };
+        self.prev_action = None;
+        self.ended = false;
+        Ok(())
+    }
+
+    /// What the policy sees now (a copy: e.g. a rollout's bootstrap observation).
+    pub fn observation(&self) -> PolicyInput {
+        PolicyInput {
+            image: self.frame.image.clone(),
+            speed_mps: self.frame.telemetry.speed_mps,
+            prev_action: self.prev_action,
+        }
+    }
+
+    /// The LSTM state the next decision starts from.
+    pub fn state(&self) -> &LstmState {
+        &self.state
+    }
+
+    /// The frame the policy sees now.
+    pub fn frame(&self) -> &GameFrame {
+        &self.frame
+    }
+
+    /// The run so far.
+    pub fn figures(&self) -> &RunFigures {
+        &self.figures
+    }
+
+    pub fn env(&self) -> &E {
+        &self.env
+    }
+
+    pub fn into_env(self) -> E {
+        self.env
+    }
+
+    /// One decision of this game alone (see [`decide_batch`]).
+    pub fn decide<R: Rng + ?Sized>(
+        &mut self,
+        model: &ActorCritic,
+        sampling: Sampling,
+        rng: &mut R,
+    ) -> Result<Decision, RunnerError> {
+        let mut one = decide_batch(model, std::slice::from_mut(self), sampling, rng)?;
+        Ok(one.remove(0)?)
+    }
+
+    /// Frames the next decision holds its action for.
+    fn repeat(&self) -> u32 {
+        let limit = self.config.max_frames_per_run;
+        if limit == 0 {
+            return self.config.action_repeat;
+        }
+        let left = limit.saturating_sub(self.figures.frames()).max(1);
+        self.config.action_repeat.min(left)
+    }
+
+    /// Takes in what the game answered to `action`; `next` is the LSTM state after it.
+    fn apply(&mut self, stepped: Stepped, action: Action, next: LstmState) -> (f32, u32) {
+        let mut reward = 0.0;
+        for t in &stepped.frames {
+            let frame_reward = self.config.reward.map_or(0.0, |kind| {
+                kind.reward(
+                    t.speed_mps,
+                    t.heading_error_rad,
+                    t.lateral_offset_m,
+                    t.road_width_m,
+                )
+            });
+            self.figures.add_frame(t, frame_reward);
+            reward += frame_reward;
+        }
+        self.frame = stepped.frame;
+        self.state = next;
+        self.prev_action = Some(action);
+        (reward, stepped.frames.len() as u32)
+    }
+
+    /// How the run ended at the current frame, if it did.
+    fn end(&self) -> Option<RunEnd> {
+        if self.frame.done {
+            // A game that ends a run without a reason: counted as a clock, not a crash.
+            return Some(end_of(self.frame.end_reason).unwrap_or(RunEnd::TimeLimit));
+        }
+        let limit = self.config.max_frames_per_run;
+        (limit > 0 && self.figures.frames() >= limit).then_some(RunEnd::StepLimit)
+    }
+}
+
+/// One decision for every episode: one forward pass over all their current observations, then
+/// every game's step started before any is waited for. A failed game fails only its own entry
+/// (reconnect it and start a new episode); a policy error fails the whole call.
+pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
+    model: &ActorCritic,
+    episodes: &mut [Episode<E>],
+    sampling: Sampling,
+    rng: &mut R,
+) -> Result<Vec<Result<Decision, EnvError>>, AgentError> {
+    if let Some(i) = episodes.iter().position(|e| e.ended) {
+        return Err(AgentError::Input(format!(
+            "episode {i} has ended: reset it before deciding"
+        )));
+    }
+    if episodes.is_empty() {
+        return Ok(Vec::new());
+    }
+    let observations: Vec<PolicyInput> = episodes
+        .iter_mut()
+        .map(|e| PolicyInput {
+            // The step's answer replaces the frame; the image moves into the observation.
+            image: std::mem::take(&mut e.frame.image),
+            speed_mps: e.frame.telemetry.speed_mps,
+            prev_action: e.prev_action,
+        })
+        .collect();
+    let states: Vec<&LstmState> = episodes.iter().map(|e| &e.state).collect();
+    let inputs: Vec<&PolicyInput> = observations.iter().collect();
+    let (actions, values, next) =
+        model.act_batch(&inputs, &LstmState::cat(&states), sampling, rng)?;
+    let started: Vec<Result<(), EnvError>> = episodes
+        .iter_mut()
+        .zip(&actions)
+        .map(|(e, &action)| {
+            let repeat = e.repeat();
+            e.env.start_step(step_action(action), repeat)
+        })
+        .collect();
+    let mut decisions = Vec::with_capacity(episodes.len());
+    for (i, ((episode, started), observation)) in episodes
+        .iter_mut()
+        .zip(started)
+        .zip(observations)
+        .enumerate()
+    {
+        let stepped = started.and_then(|()| episode.env.finish_step());
+        decisions.push(stepped.map(|stepped| {
+            let (reward, frames) = episode.apply(stepped, actions[i], next.row(i));
+            let finished = episode.end().map(|end| {
+                episode.ended = true;
+                let frame_rate = episode.env.welcome().frame_rate_hz;
+                episode
+                    .figures
+                    .finish(&episode.frame.telemetry, end, frame_rate)
+            });
+            Decision {
+                observation,
+                action: actions[i],
+                value: values[i],
+                reward,
+                frames,
+                finished,
+            }
+        }));
+    }
+    Ok(decisions)
+}
+
+/// The game's form of an action.
+fn step_action(action: Action) -> StepAction {
+    match action {
+        Action::Class(class) => StepAction::Class(class),
+        Action::Continuous(controls) => StepAction::Controls(controls),
+    }
+}
