@@ -7,7 +7,7 @@
 #   scripts/bench-learning.sh [MINUTES] [extra rally train flags...]
 #
 # RALLY_BIN picks the binary (default: target/release/rally, built first). EVAL_RUNS (20) and
-# EVAL_MAX_STEPS (3000, 100 s of game time) size the evaluation. Writes the plots of the run
+# EVAL_MAX_STEPS (3000, 100 s of game time) size the evaluation; NAME names the run folder. Writes the plots of the run
 # to runs/<name>/plots/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,7 +19,7 @@ if [[ -z "${RALLY_BIN:-}" ]]; then
 fi
 runs="${EVAL_RUNS:-20}"
 max_steps="${EVAL_MAX_STEPS:-3000}"
-name="bench-coast-$(date -u +%Y%m%d-%H%M%S)"
+name="${NAME:-bench-coast-$(date -u +%Y%m%d-%H%M%S)}"
 run="runs/$name"
 
 "$RALLY_BIN" train --track coast --minutes "$minutes" --name "$name" --no-progress "$@"

@@ -3,10 +3,12 @@
 use rally_agent::{DeviceChoice, RewardKind};
 use rally_bus::Dtype;
 use rally_proto::game::RespawnStrategy;
+use rally_runner::RepeatOn;
 use serde::{Deserialize, Serialize};
 
-/// Games per worker by default: measured in docs/throughput.md.
-pub const DEFAULT_ENVS_PER_WORKER: usize = 4;
+/// Games per worker by default: where decisions/s stopped growing on a 2-core machine
+/// (docs/training.md, Throughput: 3.3x one game per worker stepped frame by frame).
+pub const DEFAULT_ENVS_PER_WORKER: usize = 6;
 
 /// The most games one worker may drive.
 pub const MAX_ENVS_PER_WORKER: usize = 64;
@@ -64,6 +66,9 @@ pub struct ActorConfig {
     pub envs_per_worker: usize,
     /// Where the workers' networks run.
     pub device: DeviceChoice,
+    /// Who runs a decision's repeated frames: the game (one Step with the repeat; only the
+    /// last frame rendered) or the client (one Step per frame, for older game servers).
+    pub repeat_on: RepeatOn,
     /// Game server addresses (`host:port`).
     pub games: Vec<String>,
     /// Stage name or file asked of the game servers; empty: the server's default.
@@ -88,6 +93,7 @@ impl Default for ActorConfig {
             workers: 2,
             envs_per_worker: DEFAULT_ENVS_PER_WORKER,
             device: DeviceChoice::default(),
+            repeat_on: RepeatOn::default(),
             games: Vec::new(),
             stage: "coast".into(),
             respawn: Respawn::default(),

@@ -200,6 +200,7 @@ impl Worker {
             action_repeat: self.config.action_repeat,
             reward: Some(self.config.reward),
             max_frames_per_run: 0,
+            repeat_on: self.config.repeat_on,
         };
         let started = connected
             .map_err(rally_game_bridge::EnvError::from)

@@ -180,6 +180,26 @@ fn plot_draws_every_picture_and_crash_counts_add_up() {
     // The default folder is RUN/plots.
     rally(&["plot", run.to_str().unwrap()]);
     assert!(run.join("plots/rewards.png").is_file());
+
+    // Several runs: their curves compared, one picture per figure, in the --out folder only.
+    let compared = dir.path().join("compared");
+    let printed = rally(&[
+        "plot",
+        run.to_str().unwrap(),
+        run.to_str().unwrap(),
+        "--out",
+        compared.to_str().unwrap(),
+    ]);
+    for name in ["compare-distance.png", "compare-speed.png"] {
+        assert!(printed.contains(name), "{name} not printed:\n{printed}");
+        assert_eq!(png_size(&compared.join(name)), (1200, 700), "{name}");
+    }
+    let refused = Command::new(env!("CARGO_BIN_EXE_rally"))
+        .args(["plot", run.to_str().unwrap(), run.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--out"));
 }
 
 #[test]

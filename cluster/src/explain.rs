@@ -158,7 +158,7 @@ fn drive(
     let runner = RunnerConfig {
         action_repeat,
         reward: None,
-        max_frames_per_run: 0,
+        ..RunnerConfig::default()
     };
     let sampling = if options.greedy {
         Sampling::Greedy

@@ -60,3 +60,94 @@ pub fn reward_shapes() -> Chart {
             .collect(),
     }
 }
+
+/// One compared figure: file name, title, y axis, and the value of a metrics row.
+type Figure = (
+    &'static str,
+    &'static str,
+    &'static str,
+    fn(&rally_records::metrics::MetricsRow) -> f64,
+);
+
+/// Training curves of several runs on one picture each (`rally plot RUN RUN ...`): the mean
+/// distance per run and the mean speed of the learner's window of finished runs, against
+/// training minutes, one line per run folder (named by its folder), e.g. the seeds and
+/// variants of a benchmark.
+pub fn compare_runs(runs: &[std::path::PathBuf], out: &Path) -> Result<Drawn, ClusterError> {
+    let mut curves = Vec::with_capacity(runs.len());
+    for run in runs {
+        let metrics = run.join("metrics.csv");
+        let rows = rally_records::metrics::read_metrics(&metrics)?;
+        let name = run.file_name().map_or_else(
+            || run.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        // Before the first finished run the figures are zeros, not measurements.
+        let rows: Vec<_> = rows.into_iter().filter(|r| r.runs_total > 0).collect();
+        curves.push((name, rows));
+    }
+    // Runs of one benchmark share a long prefix (`bench-batching-<time>-`): the legend shows
+    // what tells them apart.
+    let prefix = common_prefix(curves.iter().map(|(name, _)| name.as_str()));
+    if curves.len() > 1 && curves.iter().all(|(name, _)| name.len() > prefix) {
+        for (name, _) in &mut curves {
+            *name = name[prefix..].to_string();
+        }
+    }
+    std::fs::create_dir_all(out).map_err(ClusterError::io("cannot create", out))?;
+    let mut drawn = Drawn::default();
+    let figures: [Figure; 2] = [
+        (
+            "compare-distance.png",
+            "Distance per run (learner's window of finished runs)",
+            "mean distance per run (m)",
+            |r| r.mean_distance_m,
+        ),
+        (
+            "compare-speed.png",
+            "Mean speed (learner's window of finished runs)",
+            "mean speed (km/h)",
+            |r| r.mean_speed_kmh,
+        ),
+    ];
+    for (file, title, y_label, value) in figures {
+        let chart = Chart {
+            title: title.into(),
+            x_label: "training time (minutes)".into(),
+            y_label: y_label.into(),
+            series: curves
+                .iter()
+                .map(|(name, rows)| Series {
+                    label: name.clone(),
+                    points: rows.iter().map(|r| (r.uptime_s / 60.0, value(r))).collect(),
+                    band: None,
+                })
+                .collect(),
+        };
+        let path = out.join(file);
+        rally_plot::line_chart(&path, &chart)?;
+        drawn.written.push(path);
+    }
+    Ok(drawn)
+}
+
+/// Bytes the names share at their start, cut back to the end of their last shared word.
+fn common_prefix<'a>(mut names: impl Iterator<Item = &'a str>) -> usize {
+    let Some(first) = names.next() else {
+        return 0;
+    };
+    let mut len = first.len();
+    for name in names {
+        len = first
+            .bytes()
+            .zip(name.bytes())
+            .take(len)
+            .take_while(|(a, b)| a == b)
+            .count();
+    }
+    while !first.is_char_boundary(len) {
+        len -= 1;
+    }
+    // Whole words only: `e1-seed0`, not `1-seed0`.
+    first[..len].rfind(['-', '_', ' ']).map_or(0, |at| at + 1)
+}

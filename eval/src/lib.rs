@@ -178,6 +178,7 @@ pub fn evaluate(
         action_repeat: config.action_repeat,
         reward: None,
         max_frames_per_run: config.max_steps_per_run,
+        ..RunnerConfig::default()
     };
     let at = match config.start {
         EvalStart::Start => ResetTo::Start,

@@ -39,7 +39,8 @@ impl Default for ServerConfig {
             listen: DEFAULT_LISTEN.parse().expect("a valid literal address"),
             default_stage: rally_sim::Stage::TRAINING[0].to_string(),
             allow_stage_files: false,
-            max_connections: 4,
+            // Two actor workers of 6 games each (the actors' default), with room to reconnect.
+            max_connections: 16,
             idle_timeout: Duration::from_secs(60),
             limits: SessionLimits::default(),
         }

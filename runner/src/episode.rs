@@ -28,6 +28,32 @@ pub struct RunnerConfig {
     pub reward: Option<RewardKind>,
     /// A run stops (`step_limit`, not a crash) after this many frames; 0: only the game's limits.
     pub max_frames_per_run: u32,
+    /// Who holds the action for the repeated frames.
+    pub repeat_on: RepeatOn,
+}
+
+/// Who runs a decision's repeated frames.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    strum::Display,
+    strum::EnumString,
+)]
+#[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
+pub enum RepeatOn {
+    /// One `Step` with the repeat: the game runs the frames and renders only the last.
+    #[default]
+    Game,
+    /// One single-frame `Step` per frame, each rendered and answered (for game servers that
+    /// predate `Step.repeat`, and as the baseline of the throughput benchmark).
+    Client,
 }
 
 impl Default for RunnerConfig {
@@ -36,6 +62,7 @@ impl Default for RunnerConfig {
             action_repeat: 4,
             reward: None,
             max_frames_per_run: 0,
+            repeat_on: RepeatOn::Game,
         }
     }
 }
@@ -179,6 +206,26 @@ impl<E: Environment> Episode<E> {
         (reward, stepped.frames.len() as u32)
     }
 
+    /// With [`RepeatOn::Client`], the rest of the decision's frames one Step at a time after
+    /// the `first`, ending early with the run; with [`RepeatOn::Game`], `first` is all of them.
+    fn repeat_on_the_client(
+        &mut self,
+        first: Stepped,
+        action: Action,
+    ) -> Result<Stepped, EnvError> {
+        if self.config.repeat_on == RepeatOn::Game {
+            return Ok(first);
+        }
+        let repeat = self.repeat() as usize;
+        let mut stepped = first;
+        while stepped.frames.len() < repeat && !stepped.frame.done {
+            let next = self.env.step(step_action(action), 1)?;
+            stepped.frames.extend(next.frames);
+            stepped.frame = next.frame;
+        }
+        Ok(stepped)
+    }
+
     /// How the run ended at the current frame, if it did.
     fn end(&self) -> Option<RunEnd> {
         if self.frame.done {
@@ -224,7 +271,10 @@ pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
         .iter_mut()
         .zip(&actions)
         .map(|(e, &action)| {
-            let repeat = e.repeat();
+            let repeat = match e.config.repeat_on {
+                RepeatOn::Game => e.repeat(),
+                RepeatOn::Client => 1,
+            };
             e.env.start_step(step_action(action), repeat)
         })
         .collect();
@@ -235,7 +285,9 @@ pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
         .zip(observations)
         .enumerate()
     {
-        let stepped = started.and_then(|()| episode.env.finish_step());
+        let stepped = started
+            .and_then(|()| episode.env.finish_step())
+            .and_then(|first| episode.repeat_on_the_client(first, actions[i]));
         decisions.push(stepped.map(|stepped| {
             let (reward, frames) = episode.apply(stepped, actions[i], next.row(i));
             let finished = episode.end().map(|end| {
@@ -263,5 +315,104 @@ fn step_action(action: Action) -> StepAction {
     match action {
         Action::Class(class) => StepAction::Class(class),
         Action::Continuous(controls) => StepAction::Controls(controls),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rally_agent::{EncoderKind, HeadKind, ModelConfig};
+    use rally_game_bridge::{LocalGame, LocalOptions};
+    use rand::SeedableRng;
+    use std::sync::Arc;
+
+    fn small_model() -> ActorCritic {
+        tch::manual_seed(3);
+        let config = ModelConfig {
+            image_width: 32,
+            image_height: 32,
+            ..ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete)
+        };
+        ActorCritic::new(&config, tch::Device::Cpu)
+    }
+
+    fn game(seed: u64) -> LocalGame {
+        let stage = Arc::new(rally_sim::Stage::load("coast").unwrap());
+        let options = LocalOptions {
+            image_width: 32,
+            image_height: 32,
+            seed,
+            ..LocalOptions::default()
+        };
+        LocalGame::new(stage, &options).unwrap()
+    }
+
+    /// Decisions of `episodes` games for `steps` steps, one batch per step: (reward, frames,
+    /// first image byte sum) per decision.
+    fn drive(config: RunnerConfig, games: u64, steps: usize) -> Vec<(f32, u32, u64)> {
+        let model = small_model();
+        let mut episodes: Vec<Episode<LocalGame>> = (0..games)
+            .map(|g| Episode::start(game(g), config.clone(), &model, ResetTo::Start).unwrap())
+            .collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut seen = Vec::new();
+        for _ in 0..steps {
+            for (i, d) in decide_batch(&model, &mut episodes, Sampling::Sample, &mut rng)
+                .unwrap()
+                .into_iter()
+                .enumerate()
+            {
+                let d = d.unwrap();
+                let image: u64 = d.observation.image.iter().map(|&b| u64::from(b)).sum();
+                seen.push((d.reward, d.frames, image));
+                if d.finished.is_some() {
+                    episodes[i].reset(ResetTo::Start).unwrap();
+                }
+            }
+        }
+        seen
+    }
+
+    #[test]
+    fn repeating_on_the_client_gives_what_the_game_gives() {
+        let on = |repeat_on| RunnerConfig {
+            action_repeat: 4,
+            reward: Some(RewardKind::default()),
+            max_frames_per_run: 0,
+            repeat_on,
+        };
+        let game_side = drive(on(RepeatOn::Game), 2, 12);
+        assert_eq!(game_side, drive(on(RepeatOn::Client), 2, 12));
+        assert!(game_side.iter().all(|&(_, frames, _)| frames == 4));
+        assert!(game_side.iter().any(|&(reward, _, _)| reward != 0.0));
+    }
+
+    #[test]
+    fn a_frame_cap_ends_the_run_exactly_and_an_ended_episode_must_be_reset() {
+        let model = small_model();
+        let config = RunnerConfig {
+            action_repeat: 4,
+            max_frames_per_run: 10,
+            ..RunnerConfig::default()
+        };
+        let mut episode = Episode::start(game(0), config, &model, ResetTo::Start).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let frames: Vec<u32> = (0..3)
+            .map(|_| episode.decide(&model, Sampling::Greedy, &mut rng).unwrap())
+            .map(|d| {
+                if let Some(run) = &d.finished {
+                    assert_eq!((run.frames, run.end), (10, RunEnd::StepLimit));
+                }
+                d.frames
+            })
+            .collect();
+        assert_eq!(frames, [4, 4, 2]);
+        let err = episode
+            .decide(&model, Sampling::Greedy, &mut rng)
+            .unwrap_err();
+        assert!(err.to_string().contains("reset it"), "{err}");
+        episode.reset(ResetTo::Start).unwrap();
+        assert_eq!(episode.figures().frames(), 0);
+        assert!(episode.decide(&model, Sampling::Greedy, &mut rng).is_ok());
     }
 }

@@ -9,6 +9,6 @@
 mod episode;
 mod figures;
 
-pub use episode::{decide_batch, Decision, Episode, RunnerConfig, RunnerError};
+pub use episode::{decide_batch, Decision, Episode, RepeatOn, RunnerConfig, RunnerError};
 pub use figures::{end_of, FinishedRun, RunFigures};
 pub use rally_game_bridge::{Environment, ResetTo};

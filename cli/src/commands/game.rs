@@ -18,8 +18,9 @@ pub struct Args {
     /// Let clients name stage files on this machine's disk in their Hello.
     #[arg(long)]
     pub allow_stage_files: bool,
-    /// Connections (game sessions) served at once; more are refused as busy.
-    #[arg(long, default_value_t = 4)]
+    /// Connections (game sessions) served at once; more are refused as busy. The default
+    /// serves two actor workers of 6 games each (`--envs-per-worker`) with room to reconnect.
+    #[arg(long, default_value_t = 16)]
     pub max_connections: usize,
     /// Close a client that sends nothing for this many seconds.
     #[arg(long, default_value_t = 60.0)]

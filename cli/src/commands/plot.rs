@@ -1,7 +1,7 @@
 //! `rally plot`: draws a run folder's pictures (`rally_cluster::pictures`): training curves
 //! (distance per run, speed, hits per km, with mean ± std bands), crash maps and exploration of
 //! the training runs per stage, the four rewards against lateral position, and the crash map of
-//! each evaluation found.
+//! each evaluation found. Given several run folders, their training curves on one picture each.
 
 use anyhow::Result;
 use clap::Args as ClapArgs;
@@ -9,16 +9,31 @@ use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
-    /// A run folder (holding metrics.csv and runs.csv, from `rally train`).
-    pub run: PathBuf,
-    /// Where the pictures go (default: RUN/plots).
+    /// A run folder (holding metrics.csv and runs.csv, from `rally train`); several: their
+    /// training curves compared on one picture each.
+    #[arg(required = true, num_args = 1.., value_name = "RUN")]
+    pub runs: Vec<PathBuf>,
+    /// Where the pictures go (default: RUN/plots; with several runs, required).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let out = args.out.unwrap_or_else(|| args.run.join("plots"));
-    let drawn = rally_cluster::pictures::plot_run(&args.run, &out)?;
+    let (drawn, out) = if let [run] = args.runs.as_slice() {
+        let out = args.out.unwrap_or_else(|| run.join("plots"));
+        (rally_cluster::pictures::plot_run(run, &out)?, out)
+    } else {
+        let Some(out) = args.out else {
+            anyhow::bail!(
+                "comparing {} runs needs --out DIR for the pictures",
+                args.runs.len()
+            );
+        };
+        (
+            rally_cluster::pictures::compare_runs(&args.runs, &out)?,
+            out,
+        )
+    };
     for note in &drawn.notes {
         eprintln!("{note}");
     }

@@ -9,6 +9,7 @@ use rally_agent::{DeviceChoice, EncoderKind, HeadKind, RewardKind};
 use rally_cluster::experiment::Console;
 use rally_cluster::{Overrides, RunConfig};
 use rally_records::EvalRun;
+use rally_runner::RepeatOn;
 use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
 use std::path::PathBuf;
 
@@ -66,6 +67,10 @@ pub struct CommonArgs {
     /// Where the networks run: auto (CUDA when libtorch sees it), cpu or cuda.
     #[arg(long)]
     pub device: Option<DeviceChoice>,
+    /// Who runs an action's repeated frames: game (one request, last frame rendered) or
+    /// client (one request per frame, for game servers older than Step.repeat).
+    #[arg(long)]
+    pub repeat_on: Option<RepeatOn>,
 }
 
 impl CommonArgs {
@@ -88,7 +93,8 @@ impl CommonArgs {
             .set("actor.action_repeat", self.action_repeat)
             .set_all(&["actor.seed", "learner.seed"], self.seed)
             .set("actor.envs_per_worker", self.envs_per_worker)
-            .set_all(&["actor.device", "learner.device"], self.device);
+            .set_all(&["actor.device", "learner.device"], self.device)
+            .set("actor.repeat_on", self.repeat_on);
         o
     }
 
