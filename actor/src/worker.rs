@@ -194,7 +194,9 @@ impl Worker {
             };
             GameClient::connect_with_backoff(addr, &options, timeout, &backoff)
         } else {
-            GameClient::connect(addr, &options, timeout.min(Duration::from_secs(1)))
+            // One attempt; the timeout also bounds every later request of the session, so it
+            // stays the configured one (a refused connection fails at once anyway).
+            GameClient::connect(addr, &options, timeout)
         };
         let runner = RunnerConfig {
             action_repeat: self.config.action_repeat,
