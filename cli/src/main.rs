@@ -84,7 +84,8 @@ fn main() -> ExitCode {
 impl Command {
     /// Whether the command opens sockets (zenoh, the game bridge). Those must keep Rust's
     /// ignored SIGPIPE: with the default action a write to a peer that has just closed its
-    /// connection kills the whole process (a learner died this way whenever a monitor left).
+    /// connection kills the whole process (a learner died this way when a TLS peer left at the
+    /// wrong moment; docs/reliability.md).
     fn uses_the_network(&self) -> bool {
         matches!(
             self,
