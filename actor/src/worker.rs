@@ -236,9 +236,7 @@ impl Worker {
             incarnation: 0,
             version: 0,
         });
-        for game in games.iter_mut() {
-            game.segment = Segment::new(&game.episode);
-        }
+        // Every game's segment starts here: made at connect, replaced at each rollout's end.
         let mut rollouts = Vec::new();
         for _ in 0..self.a3c.t_max.max(1) {
             if self.shutdown.is_cancelled() || games.is_empty() {

@@ -57,6 +57,12 @@ impl From<rally_agent::AgentError> for ClusterError {
     }
 }
 
+impl From<rally_runner::RunnerError> for ClusterError {
+    fn from(err: rally_runner::RunnerError) -> Self {
+        ClusterError::Process(format!("driving the run: {err}"))
+    }
+}
+
 impl From<rally_sim::SimError> for ClusterError {
     fn from(err: rally_sim::SimError) -> Self {
         ClusterError::Process(format!("the game: {err}"))

@@ -154,7 +154,7 @@ fn drive(
             ..LocalOptions::default()
         },
     )
-    .map_err(runner_error)?;
+    .map_err(RunnerError::from)?;
     let runner = RunnerConfig {
         action_repeat,
         reward: None,
@@ -166,7 +166,7 @@ fn drive(
         Sampling::Sample
     };
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let mut episode = Episode::start(game, runner, model, ResetTo::Start).map_err(runner_error)?;
+    let mut episode = Episode::start(game, runner, model, ResetTo::Start)?;
     let mut spread = Spread::new(options.frames);
     let mut step = 0u32;
     let end = loop {
@@ -175,9 +175,7 @@ fn drive(
             let t = &episode.frame().telemetry;
             (episode.state().clone(), t.distance_m, f64::from(t.time_s))
         });
-        let decision = episode
-            .decide(model, sampling, &mut rng)
-            .map_err(runner_error)?;
+        let decision = episode.decide(model, sampling, &mut rng)?;
         if let Some((state, distance_m, time_s)) = before {
             let probability = match model.config().head {
                 HeadKind::Discrete => {
@@ -206,10 +204,6 @@ fn drive(
         }
     };
     Ok((spread.pick(), step, end))
-}
-
-fn runner_error(err: impl Into<RunnerError>) -> ClusterError {
-    ClusterError::Process(format!("driving the run: {}", err.into()))
 }
 
 fn explain_frames(

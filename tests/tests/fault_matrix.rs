@@ -207,7 +207,7 @@ fn ignores_sigpipe(pid: u32) -> Option<bool> {
 /// The services keep SIGPIPE ignored, so a write to a peer that has just gone is an error of
 /// that link and not the death of the process. With SIGPIPE's default action (which `rally`
 /// once set for every command, for `rally track list | head`) a learner and its actor died with
-/// exit code 141 whenever a zenoh TLS peer left at the wrong moment (bus_acl failed 3 of 6 times).
+/// exit code 141 when a zenoh TLS peer left at the wrong moment (bus_acl failed 3 of 6 times).
 #[test]
 fn fault_services_ignore_sigpipe_so_a_vanished_peer_cannot_kill_them() {
     let dir = tempfile::tempdir().unwrap();
