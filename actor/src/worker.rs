@@ -278,10 +278,13 @@ impl Worker {
                 let mut episode = episode;
                 if let Some(run) = decision.finished {
                     self.publish_run(&run, &episode, loaded.map(|l| l.version));
+                    // A crash or the finish is terminal (return 0 after it); a clock is not.
+                    let bootstrap = (self.a3c.bootstrap_at_time_limit && run.end.is_truncation())
+                        .then(|| episode.observation());
                     rollouts.push(Rollout {
                         initial_state: segment.initial_state,
                         steps: segment.steps,
-                        bootstrap: None,
+                        bootstrap,
                     });
                     if let Err(err) = episode.reset(ResetTo::Default) {
                         self.lost(slot, " at reset", &err, missing);

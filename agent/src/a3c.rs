@@ -5,9 +5,10 @@
 //!
 //! ```text
 //! R_T = 0 if the last step ended the episode, else V(s_T) (the bootstrap observation, no grad)
-//! R_t = r_t + gamma * R_{t+1}                        (n-step returns, t = T-1 .. 0)
+//! R_t = c * r_t + gamma * R_{t+1}                    (n-step returns, t = T-1 .. 0; c = reward_scale)
 //! A_t = R_t - V_t                                    (advantage, detached)
-//! policy_loss = sum_t -log pi(a_t | s_t) * A_t
+//! A'_t = (A_t - mean A) / (std A + 1e-8) if normalize_advantages (over the batch), else A_t
+//! policy_loss = sum_t -log pi(a_t | s_t) * A'_t
 //! entropy     = sum_t H(pi(. | s_t))
 //! value_loss  = sum_t 0.5 * (R_t - V_t)^2
 //! total       = policy_loss - entropy_beta * entropy + value_loss_coef * value_loss
@@ -27,7 +28,8 @@ use crate::actions::Action;
 use crate::error::AgentError;
 use crate::model::{ActorCritic, LstmState, PolicyInput, Unrolled};
 
-/// A3C hyper-parameters; defaults after Mnih et al. 2016 and common practice.
+/// A3C hyper-parameters; defaults after Mnih et al. 2016 and common practice (the plain A3C of
+/// the paper: `reward_scale` 1, no advantage normalisation).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct A3cConfig {
@@ -38,6 +40,15 @@ pub struct A3cConfig {
     pub value_loss_coef: f64,
     /// Global L2 norm the gradients are clipped to.
     pub max_grad_norm: f64,
+    /// A run cut short by a clock (the game's time limit) bootstraps its last rollout from
+    /// V(s_T) like any other rollout: the state was not terminal. Off: every end of a run
+    /// returns 0 after it (the paper's plain A3C). The actors' business, like `t_max`.
+    pub bootstrap_at_time_limit: bool,
+    /// Factor on every reward before the returns (the critic then learns scaled returns).
+    pub reward_scale: f64,
+    /// The policy term uses the batch's advantages standardised (mean 0, std 1): the policy
+    /// gradient's scale no longer follows the returns', so `entropy_beta` keeps its weight.
+    pub normalize_advantages: bool,
 }
 
 impl Default for A3cConfig {
@@ -48,6 +59,9 @@ impl Default for A3cConfig {
             entropy_beta: 0.01,
             value_loss_coef: 0.5,
             max_grad_norm: 40.0,
+            bootstrap_at_time_limit: false,
+            reward_scale: 1.0,
+            normalize_advantages: false,
         }
     }
 }
@@ -71,7 +85,9 @@ pub struct Rollout {
     pub bootstrap: Option<PolicyInput>,
 }
 
-/// The loss terms of one rollout (sums over its steps, before clipping), for monitoring.
+/// The loss terms of one rollout or batch (sums over its steps, before clipping), and the sums
+/// the learner's diagnostics are made of (means, standard deviations and the explained variance
+/// over any number of updates follow from sums; see `rally_learner`'s learning window).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LossStats {
     pub policy_loss: f32,
@@ -80,7 +96,16 @@ pub struct LossStats {
     pub total: f32,
     /// Global L2 norm of the gradients before clipping.
     pub grad_norm: f32,
+    /// Whether that norm was above `max_grad_norm` (the gradient was scaled down).
+    pub clipped: bool,
     pub steps: u32,
+    /// Sums over the steps of the n-step returns R_t, their squares, the values V_t, the
+    /// advantages A_t = R_t - V_t and their squares.
+    pub return_sum: f64,
+    pub return_sq_sum: f64,
+    pub value_sum: f64,
+    pub advantage_sum: f64,
+    pub advantage_sq_sum: f64,
 }
 
 /// Named gradient tensors sorted by name (the model's parameter order), detached copies on the
@@ -255,7 +280,7 @@ pub fn compute_batch_gradients(
         let mut rollout_returns = vec![0f32; rollout.steps.len()];
         let mut r = bootstrap;
         for t in (0..rollout.steps.len()).rev() {
-            r = rollout.steps[t].reward as f64 + config.gamma * r;
+            r = rollout.steps[t].reward as f64 * config.reward_scale + config.gamma * r;
             rollout_returns[t] = r as f32;
         }
         returns.extend(rollout_returns);
@@ -267,7 +292,12 @@ pub fn compute_batch_gradients(
 
     let (log_probs, entropies) = model.log_prob_entropy(&policy, &actions);
     let advantages = (&returns - &values).detach();
-    let policy_loss = -(log_probs * advantages).sum(Kind::Float);
+    let weights = if config.normalize_advantages && n > 1 {
+        (&advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8)
+    } else {
+        advantages.shallow_clone()
+    };
+    let policy_loss = -(log_probs * weights).sum(Kind::Float);
     let entropy = entropies.sum(Kind::Float);
     let value_loss = ((&returns - &values).square() * 0.5).sum(Kind::Float);
     let total =
@@ -304,13 +334,21 @@ pub fn compute_batch_gradients(
             value: grad_norm,
         });
     }
+    let sum = |t: &Tensor| t.sum(Kind::Double).double_value(&[]);
     let stats = LossStats {
         policy_loss: policy_loss.double_value(&[]) as f32,
         value_loss: value_loss.double_value(&[]) as f32,
         entropy: entropy.double_value(&[]) as f32,
         total: total_value as f32,
         grad_norm: grad_norm as f32,
+        // The same test as `clip_global_norm_`'s.
+        clipped: config.max_grad_norm / (grad_norm + 1e-6) < 1.0,
         steps: n as u32,
+        return_sum: sum(&returns),
+        return_sq_sum: sum(&returns.square()),
+        value_sum: sum(&values.detach()),
+        advantage_sum: sum(&advantages),
+        advantage_sq_sum: sum(&advantages.square()),
     };
     let states = outs.iter().map(|o| o.state.detached()).collect();
     Ok((grads, stats, states))

@@ -291,6 +291,16 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
         policy_loss: meta.stats.policy_loss,
         value_loss: meta.stats.value_loss,
         entropy: meta.stats.entropy,
+        learning: Some(bus::LearningStats {
+            steps: meta.stats.steps,
+            grad_norm: meta.stats.grad_norm,
+            clipped: meta.stats.clipped,
+            return_sum: meta.stats.return_sum,
+            return_sq_sum: meta.stats.return_sq_sum,
+            value_sum: meta.stats.value_sum,
+            advantage_sum: meta.stats.advantage_sum,
+            advantage_sq_sum: meta.stats.advantage_sq_sum,
+        }),
         // Stamped by the actor from the weights it computed them on.
         incarnation: 0,
     }

@@ -143,12 +143,14 @@ def run_case(folder, mutation):
         R = boot_values[0]
     returns = []
     for t in reversed(range(steps)):
-        R = rewards[t] + case["gamma"] * R
+        R = case.get("reward_scale", 1.0) * rewards[t] + case["gamma"] * R
         returns.append(R)
     returns = torch.stack(returns[::-1])
 
     log_prob, entropy = distribution_terms(net, policy_out, actions)
     advantage = (returns - values).detach()
+    if case.get("normalize_advantages") and steps > 1:
+        advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
     policy_loss = -(log_prob * advantage).sum()
     entropy_sum = entropy.sum()
     value_loss = (0.5 * (returns - values) ** 2).sum()

@@ -34,6 +34,9 @@ struct Case {
     terminal: bool,
     first_prev_none: bool,
     max_grad_norm: f64,
+    /// `A3cConfig::reward_scale` and `normalize_advantages`.
+    reward_scale: f64,
+    normalize_advantages: bool,
     mutations: &'static [&'static str],
 }
 
@@ -50,6 +53,8 @@ fn cases() -> Vec<Case> {
             terminal: false,
             first_prev_none: true,
             max_grad_norm: 1e6,
+            reward_scale: 1.0,
+            normalize_advantages: false,
             mutations: both,
         },
         Case {
@@ -60,6 +65,8 @@ fn cases() -> Vec<Case> {
             terminal: true,
             first_prev_none: false,
             max_grad_norm: 0.5,
+            reward_scale: 1.0,
+            normalize_advantages: false,
             mutations: &["flip-entropy"],
         },
         Case {
@@ -70,6 +77,8 @@ fn cases() -> Vec<Case> {
             terminal: false,
             first_prev_none: false,
             max_grad_norm: 1e6,
+            reward_scale: 1.0,
+            normalize_advantages: false,
             mutations: both,
         },
         Case {
@@ -80,6 +89,8 @@ fn cases() -> Vec<Case> {
             terminal: false,
             first_prev_none: true,
             max_grad_norm: 0.5,
+            reward_scale: 1.0,
+            normalize_advantages: false,
             mutations: &["no-bootstrap"],
         },
         Case {
@@ -90,6 +101,8 @@ fn cases() -> Vec<Case> {
             terminal: false,
             first_prev_none: false,
             max_grad_norm: 1e6,
+            reward_scale: 1.0,
+            normalize_advantages: false,
             mutations: both,
         },
         Case {
@@ -100,7 +113,21 @@ fn cases() -> Vec<Case> {
             terminal: true,
             first_prev_none: true,
             max_grad_norm: 40.0,
+            reward_scale: 1.0,
+            normalize_advantages: false,
             mutations: &[],
+        },
+        Case {
+            name: "mnih-discrete-scaled-normalised",
+            encoder: Mnih,
+            head: Discrete,
+            steps: 5,
+            terminal: false,
+            first_prev_none: false,
+            max_grad_norm: 1e6,
+            reward_scale: 0.1,
+            normalize_advantages: true,
+            mutations: both,
         },
     ]
 }
@@ -168,6 +195,8 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
     });
     let a3c = A3cConfig {
         max_grad_norm: case.max_grad_norm,
+        reward_scale: case.reward_scale,
+        normalize_advantages: case.normalize_advantages,
         ..Default::default()
     };
 
@@ -283,6 +312,7 @@ fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, p
         "gamma": a3c.gamma, "entropy_beta": a3c.entropy_beta,
         "value_loss_coef": a3c.value_loss_coef, "max_grad_norm": a3c.max_grad_norm,
         "terminal": case.terminal, "mutations": case.mutations,
+        "reward_scale": a3c.reward_scale, "normalize_advantages": a3c.normalize_advantages,
     });
     let views: Vec<(String, TensorView)> = t
         .iter()

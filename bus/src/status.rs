@@ -1,7 +1,7 @@
 //! The learner's status, published as JSON under [`Keys::status`](crate::Keys::status) so any
 //! zenoh tool prints it.
 
-use crate::DrivingFigures;
+use crate::{DrivingFigures, LearningFigures};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -42,6 +42,27 @@ pub struct Status {
     pub recent: DrivingFigures,
     /// Seconds since this learner process started.
     pub uptime_s: f64,
+    /// The learning diagnostics of the gradients applied in the last interval (losses, entropy,
+    /// gradient norms, the critic's explained variance); none when none carried them.
+    pub learning: Option<LearningFigures>,
+    /// The learning rate in force (after annealing).
+    pub learning_rate: f64,
+    /// The largest staleness of the gradients applied in the last interval.
+    pub max_staleness: u64,
+    /// The last interval by `<actor>/<worker>`, where workers differ (a slow host's staleness,
+    /// one worker's entropy).
+    pub learning_by_worker: BTreeMap<String, WorkerLearning>,
+}
+
+/// One worker's share of the last status interval.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct WorkerLearning {
+    pub updates: u64,
+    pub mean_staleness: f64,
+    /// Entropy of its policy relative to the maximum (see [`LearningFigures`]).
+    pub entropy_rel: Option<f64>,
+    pub grad_norm_mean: Option<f64>,
 }
 
 impl Status {

@@ -43,6 +43,8 @@ impl Default for RunConfig {
             // versions and training collapsed and recovered by turns; docs/training.md).
             a3c: A3cConfig {
                 t_max: 20,
+                // A clock is not a crash: bootstrap there (issue 12; the game's limit is 20 min).
+                bootstrap_at_time_limit: true,
                 ..A3cConfig::default()
             },
             optimizer: RmsPropConfig::default(),

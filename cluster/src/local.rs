@@ -244,7 +244,11 @@ pub fn status_line(status: &Status) -> String {
         r.mean_distance_m,
         r.mean_speed_kmh,
         r.hits_per_km
-    )
+    ) + &status
+        .learning
+        .as_ref()
+        .map(|l| format!(" | {l}"))
+        .unwrap_or_default()
 }
 
 /// Runs the prepared run until its budget is spent or `shutdown` is cancelled.

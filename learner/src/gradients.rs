@@ -24,10 +24,12 @@ impl Dropped {
 }
 
 /// An applied message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Applied {
     /// Learner version minus the message's base version, before applying it.
     pub staleness: u64,
+    /// The message without its tensors (its loss terms and learning stats).
+    pub message: Gradients,
 }
 
 /// Checks one message against this learner (`incarnation`, `max_staleness`) and applies it.
@@ -37,7 +39,7 @@ pub fn check_and_apply(
     bytes: &[u8],
     max_staleness: u64,
 ) -> Result<Applied, Dropped> {
-    let grads = Gradients::decode(bytes)
+    let mut grads = Gradients::decode(bytes)
         .map_err(|err| Dropped::new(DropReason::Malformed, err.to_string()))?;
     if grads.model != trainer.model_id() {
         return Err(Dropped::new(
@@ -78,7 +80,11 @@ pub fn check_and_apply(
         ApplyError::Mismatch(err) => Dropped::new(DropReason::Mismatch, err.to_string()),
         ApplyError::Optimizer(err) => Dropped::new(DropReason::ApplyFailed, err.to_string()),
     })?;
-    Ok(Applied { staleness })
+    grads.tensors.clear();
+    Ok(Applied {
+        staleness,
+        message: grads,
+    })
 }
 
 #[cfg(test)]
@@ -125,7 +131,7 @@ mod tests {
             Trainer::new(&model, &RmsPropConfig::default(), tch::Device::Cpu).unwrap();
         let me = Incarnation::draw();
         let applied = check_and_apply(&mut trainer, me, &zero_grads(&model, me.id, 0), 32);
-        assert_eq!(applied, Ok(Applied { staleness: 0 }));
+        assert_eq!(applied.map(|a| a.staleness), Ok(0));
         assert_eq!(trainer.version(), 1);
 
         // From an actor still on the weights of the learner before a restart, whose version

@@ -22,8 +22,14 @@ impl MetricsWriter {
         Ok(MetricsWriter { csv, events })
     }
 
-    /// One row and one event per status; `runs` adds the rolling figures and exploration.
-    pub fn write(&mut self, status: &Status, runs: &TrainingRuns) -> std::io::Result<()> {
+    /// One row and one event per status; `runs` adds the rolling figures and exploration,
+    /// `stalenesses` (of each gradient applied in the interval) TensorBoard's histogram.
+    pub fn write(
+        &mut self,
+        status: &Status,
+        runs: &TrainingRuns,
+        stalenesses: &[u64],
+    ) -> std::io::Result<()> {
         let r = &status.recent;
         let rolling = runs.rolling();
         let exploration = runs.exploration();
@@ -51,9 +57,14 @@ impl MetricsWriter {
             gradients_received: status.gradients_received,
             updates_applied: status.updates_applied,
             exploration: Some(mean_exploration),
+            learning_rate: Some(status.learning_rate),
+            max_staleness: Some(status.max_staleness),
             ..Default::default()
         };
         row.set_rolling(rolling);
+        if let Some(learning) = &status.learning {
+            row.set_learning(learning);
+        }
         self.csv.append(&row).map_err(to_io)?;
         let mut scalars: Vec<(&str, f64)> = vec![
             ("learner/updates_per_s", status.updates_per_s),
@@ -78,12 +89,47 @@ impl MetricsWriter {
                 ("rolling/distance_std_m", rolling.distance_std_m),
             ]);
         }
-        let names: Vec<(String, f64)> = exploration
+        scalars.extend([
+            ("learner/max_staleness", status.max_staleness as f64),
+            ("charts/learning_rate", status.learning_rate),
+        ]);
+        if let Some(l) = &status.learning {
+            scalars.extend([
+                ("losses/policy_loss", l.policy_loss),
+                ("losses/value_loss", l.value_loss),
+                ("losses/entropy", l.entropy),
+                ("losses/grad_norm_mean", l.grad_norm_mean),
+                ("losses/grad_norm_max", l.grad_norm_max),
+                ("losses/clipped_share", l.clipped_share),
+                ("values/return_mean", l.return_mean),
+                ("values/value_mean", l.value_mean),
+                ("values/advantage_mean", l.advantage_mean),
+                ("values/advantage_std", l.advantage_std),
+            ]);
+            if let Some(rel) = l.entropy_rel {
+                scalars.push(("losses/entropy_rel", rel));
+            }
+            if let Some(ev) = l.explained_variance {
+                scalars.push(("values/explained_variance", ev));
+            }
+        }
+        let mut named: Vec<(String, f64)> = exploration
             .iter()
             .map(|(stage, share)| (format!("exploration/{stage}"), *share))
             .collect();
-        scalars.extend(names.iter().map(|(name, v)| (name.as_str(), *v)));
-        self.events.scalars(status.env_steps, &scalars)
+        // One series per worker only where there are several to tell apart.
+        if status.learning_by_worker.len() > 1 {
+            for (worker, w) in &status.learning_by_worker {
+                named.push((format!("workers/{worker}/staleness"), w.mean_staleness));
+                if let Some(rel) = w.entropy_rel {
+                    named.push((format!("workers/{worker}/entropy_rel"), rel));
+                }
+            }
+        }
+        scalars.extend(named.iter().map(|(name, v)| (name.as_str(), *v)));
+        self.events.scalars(status.env_steps, &scalars)?;
+        self.events
+            .histogram(status.env_steps, "learner/staleness", stalenesses)
     }
 }
 
@@ -103,7 +149,7 @@ mod tests {
         for _ in 0..2 {
             MetricsWriter::open(dir.path())
                 .unwrap()
-                .write(&status, &runs)
+                .write(&status, &runs, &[1, 2])
                 .unwrap();
         }
         let rows = rally_records::metrics::read_metrics(&dir.path().join("metrics.csv")).unwrap();

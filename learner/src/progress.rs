@@ -1,8 +1,9 @@
 //! What the learner counts for its status: this process's totals, the last interval's rates,
-//! and the recent finished runs.
+//! (throughput, staleness, the learning diagnostics), and the recent finished runs.
 
+use crate::gradients::Applied;
 use crate::trainer::Trainer;
-use rally_bus::{DrivingFigures, RunStats};
+use rally_bus::{DrivingFigures, LearningFigures, LearningSums, RunStats, WorkerLearning};
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
@@ -58,8 +59,19 @@ pub struct Window {
     version: u64,
     env_steps: u64,
     pub applied: u64,
-    pub staleness_sum: u64,
     pub bytes: u64,
+    /// The staleness of each applied gradient (for the mean, the max and TensorBoard's
+    /// histogram).
+    pub stalenesses: Vec<u64>,
+    learning: LearningSums,
+    by_worker: BTreeMap<String, WorkerWindow>,
+}
+
+#[derive(Default)]
+struct WorkerWindow {
+    learning: LearningSums,
+    applied: u64,
+    staleness_sum: u64,
 }
 
 /// The interval's rates.
@@ -68,6 +80,7 @@ pub struct Rates {
     pub env_steps_per_s: f64,
     pub bytes_per_update: f64,
     pub mean_staleness: f64,
+    pub max_staleness: u64,
 }
 
 impl Window {
@@ -77,9 +90,22 @@ impl Window {
             version: trainer.version(),
             env_steps: trainer.env_steps(),
             applied: 0,
-            staleness_sum: 0,
             bytes: 0,
+            stalenesses: Vec::new(),
+            learning: LearningSums::default(),
+            by_worker: BTreeMap::new(),
         }
+    }
+
+    /// One applied gradient of `worker` (`<actor>/<worker>`).
+    pub fn applied(&mut self, worker: &str, applied: &Applied) {
+        self.applied += 1;
+        self.stalenesses.push(applied.staleness);
+        self.learning.add(&applied.message);
+        let mine = self.by_worker.entry(worker.to_string()).or_default();
+        mine.applied += 1;
+        mine.staleness_sum += applied.staleness;
+        mine.learning.add(&applied.message);
     }
 
     pub fn rates(&self, trainer: &Trainer) -> Rates {
@@ -95,7 +121,29 @@ impl Window {
             updates_per_s: trainer.version().saturating_sub(self.version) as f64 / seconds,
             env_steps_per_s: trainer.env_steps().saturating_sub(self.env_steps) as f64 / seconds,
             bytes_per_update: per_update(self.bytes),
-            mean_staleness: per_update(self.staleness_sum),
+            mean_staleness: per_update(self.stalenesses.iter().sum()),
+            max_staleness: self.stalenesses.iter().copied().max().unwrap_or(0),
         }
+    }
+
+    /// The learning diagnostics of the interval (`classes`: see [`LearningSums::figures`]).
+    pub fn learning(&self, classes: Option<usize>) -> Option<LearningFigures> {
+        self.learning.figures(classes)
+    }
+
+    pub fn by_worker(&self, classes: Option<usize>) -> BTreeMap<String, WorkerLearning> {
+        self.by_worker
+            .iter()
+            .map(|(name, w)| {
+                let figures = w.learning.figures(classes);
+                let learning = WorkerLearning {
+                    updates: w.applied,
+                    mean_staleness: w.staleness_sum as f64 / w.applied.max(1) as f64,
+                    entropy_rel: figures.as_ref().and_then(|f| f.entropy_rel),
+                    grad_norm_mean: figures.map(|f| f.grad_norm_mean),
+                };
+                (name.clone(), learning)
+            })
+            .collect()
     }
 }

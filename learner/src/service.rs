@@ -5,7 +5,7 @@
 //! last checkpoint and the last weights.
 
 use crate::checkpoints;
-use crate::gradients::{self, Applied};
+use crate::gradients;
 use crate::listeners::Listeners;
 use crate::metrics::MetricsWriter;
 use crate::progress::{Totals, Window};
@@ -164,7 +164,7 @@ impl<'a> Learner<'a> {
             bytes.as_ref(),
             self.config.max_staleness,
         ) {
-            Ok(Applied { staleness }) => {
+            Ok(applied) => {
                 self.totals.updates_applied += 1;
                 let worker = self.keys.worker_of_grads_key(source).unwrap_or(source);
                 *self
@@ -172,8 +172,7 @@ impl<'a> Learner<'a> {
                     .applied_by_worker
                     .entry(worker.to_string())
                     .or_default() += 1;
-                self.window.staleness_sum += staleness;
-                self.window.applied += 1;
+                self.window.applied(worker, &applied);
             }
             Err(dropped) => {
                 if dropped.reason == DropReason::OtherIncarnation {
@@ -214,13 +213,17 @@ impl<'a> Learner<'a> {
                 .map(|runs| runs.figures())
                 .unwrap_or_default(),
             uptime_s: self.started.elapsed().as_secs_f64(),
+            learning: self.window.learning(self.trainer.action_classes()),
+            learning_rate: self.trainer.learning_rate(),
+            max_staleness: rates.max_staleness,
+            learning_by_worker: self.window.by_worker(self.trainer.action_classes()),
         }
     }
 
     /// The status on the bus, and the run folder's records of the interval.
     fn publish_status(&mut self) {
         let status = self.status();
-        self.window = Window::new(&self.trainer);
+        let window = std::mem::replace(&mut self.window, Window::new(&self.trainer));
         if let Err(err) = put_lossy(self.session, &self.keys.status(), status.to_json()) {
             tracing::warn!("cannot publish the status: {err}");
         }
@@ -230,7 +233,7 @@ impl<'a> Learner<'a> {
             .lock()
             .map(|mut runs| runs.take_pending())
             .unwrap_or_default();
-        self.records.write(&status, &finished);
+        self.records.write(&status, &finished, &window.stalenesses);
         self.last_status = Instant::now();
     }
 
@@ -302,8 +305,9 @@ impl Records {
         })
     }
 
-    /// One status interval: the runs that finished in it, then the metrics row.
-    fn write(&mut self, status: &Status, finished: &[rally_bus::RunStats]) {
+    /// One status interval: the runs that finished in it, then the metrics row (with the
+    /// staleness of each gradient applied in it, for TensorBoard's histogram).
+    fn write(&mut self, status: &Status, finished: &[rally_bus::RunStats], stalenesses: &[u64]) {
         for run in finished {
             let recorded = self
                 .runs
@@ -315,7 +319,7 @@ impl Records {
         if let Err(err) = self.runs.flush() {
             tracing::warn!("cannot write runs.csv: {err}");
         }
-        if let Err(err) = self.metrics.write(status, &self.runs) {
+        if let Err(err) = self.metrics.write(status, &self.runs, stalenesses) {
             tracing::warn!("cannot write metrics: {err}");
         }
     }

@@ -1,9 +1,10 @@
-//! A minimal TensorBoard event-file writer: scalar summaries in TFRecord framing.
+//! A minimal TensorBoard event-file writer: scalar and histogram summaries in TFRecord framing.
 //!
 //! TensorBoard reads `events.out.tfevents.*` files: a sequence of records, each
 //! `u64 length (LE) | u32 masked crc32c(length) | Event bytes | u32 masked crc32c(bytes)`,
 //! where Event is the protobuf `tensorflow.Event`. Only the fields needed for scalars are
-//! declared here (field numbers from tensorflow/core/util/event.proto and summary.proto).
+//! declared here (field numbers from tensorflow/core/util/event.proto and
+//! tensorflow/core/framework/summary.proto).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -36,6 +37,58 @@ struct SummaryValue {
     tag: String,
     #[prost(float, optional, tag = "2")]
     simple_value: Option<f32>,
+    #[prost(message, optional, tag = "5")]
+    histo: Option<HistogramProto>,
+}
+
+/// `bucket[i]` counts the values in `(bucket_limit[i-1], bucket_limit[i]]` (the first bucket:
+/// up to `bucket_limit[0]`).
+#[derive(Clone, PartialEq, prost::Message)]
+struct HistogramProto {
+    #[prost(double, tag = "1")]
+    min: f64,
+    #[prost(double, tag = "2")]
+    max: f64,
+    #[prost(double, tag = "3")]
+    num: f64,
+    #[prost(double, tag = "4")]
+    sum: f64,
+    #[prost(double, tag = "5")]
+    sum_squares: f64,
+    #[prost(double, repeated, tag = "6")]
+    bucket_limit: Vec<f64>,
+    #[prost(double, repeated, tag = "7")]
+    bucket: Vec<f64>,
+}
+
+/// Most buckets a histogram of whole numbers gets (wider ones beyond).
+const MAX_BUCKETS: u64 = 64;
+
+impl HistogramProto {
+    /// Whole numbers (stalenesses): one bucket per value up to 64 distinct values, then
+    /// equally wide ones.
+    fn of_counts(values: &[u64]) -> HistogramProto {
+        let max = values.iter().copied().max().unwrap_or(0);
+        let width = (max + 1).div_ceil(MAX_BUCKETS).max(1);
+        let buckets = (max / width + 1) as usize;
+        let mut bucket = vec![0.0; buckets];
+        for &v in values {
+            // Value v lies in (limit[i-1], limit[i]] with limit[i] = (i + 1) * width - 1.
+            bucket[(v / width) as usize] += 1.0;
+        }
+        let as_f64 = || values.iter().map(|&v| v as f64);
+        HistogramProto {
+            min: values.iter().copied().min().unwrap_or(0) as f64,
+            max: max as f64,
+            num: values.len() as f64,
+            sum: as_f64().sum(),
+            sum_squares: as_f64().map(|v| v * v).sum(),
+            bucket_limit: (0..buckets as u64)
+                .map(|i| ((i + 1) * width - 1) as f64)
+                .collect(),
+            bucket,
+        }
+    }
 }
 
 /// Appends scalar summaries to one event file.
@@ -76,8 +129,26 @@ impl EventWriter {
             .map(|(tag, v)| SummaryValue {
                 tag: (*tag).to_string(),
                 simple_value: Some(*v as f32),
+                histo: None,
             })
             .collect();
+        self.summary(step, value)
+    }
+
+    /// Writes one histogram of whole numbers at `step` (nothing when `values` is empty).
+    pub fn histogram(&mut self, step: u64, tag: &str, values: &[u64]) -> std::io::Result<()> {
+        if values.is_empty() {
+            return Ok(());
+        }
+        let value = vec![SummaryValue {
+            tag: tag.to_string(),
+            simple_value: None,
+            histo: Some(HistogramProto::of_counts(values)),
+        }];
+        self.summary(step, value)
+    }
+
+    fn summary(&mut self, step: u64, value: Vec<SummaryValue>) -> std::io::Result<()> {
         self.write_event(&Event {
             wall_time: wall_time(),
             step: i64::try_from(step).unwrap_or(i64::MAX),
@@ -114,13 +185,9 @@ fn masked_crc(bytes: &[u8]) -> u32 {
 mod tests {
     use super::*;
 
-    #[test]
-    fn records_are_framed_and_checksummed() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut writer = EventWriter::create(dir.path()).unwrap();
-        writer.scalars(42, &[("train/speed_kmh", 31.5)]).unwrap();
-        let bytes = std::fs::read(writer.path()).unwrap();
-
+    /// The events of a file, checking each record's framing and checksums.
+    fn read_events(path: &Path) -> Vec<Event> {
+        let bytes = std::fs::read(path).unwrap();
         let mut events = Vec::new();
         let mut rest = bytes.as_slice();
         while !rest.is_empty() {
@@ -133,11 +200,47 @@ mod tests {
             events.push(Event::decode(data).unwrap());
             rest = &rest[16 + len..];
         }
+        events
+    }
+
+    #[test]
+    fn records_are_framed_and_checksummed() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut writer = EventWriter::create(dir.path()).unwrap();
+        writer.scalars(42, &[("train/speed_kmh", 31.5)]).unwrap();
+        let events = read_events(writer.path());
         assert_eq!(events.len(), 2);
         assert_eq!(events[0].file_version.as_deref(), Some("brain.Event:2"));
         let value = &events[1].summary.as_ref().unwrap().value[0];
         assert_eq!(events[1].step, 42);
         assert_eq!(value.tag, "train/speed_kmh");
         assert_eq!(value.simple_value, Some(31.5));
+    }
+
+    #[test]
+    fn histograms_count_each_whole_number_in_its_bucket() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut writer = EventWriter::create(dir.path()).unwrap();
+        writer.histogram(7, "learner/staleness", &[]).unwrap();
+        writer
+            .histogram(7, "learner/staleness", &[0, 2, 2, 3])
+            .unwrap();
+        let events = read_events(writer.path());
+        assert_eq!(events.len(), 2, "an empty histogram writes nothing");
+        let value = &events[1].summary.as_ref().unwrap().value[0];
+        let h = value.histo.as_ref().unwrap();
+        assert_eq!(h.bucket_limit, [0.0, 1.0, 2.0, 3.0]);
+        assert_eq!(h.bucket, [1.0, 0.0, 2.0, 1.0]);
+        assert_eq!(
+            (h.min, h.max, h.num, h.sum, h.sum_squares),
+            (0.0, 3.0, 4.0, 7.0, 17.0)
+        );
+
+        // Beyond 64 values, buckets widen and every value still lands in one.
+        let wide = HistogramProto::of_counts(&[0, 100, 200]);
+        assert!(wide.bucket.len() <= 64);
+        assert_eq!(wide.bucket.iter().sum::<f64>(), 3.0);
+        let last = *wide.bucket_limit.last().unwrap();
+        assert!(last >= 200.0 && wide.bucket_limit[wide.bucket_limit.len() - 2] < 200.0);
     }
 }

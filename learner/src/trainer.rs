@@ -3,7 +3,9 @@
 
 use rally_agent::checkpoint::{self, Counters};
 use rally_agent::codec;
-use rally_agent::{ActorCritic, AgentError, Dtype, ModelConfig, RmsProp, RmsPropConfig};
+use rally_agent::{
+    ActorCritic, AgentError, Dtype, HeadKind, ModelConfig, RmsProp, RmsPropConfig, NUM_CLASSES,
+};
 use rally_bus::{Gradients, Weights};
 use std::path::Path;
 
@@ -13,6 +15,8 @@ pub struct Trainer {
     optimizer: RmsProp,
     counters: Counters,
     model_id: String,
+    /// Classes of a discrete policy head (None for a continuous one).
+    classes: Option<usize>,
     /// The configured optimizer settings; the learning rate in use is `base.lr * lr_scale`.
     base: RmsPropConfig,
     lr_scale: f64,
@@ -29,6 +33,7 @@ impl Trainer {
         let optimizer = RmsProp::new(&model, optim_cfg.clone());
         Ok(Trainer {
             model_id: model_cfg.id(),
+            classes: (model_cfg.head == HeadKind::Discrete).then_some(NUM_CLASSES),
             model,
             optimizer,
             counters: Counters::default(),
@@ -56,6 +61,16 @@ impl Trainer {
 
     pub fn lr_scale(&self) -> f64 {
         self.lr_scale
+    }
+
+    /// The learning rate the next update is applied with (both annealings in).
+    pub fn learning_rate(&self) -> f64 {
+        self.optimizer.lr_at(self.counters.env_steps)
+    }
+
+    /// The size of the policy's action set, when it is discrete (for the entropy's maximum).
+    pub fn action_classes(&self) -> Option<usize> {
+        self.classes
     }
 
     /// The network, optimizer state and counters saved in `path`.

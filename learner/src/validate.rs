@@ -59,6 +59,21 @@ pub fn check_finite(grads: &Gradients) -> Result<(), String> {
             return Err(format!("{what} is {value}"));
         }
     }
+    // The diagnostics are not applied, but one NaN would blank a whole interval's figures.
+    if let Some(stats) = &grads.learning {
+        for (what, value) in [
+            ("learning.grad_norm", f64::from(stats.grad_norm)),
+            ("learning.return_sum", stats.return_sum),
+            ("learning.return_sq_sum", stats.return_sq_sum),
+            ("learning.value_sum", stats.value_sum),
+            ("learning.advantage_sum", stats.advantage_sum),
+            ("learning.advantage_sq_sum", stats.advantage_sq_sum),
+        ] {
+            if !value.is_finite() {
+                return Err(format!("{what} is {value}"));
+            }
+        }
+    }
     for tensor in &grads.tensors {
         let finite = match tensor.dtype() {
             Dtype::F32 => tensor
@@ -126,5 +141,13 @@ mod tests {
         let mut loss = grads_with(Dtype::F32, vec![0; 8]);
         loss.entropy = f32::NAN;
         assert!(check_finite(&loss).is_err());
+        let mut stats = grads_with(Dtype::F32, vec![0; 8]);
+        stats.learning = Some(rally_bus::LearningStats {
+            steps: 5,
+            return_sq_sum: f64::INFINITY,
+            ..Default::default()
+        });
+        let msg = check_finite(&stats).unwrap_err();
+        assert!(msg.contains("learning.return_sq_sum"), "{msg}");
     }
 }

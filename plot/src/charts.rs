@@ -1,5 +1,7 @@
-//! Line charts (with translucent bands) and bar charts, each with a legend panel on the right.
+//! Line charts (with translucent bands), grids of them as panels of one picture, and bar charts,
+//! each with a legend panel on the right.
 
+use std::ops::Range;
 use std::path::Path;
 
 use plotters::prelude::*;
@@ -9,11 +11,40 @@ use crate::canvas::{draw_err, png, text, Area};
 use crate::{colour, Chart, PlotError};
 
 pub(crate) const CHART_SIZE: (u32, u32) = (1200, 700);
-const LEGEND_WIDTH: u32 = 290;
+/// One panel of a [`panel_chart`]: about half a chart each way, so a grid of them stays a
+/// picture one can read on a screen.
+const PANEL_SIZE: (u32, u32) = (640, 440);
 
-/// Draws `chart` as a 1200x700 PNG: the lines over their bands, a grid, the legend on the right.
-pub fn line_chart(path: &Path, chart: &Chart) -> Result<(), PlotError> {
-    let finite = |&(x, y): &(f64, f64)| x.is_finite() && y.is_finite();
+/// The width of a chart's legend and the characters of a legend line, which must fit in it.
+#[derive(Clone, Copy)]
+struct LegendSize {
+    width: u32,
+    chars: usize,
+}
+
+const CHART_LEGEND: LegendSize = LegendSize {
+    width: 290,
+    chars: 28,
+};
+/// Panels have short labels ("mean", "max"); a narrow legend leaves the room to the lines.
+const PANEL_LEGEND: LegendSize = LegendSize {
+    width: 190,
+    chars: 14,
+};
+
+/// The x and y ranges a chart is drawn over.
+type Extent = (Range<f64>, Range<f64>);
+
+fn finite(&(x, y): &(f64, f64)) -> bool {
+    x.is_finite() && y.is_finite()
+}
+
+fn finite_band(&(x, lo, hi): &(f64, f64, f64)) -> bool {
+    x.is_finite() && lo.is_finite() && hi.is_finite()
+}
+
+/// The ranges around every finite point and band of `chart`; None when it has none.
+fn extent(chart: &Chart) -> Option<Extent> {
     let mut xs = Vec::new();
     let mut ys = Vec::new();
     for s in &chart.series {
@@ -21,84 +52,136 @@ pub fn line_chart(path: &Path, chart: &Chart) -> Result<(), PlotError> {
             xs.push(x);
             ys.push(y);
         }
-        for &(x, lo, hi) in s.band.iter().flatten() {
-            if x.is_finite() && lo.is_finite() && hi.is_finite() {
-                xs.extend([x, x]);
-                ys.extend([lo, hi]);
-            }
+        for &(x, lo, hi) in s.band.iter().flatten().filter(|b| finite_band(b)) {
+            xs.extend([x, x]);
+            ys.extend([lo, hi]);
         }
     }
     if xs.is_empty() {
+        return None;
+    }
+    Some((padded(&xs, 0.0, false), padded(&ys, 0.05, true)))
+}
+
+/// Draws `chart` as a 1200x700 PNG: the lines over their bands, a grid, the legend on the right.
+pub fn line_chart(path: &Path, chart: &Chart) -> Result<(), PlotError> {
+    let extent = extent(chart).ok_or_else(|| PlotError::Data {
+        path: path.to_path_buf(),
+        message: format!("{:?}: no finite points to draw", chart.title),
+    })?;
+    png(path, CHART_SIZE, |root| {
+        root.fill(&WHITE).map_err(|e| draw_err(path)(&e))?;
+        draw_chart(path, root, chart, extent, CHART_LEGEND)
+    })
+}
+
+/// Draws `charts` as panels of one PNG under `title`, `columns` a row, in order left to right
+/// and top to bottom, each panel 640x440. A chart without a finite point gets its title and a
+/// note in its panel, so the grid keeps its places.
+pub fn panel_chart(
+    path: &Path,
+    title: &str,
+    charts: &[Chart],
+    columns: usize,
+) -> Result<(), PlotError> {
+    if charts.is_empty() || columns == 0 {
         return Err(PlotError::Data {
             path: path.to_path_buf(),
-            message: format!("{:?}: no finite points to draw", chart.title),
+            message: format!("{title:?}: needs at least one chart and one column"),
         });
     }
-    let x_range = padded(&xs, 0.0, false);
-    let y_range = padded(&ys, 0.05, true);
-    png(path, CHART_SIZE, |root| {
+    let columns = columns.min(charts.len());
+    let rows = charts.len().div_ceil(columns);
+    let size = (
+        columns as u32 * PANEL_SIZE.0,
+        rows as u32 * PANEL_SIZE.1 + TITLE_HEIGHT,
+    );
+    png(path, size, |root| {
         let err = draw_err(path);
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let body = title(path, root, &chart.title)?;
-        let (plot_area, legend_area) = body.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
-        let mut ctx = ChartBuilder::on(&plot_area)
-            .margin(16)
-            .x_label_area_size(56)
-            .y_label_area_size(86)
-            .build_cartesian_2d(x_range.clone(), y_range.clone())
-            .map_err(|e| err(&e))?;
-        ctx.configure_mesh()
-            .x_desc(&chart.x_label)
-            .y_desc(&chart.y_label)
-            .label_style(text(15.0))
-            .axis_desc_style(text(18.0))
-            .light_line_style(RGBColor(235, 235, 235))
-            .bold_line_style(RGBColor(200, 200, 200))
-            .x_label_formatter(&|v| axis_number(*v))
-            .y_label_formatter(&|v| axis_number(*v))
-            .draw()
-            .map_err(|e| err(&e))?;
-        for (i, s) in chart.series.iter().enumerate() {
-            let c = colour::series(i);
-            if let Some(band) = &s.band {
-                let band: Vec<_> = band
-                    .iter()
-                    .copied()
-                    .filter(|(x, lo, hi)| x.is_finite() && lo.is_finite() && hi.is_finite())
-                    .collect();
-                if band.len() >= 2 {
-                    let mut outline: Vec<(f64, f64)> =
-                        band.iter().map(|&(x, _, hi)| (x, hi)).collect();
-                    outline.extend(band.iter().rev().map(|&(x, lo, _)| (x, lo)));
-                    ctx.draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))
+        let body = self::title(path, root, title)?;
+        for (panel, chart) in body.split_evenly((rows, columns)).iter().zip(charts) {
+            match extent(chart) {
+                Some(extent) => draw_chart(path, panel, chart, extent, PANEL_LEGEND)?,
+                None => {
+                    let below = self::title(path, panel, &chart.title)?;
+                    let (w, h) = below.dim_in_pixel();
+                    let centred = text(16.0).pos(Pos::new(HPos::Center, VPos::Center));
+                    below
+                        .draw_text("no data to draw", &centred, (w as i32 / 2, h as i32 / 2))
                         .map_err(|e| err(&e))?;
                 }
             }
         }
-        for (i, s) in chart.series.iter().enumerate() {
-            let c = colour::series(i);
-            let points: Vec<_> = s.points.iter().copied().filter(|p| finite(p)).collect();
-            if points.len() == 1 {
-                ctx.draw_series(std::iter::once(Circle::new(points[0], 4, c.filled())))
-                    .map_err(|e| err(&e))?;
-            } else {
-                ctx.draw_series(LineSeries::new(points, c.stroke_width(2)))
+        Ok(())
+    })
+}
+
+/// Draws `chart` into `area` over `extent`: its title on top, the lines over their bands on a
+/// grid, the legend on the right; non-finite points are left out.
+fn draw_chart(
+    path: &Path,
+    area: &Area,
+    chart: &Chart,
+    (x_range, y_range): Extent,
+    legend_size: LegendSize,
+) -> Result<(), PlotError> {
+    let err = draw_err(path);
+    let body = title(path, area, &chart.title)?;
+    let width = body.dim_in_pixel().0;
+    let (plot_area, legend_area) = body.split_horizontally(width - legend_size.width);
+    let mut ctx = ChartBuilder::on(&plot_area)
+        .margin(16)
+        .x_label_area_size(56)
+        .y_label_area_size(86)
+        .build_cartesian_2d(x_range, y_range)
+        .map_err(|e| err(&e))?;
+    ctx.configure_mesh()
+        .x_desc(&chart.x_label)
+        .y_desc(&chart.y_label)
+        .label_style(text(15.0))
+        .axis_desc_style(text(18.0))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(200, 200, 200))
+        .x_label_formatter(&|v| axis_number(*v))
+        .y_label_formatter(&|v| axis_number(*v))
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (i, s) in chart.series.iter().enumerate() {
+        let c = colour::series(i);
+        if let Some(band) = &s.band {
+            let band: Vec<_> = band.iter().copied().filter(finite_band).collect();
+            if band.len() >= 2 {
+                let mut outline: Vec<(f64, f64)> = band.iter().map(|&(x, _, hi)| (x, hi)).collect();
+                outline.extend(band.iter().rev().map(|&(x, lo, _)| (x, lo)));
+                ctx.draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))
                     .map_err(|e| err(&e))?;
             }
         }
-        let entries: Vec<LegendEntry> = chart
-            .series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| LegendEntry {
-                label: s.label.clone(),
-                colour: colour::series(i),
-                band: s.band.as_ref().is_some_and(|b| b.len() >= 2),
-                bar: false,
-            })
-            .collect();
-        legend(path, &legend_area, &entries)
-    })
+    }
+    for (i, s) in chart.series.iter().enumerate() {
+        let c = colour::series(i);
+        let points: Vec<_> = s.points.iter().copied().filter(finite).collect();
+        if points.len() == 1 {
+            ctx.draw_series(std::iter::once(Circle::new(points[0], 4, c.filled())))
+                .map_err(|e| err(&e))?;
+        } else {
+            ctx.draw_series(LineSeries::new(points, c.stroke_width(2)))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    let entries: Vec<LegendEntry> = chart
+        .series
+        .iter()
+        .enumerate()
+        .map(|(i, s)| LegendEntry {
+            label: s.label.clone(),
+            colour: colour::series(i),
+            band: s.band.as_ref().is_some_and(|b| b.len() >= 2),
+            bar: false,
+        })
+        .collect();
+    legend_wrapped(path, &legend_area, &entries, legend_size.chars)
 }
 
 /// Draws one bar per `(name, value)` with its value written above it, 1200x700.
@@ -124,7 +207,7 @@ pub fn bar_chart(
         let err = draw_err(path);
         root.fill(&WHITE).map_err(|e| err(&e))?;
         let body = self::title(path, root, title)?;
-        let (plot_area, legend_area) = body.split_horizontally(CHART_SIZE.0 - LEGEND_WIDTH);
+        let (plot_area, legend_area) = body.split_horizontally(CHART_SIZE.0 - CHART_LEGEND.width);
         let mut ctx = ChartBuilder::on(&plot_area)
             .margin(16)
             .x_label_area_size(56)
@@ -256,8 +339,18 @@ pub(crate) struct LegendEntry {
     pub bar: bool,
 }
 
-/// The legend panel: a framed box of entries, each a colour sample and its wrapped label.
+/// The legend panel of a single picture (labels wrapped to fit its 290 px or so).
 pub(crate) fn legend(path: &Path, area: &Area, entries: &[LegendEntry]) -> Result<(), PlotError> {
+    legend_wrapped(path, area, entries, CHART_LEGEND.chars)
+}
+
+/// A framed box of entries, each a colour sample and its label in lines of at most `chars`.
+fn legend_wrapped(
+    path: &Path,
+    area: &Area,
+    entries: &[LegendEntry],
+    chars: usize,
+) -> Result<(), PlotError> {
     let err = draw_err(path);
     let style = text(15.0);
     let line_h = 19;
@@ -265,7 +358,7 @@ pub(crate) fn legend(path: &Path, area: &Area, entries: &[LegendEntry]) -> Resul
     let width = area.dim_in_pixel().0 as i32 - 20;
     let mut rows = Vec::new();
     for entry in entries {
-        rows.push(wrap(&entry.label, 28));
+        rows.push(wrap(&entry.label, chars));
     }
     let height: i32 = 40
         + rows
@@ -336,6 +429,7 @@ pub(crate) fn wrap(s: &str, width: usize) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Series;
 
     #[test]
     fn ranges_pad_and_start_at_zero_when_sensible() {
@@ -346,6 +440,50 @@ mod tests {
         assert!((r.start - 89.5).abs() < 1e-9);
         let flat = padded(&[3.0, 3.0], 0.05, false);
         assert!(flat.start < 3.0 && flat.end > 3.0);
+    }
+
+    #[test]
+    fn panels_fill_a_grid_and_keep_a_place_for_an_empty_chart() {
+        let dir = tempfile::tempdir().unwrap();
+        let line = |label: &str, points: Vec<(f64, f64)>| Series {
+            label: label.into(),
+            points,
+            band: None,
+        };
+        let chart = |title: &str, series: Vec<Series>| Chart {
+            title: title.into(),
+            x_label: "env steps".into(),
+            y_label: "y".into(),
+            series,
+        };
+        let charts = [
+            chart("rising", vec![line("a", vec![(0.0, 1.0), (10.0, 2.0)])]),
+            chart(
+                "one point",
+                vec![line("b", vec![(5.0, f64::NAN), (6.0, 3.0)])],
+            ),
+            chart(
+                "nothing finite",
+                vec![line("c", vec![(f64::INFINITY, 1.0)])],
+            ),
+        ];
+        let path = dir.path().join("panels.png");
+        panel_chart(&path, "Panels", &charts, 2).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(
+            img.dimensions(),
+            (2 * PANEL_SIZE.0, 2 * PANEL_SIZE.1 + TITLE_HEIGHT)
+        );
+        // The empty chart's note stands in the middle of its panel (bottom left).
+        let (cx, cy) = (PANEL_SIZE.0 / 2, TITLE_HEIGHT + PANEL_SIZE.1 * 3 / 2 + 25);
+        let dark = (cx - 100..cx + 100)
+            .flat_map(|x| (cy - 15..cy + 15).map(move |y| (x, y)))
+            .filter(|&(x, y)| img.get_pixel(x, y).0.iter().all(|&c| c < 100))
+            .count();
+        assert!(dark > 50, "no note in the empty panel");
+
+        let msg = panel_chart(&path, "None", &[], 2).unwrap_err().to_string();
+        assert!(msg.contains("at least one chart"), "{msg}");
     }
 
     #[test]

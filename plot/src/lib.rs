@@ -17,7 +17,7 @@ pub mod stage_map;
 
 use std::path::PathBuf;
 
-pub use charts::{bar_chart, line_chart};
+pub use charts::{bar_chart, line_chart, panel_chart};
 pub use crash_map::crash_map;
 pub use frames::{contact_sheet, saliency_picture, RgbFrame, SheetCell};
 pub use run_folder::{draw_run_folder, Drawn};

@@ -1,4 +1,5 @@
-//! The pictures of a run folder (`rally plot`): training curves from `metrics.csv`, crash maps
+//! The pictures of a run folder (`rally plot`): training curves and the learning diagnostics
+//! (`losses.png`) from `metrics.csv`, crash maps
 //! and exploration of the training runs from `runs.csv`, and the crash map of each evaluation
 //! under `eval/`. The records are read with `rally_records`; stages are loaded with `rally_sim`.
 
@@ -11,7 +12,7 @@ use rally_records::training::read_runs;
 use rally_records::{files, EvalSummary, MetricsRow, Rolling, StageSegments, TrainingRun};
 use rally_sim::Stage;
 
-use crate::{line_chart, Chart, PlotError, Series};
+use crate::{line_chart, panel_chart, Chart, PlotError, Series};
 
 /// What [`draw_run_folder`] wrote, and what it could not draw (one line each).
 #[derive(Debug, Default)]
@@ -55,6 +56,13 @@ pub fn draw_run_folder(
             drawn.notes.push(note.into());
         }
         drawn.written.extend(training_curves(&rows, &stage, out)?);
+        if rows.iter().any(|r| r.learning().is_some()) {
+            drawn.written.push(losses(&rows, &stage, out)?);
+        } else {
+            let note = "metrics.csv: no learning diagnostics (written before they existed), \
+                        no losses.png";
+            drawn.notes.push(note.into());
+        }
     } else {
         let note = format!("{}: absent, no training curves", metrics_path.display());
         drawn.notes.push(note);
@@ -152,6 +160,97 @@ fn training_curves(
         written.push(path);
     }
     Ok(written)
+}
+
+/// `losses.png`: the learning diagnostics of `metrics.csv` (their formulas are in
+/// `rally_records::learning`), one panel each against env steps; each line leaves out the rows
+/// without its figure (intervals without gradients, or a figure the run cannot have).
+fn losses(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<PathBuf, PlotError> {
+    let series = |label: &str, value: fn(&MetricsRow) -> Option<f64>| Series {
+        label: label.into(),
+        points: rows
+            .iter()
+            .filter_map(|r| Some((r.env_steps as f64, value(r)?)))
+            .collect(),
+        band: None,
+    };
+    let panel = |title: &str, y_label: &str, series: Vec<Series>| Chart {
+        title: title.into(),
+        x_label: "env steps".into(),
+        y_label: y_label.into(),
+        series,
+    };
+    // A continuous head's entropy has no maximum, so it has no entropy_rel: show it in nats.
+    let entropy = if rows.iter().any(|r| r.entropy_rel.is_some()) {
+        panel(
+            "Entropy relative to its maximum",
+            "entropy / ln(classes)",
+            vec![series("entropy_rel", |r| r.entropy_rel)],
+        )
+    } else {
+        panel(
+            "Entropy per step",
+            "entropy (nats)",
+            vec![series("entropy", |r| r.entropy)],
+        )
+    };
+    let charts = [
+        panel(
+            "Policy loss per step",
+            "policy loss",
+            vec![series("policy loss", |r| r.policy_loss)],
+        ),
+        panel(
+            "Value loss per step",
+            "value loss",
+            vec![series("value loss", |r| r.value_loss)],
+        ),
+        entropy,
+        panel(
+            "Gradient norm before clipping",
+            "L2 norm",
+            vec![
+                series("mean", |r| r.grad_norm_mean),
+                series("max", |r| r.grad_norm_max),
+            ],
+        ),
+        panel(
+            "Share of gradients clipped",
+            "share (0..1)",
+            vec![series("clipped", |r| r.clipped_share)],
+        ),
+        panel(
+            "Explained variance of the value head",
+            "1 - Var(R - V) / Var(R)",
+            vec![series("explained variance", |r| r.explained_variance)],
+        ),
+        panel(
+            "Returns and values",
+            "per step",
+            vec![
+                series("return R", |r| r.return_mean),
+                series("value V", |r| r.value_mean),
+                series("std of R - V", |r| r.advantage_std),
+            ],
+        ),
+        panel(
+            "Staleness of the applied gradients",
+            "versions behind",
+            vec![
+                // Both are 0 in an interval that applied no gradient, which would read as
+                // fresh gradients: only the rows with learning figures count.
+                series("mean", |r| r.learning().map(|_| r.mean_staleness)),
+                series("max", |r| {
+                    r.learning()?;
+                    r.max_staleness.map(|m| m as f64)
+                }),
+            ],
+        ),
+    ];
+    let path = out.join("losses.png");
+    let title = format!("Learning diagnostics of the training, {stage}");
+    panel_chart(&path, &title, &charts, 4)?;
+    Ok(path)
 }
 
 /// The stage a runs.csv name stands for: a built-in name, or the config's stage file.
@@ -294,4 +393,90 @@ fn file_part(name: &str) -> String {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rally_records::{LearningFigures, MetricsCsv};
+
+    /// A row of a run that has finished runs, at `env_steps`.
+    fn row(env_steps: u64) -> MetricsRow {
+        MetricsRow {
+            uptime_s: env_steps as f64 / 100.0,
+            env_steps,
+            runs_total: 1,
+            mean_distance_m: 50.0,
+            mean_speed_kmh: 20.0,
+            ..Default::default()
+        }
+    }
+
+    fn losses_path(drawn: &Drawn) -> Option<&PathBuf> {
+        drawn.written.iter().find(|p| p.ends_with("losses.png"))
+    }
+
+    #[test]
+    fn learning_figures_give_a_losses_panel() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut csv = MetricsCsv::open(dir.path()).unwrap();
+        for i in 0..30u64 {
+            let mut r = row(100 * i);
+            r.max_staleness = Some(i % 4);
+            r.mean_staleness = (i % 4) as f64 / 2.0;
+            // The first intervals applied no gradient: no figures there.
+            if i >= 3 {
+                r.set_learning(&LearningFigures {
+                    policy_loss: -0.01 * i as f64,
+                    // A non-finite value is left out of its line, not drawn.
+                    value_loss: if i == 10 { f64::NAN } else { 1e4 / i as f64 },
+                    entropy: 3.0,
+                    entropy_rel: Some(1.0 - i as f64 / 60.0),
+                    grad_norm_mean: 40.0,
+                    grad_norm_max: 80.0 + i as f64,
+                    clipped_share: 0.5,
+                    return_mean: 2.0,
+                    value_mean: 1.5,
+                    advantage_std: 0.7,
+                    // Never known in this run: its panel says so instead of drawing.
+                    explained_variance: None,
+                    ..Default::default()
+                });
+            }
+            csv.append(&r).unwrap();
+        }
+        let out = dir.path().join("plots");
+        let drawn = draw_run_folder(dir.path(), &out, Some("coast")).unwrap();
+        let path = losses_path(&drawn).expect("losses.png written");
+        assert_eq!(path, &out.join("losses.png"));
+        // 4 x 2 panels of 640 x 440 under a 50 px title band.
+        let img = image::open(path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (2560, 930));
+        assert!(
+            !drawn.notes.iter().any(|n| n.contains("learning")),
+            "{:?}",
+            drawn.notes
+        );
+    }
+
+    #[test]
+    fn old_metrics_get_a_note_instead_of_losses() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join(files::METRICS),
+            "uptime_s,version,env_steps,updates_per_s,env_steps_per_s,bytes_per_update,\
+             mean_staleness,actors_alive,dropped_total,runs_total,mean_distance_m,\
+             mean_speed_kmh,hits_per_km,mean_reward\n\
+             1.0,3,120,2.0,100.0,1000,0.5,1,0,1,30.0,18.0,0.000,0.100\n\
+             2.0,6,240,2.0,100.0,1000,0.5,1,0,2,35.5,20.25,1.500,0.100\n",
+        )
+        .unwrap();
+        let out = dir.path().join("plots");
+        let drawn = draw_run_folder(dir.path(), &out, Some("coast")).unwrap();
+        assert!(losses_path(&drawn).is_none() && !out.join("losses.png").exists());
+        assert!(out.join("distance.png").is_file());
+        let note = "metrics.csv: no learning diagnostics (written before they existed), \
+                    no losses.png";
+        assert!(drawn.notes.iter().any(|n| n == note), "{:?}", drawn.notes);
+    }
 }

@@ -83,6 +83,16 @@ mod tests {
             value_loss: 1.5,
             entropy: 3.4,
             incarnation: 0x0123_4567_89ab_cdef,
+            learning: Some(bus::LearningStats {
+                steps: 5,
+                grad_norm: 12.5,
+                clipped: false,
+                return_sum: 40.0,
+                return_sq_sum: 330.0,
+                value_sum: 38.0,
+                advantage_sum: 2.0,
+                advantage_sq_sum: 4.5,
+            }),
         };
         let bytes = grads.encode_to_vec();
         assert_eq!(bus::Gradients::decode(bytes.as_slice()).unwrap(), grads);

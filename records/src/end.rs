@@ -24,6 +24,12 @@ impl RunEnd {
     pub fn is_crash(self) -> bool {
         matches!(self, RunEnd::Stuck | RunEnd::WrongWay | RunEnd::OffRoad)
     }
+
+    /// Whether a clock cut the run short (the state itself was not terminal): the A3C returns
+    /// bootstrap from the value of the last state there, as if the run went on, instead of 0.
+    pub fn is_truncation(self) -> bool {
+        matches!(self, RunEnd::TimeLimit | RunEnd::StepLimit)
+    }
 }
 
 /// The crash rule on a record's `end_reason` (an unknown name is not a crash).

@@ -26,3 +26,17 @@ decimals! {
     d3, opt_d3 => 3;
     d4, opt_d4 => 4;
 }
+
+/// Four significant digits, for figures whose scale is not known in advance (losses, gradient
+/// norms, returns): plain between 0.001 and 1e6, with an exponent outside.
+pub fn opt_sig4<S: Serializer>(value: &Option<f64>, serializer: S) -> Result<S::Ok, S::Error> {
+    match value {
+        Some(v) if *v == 0.0 || !v.is_finite() => serializer.collect_str(v),
+        Some(v) if (1e-3..1e6).contains(&v.abs()) => {
+            let decimals = (3 - v.abs().log10().floor() as i32).max(0) as usize;
+            serializer.collect_str(&format_args!("{v:.decimals$}"))
+        }
+        Some(v) => serializer.collect_str(&format_args!("{v:.3e}")),
+        None => serializer.serialize_none(),
+    }
+}

@@ -4,13 +4,15 @@
 //! Every file is read and written here with serde types ([`csv`] for the tables, JSON for
 //! summaries), so a column has one name in one place. [`segments`] cuts a stage into the
 //! paper's 5 m segments, [`end`] holds the crash rule, [`figures`] the driving figures (how
-//! speeds, distances and hits over a set of runs are averaged).
+//! speeds, distances and hits over a set of runs are averaged), [`learning`] the learning
+//! diagnostics (losses, entropy, gradient norms, the critic's explained variance).
 
 pub mod end;
 mod error;
 pub mod eval;
 pub mod figures;
 mod fixed;
+pub mod learning;
 pub mod metrics;
 pub mod segments;
 mod table;
@@ -20,6 +22,7 @@ pub use end::{is_crash, RunEnd};
 pub use error::RecordsError;
 pub use eval::{EvalFigures, EvalRun, EvalSummary};
 pub use figures::{DrivenRun, DrivingFigures};
+pub use learning::{LearningFigures, LearningSums};
 pub use metrics::{MetricsCsv, MetricsRow, Rolling};
 pub use segments::{StageSegments, SEGMENT_M};
 pub use table::read_rows as read_csv;

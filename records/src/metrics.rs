@@ -2,6 +2,7 @@
 //! figures of the last finished runs, the rolling figures and the stage exploration.
 
 use crate::fixed;
+use crate::learning::LearningFigures;
 use crate::table::{read_rows, Appender};
 use crate::RecordsError;
 use serde::{Deserialize, Serialize};
@@ -66,6 +67,38 @@ pub struct MetricsRow {
     /// Share 0..1 of the stage driven so far (the mean over stages when there are several).
     #[serde(default, serialize_with = "fixed::opt_d4")]
     pub exploration: Option<f64>,
+    // The learning diagnostics of the interval ([`crate::LearningFigures`], whose module
+    // comment has the formulas); empty when no gradient with learning stats was applied.
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub policy_loss: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub value_loss: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub entropy: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub entropy_rel: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub grad_norm_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub grad_norm_max: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub clipped_share: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub return_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub value_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub advantage_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub advantage_std: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub explained_variance: Option<f64>,
+    /// The learning rate in force at the end of the interval.
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub learning_rate: Option<f64>,
+    /// The largest staleness of the interval's applied gradients (`mean_staleness` is the mean).
+    #[serde(default)]
+    pub max_staleness: Option<u64>,
 }
 
 impl MetricsRow {
@@ -78,6 +111,41 @@ impl MetricsRow {
             distance_mean_m: self.rolling_distance_mean_m?,
             distance_std_m: self.rolling_distance_std_m?,
         })
+    }
+
+    /// The learning diagnostics, when the row has them.
+    pub fn learning(&self) -> Option<LearningFigures> {
+        Some(LearningFigures {
+            updates: 0,
+            steps: 0,
+            policy_loss: self.policy_loss?,
+            value_loss: self.value_loss?,
+            entropy: self.entropy?,
+            entropy_rel: self.entropy_rel,
+            grad_norm_mean: self.grad_norm_mean?,
+            grad_norm_max: self.grad_norm_max?,
+            clipped_share: self.clipped_share?,
+            return_mean: self.return_mean?,
+            value_mean: self.value_mean?,
+            advantage_mean: self.advantage_mean?,
+            advantage_std: self.advantage_std?,
+            explained_variance: self.explained_variance,
+        })
+    }
+
+    pub fn set_learning(&mut self, f: &LearningFigures) {
+        self.policy_loss = Some(f.policy_loss);
+        self.value_loss = Some(f.value_loss);
+        self.entropy = Some(f.entropy);
+        self.entropy_rel = f.entropy_rel;
+        self.grad_norm_mean = Some(f.grad_norm_mean);
+        self.grad_norm_max = Some(f.grad_norm_max);
+        self.clipped_share = Some(f.clipped_share);
+        self.return_mean = Some(f.return_mean);
+        self.value_mean = Some(f.value_mean);
+        self.advantage_mean = Some(f.advantage_mean);
+        self.advantage_std = Some(f.advantage_std);
+        self.explained_variance = f.explained_variance;
     }
 
     pub fn set_rolling(&mut self, rolling: Rolling) {
@@ -94,14 +162,55 @@ impl MetricsRow {
 pub struct MetricsCsv(Appender);
 
 impl MetricsCsv {
+    /// Opens for appending; a file written before columns were added (a run resumed by a newer
+    /// binary) is first rewritten with today's header, its old rows kept and the new columns
+    /// empty, so the file stays one table.
     pub fn open(run_dir: &Path) -> Result<MetricsCsv, RecordsError> {
-        Appender::open(&run_dir.join(crate::files::METRICS)).map(MetricsCsv)
+        let path = run_dir.join(crate::files::METRICS);
+        upgrade_header(&path)?;
+        Appender::open(&path).map(MetricsCsv)
     }
 
     pub fn append(&mut self, row: &MetricsRow) -> Result<(), RecordsError> {
         self.0.append(row)?;
         self.0.flush()
     }
+}
+
+/// The header line `metrics.csv` is written with.
+fn header() -> String {
+    let mut writer = csv::Writer::from_writer(Vec::new());
+    // Serialising a row writes the header first; a default row always serialises.
+    let _ = writer.serialize(MetricsRow::default());
+    let bytes = writer.into_inner().unwrap_or_default();
+    String::from_utf8_lossy(&bytes)
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .to_string()
+}
+
+/// Rewrites `path` with today's header when its own differs (through a temporary file and a
+/// rename: a crash leaves the old file or the new one, never half of one).
+fn upgrade_header(path: &Path) -> Result<(), RecordsError> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(()); // absent (or unreadable: the appender reports it)
+    };
+    let first = text.lines().next().unwrap_or_default().trim();
+    if first.is_empty() || first == header() {
+        return Ok(());
+    }
+    let rows = read_metrics(path)?;
+    let tmp = path.with_extension("csv.upgrade");
+    let _ = std::fs::remove_file(&tmp);
+    {
+        let mut appender = Appender::open(&tmp)?;
+        for row in &rows {
+            appender.append(row)?;
+        }
+        appender.flush()?;
+    }
+    std::fs::rename(&tmp, path).map_err(RecordsError::io(path))
 }
 
 /// Reads a `metrics.csv`.
@@ -118,7 +227,9 @@ mod tests {
 bytes_per_update,mean_staleness,actors_alive,dropped_total,runs_total,mean_distance_m,\
 mean_speed_kmh,hits_per_km,mean_reward,gradients_received,updates_applied,rolling_runs,\
 rolling_speed_mean_kmh,rolling_speed_std_kmh,rolling_distance_mean_m,rolling_distance_std_m,\
-exploration";
+exploration,policy_loss,value_loss,entropy,entropy_rel,grad_norm_mean,grad_norm_max,\
+clipped_share,return_mean,value_mean,advantage_mean,advantage_std,explained_variance,\
+learning_rate,max_staleness";
 
     #[test]
     fn rows_follow_the_header_and_a_reopen_appends() {
@@ -136,6 +247,10 @@ exploration";
             runs: 2,
             ..Default::default()
         });
+        (row.policy_loss, row.value_loss, row.entropy) =
+            (Some(-0.0123456), Some(1234.4), Some(0.0));
+        row.entropy_rel = Some(0.5);
+        row.learning_rate = Some(7e-4);
         for _ in 0..2 {
             MetricsCsv::open(dir.path()).unwrap().append(&row).unwrap();
         }
@@ -146,8 +261,10 @@ exploration";
         assert_eq!(lines[0], HEADER);
         assert_eq!(
             lines[1],
-            "2.0,3,15,0.00,0.0,0,0.00,0,0,1,0.0,12.35,0.000,0.000,0,0,2,0.00,0.00,0.0,0.0,0.5000"
+            "2.0,3,15,0.00,0.0,0,0.00,0,0,1,0.0,12.35,0.000,0.000,0,0,2,0.00,0.00,0.0,0.0,0.5000,\
+-0.01235,1234,0,0.5000,,,,,,,,,7.000e-4,"
         );
+        assert_eq!(header(), HEADER);
         let back = read_metrics(&path).unwrap();
         assert_eq!(back[1].rolling().map(|r| r.runs), Some(2));
         assert_eq!(back[0].exploration, Some(0.5));
@@ -169,6 +286,26 @@ exploration";
         assert_eq!(rows[1].env_steps, 240);
         assert_eq!(rows[1].mean_distance_m, 35.5);
         assert!(rows[1].rolling().is_none() && rows[1].exploration.is_none());
+
+        // Appending to it first rewrites it with today's header, its rows kept.
+        let mut csv = MetricsCsv::open(dir.path()).unwrap();
+        csv.append(&MetricsRow {
+            env_steps: 360,
+            entropy_rel: Some(0.75),
+            ..Default::default()
+        })
+        .unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.starts_with(&format!("{HEADER}\n")), "{text}");
+        let rows = read_metrics(&p).unwrap();
+        assert_eq!(
+            rows.iter().map(|r| r.env_steps).collect::<Vec<_>>(),
+            [120, 240, 360]
+        );
+        assert_eq!(
+            (rows[1].mean_distance_m, rows[2].entropy_rel),
+            (35.5, Some(0.75))
+        );
 
         std::fs::write(&p, "uptime_s,env_steps\n1.0\n").unwrap();
         let msg = read_metrics(&p).unwrap_err().to_string();

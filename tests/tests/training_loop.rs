@@ -120,6 +120,65 @@ fn query_weights(session: &zenoh::Session, run: &str) -> Option<Weights> {
     Weights::decode(sample.payload().to_bytes().as_ref()).ok()
 }
 
+/// The learner's learning diagnostics of a short run: in metrics.csv, finite and in range, and
+/// in TensorBoard under their tags.
+fn learning_diagnostics_are_written_and_finite(run_dir: &Path) {
+    let rows = rally_records::metrics::read_metrics(&run_dir.join("metrics.csv")).unwrap();
+    let learning: Vec<_> = rows.iter().filter_map(|r| r.learning()).collect();
+    assert!(
+        !learning.is_empty(),
+        "no row has learning figures: {rows:?}"
+    );
+    for l in &learning {
+        let figures = [
+            l.policy_loss,
+            l.value_loss,
+            l.entropy,
+            l.grad_norm_mean,
+            l.grad_norm_max,
+            l.return_mean,
+            l.value_mean,
+            l.advantage_mean,
+            l.advantage_std,
+        ];
+        assert!(figures.iter().all(|v| v.is_finite()), "{l:?}");
+        let entropy_rel = l.entropy_rel.unwrap();
+        assert!(entropy_rel > 0.0 && entropy_rel <= 1.0 + 1e-6, "{l:?}");
+        assert!((0.0..=1.0).contains(&l.clipped_share), "{l:?}");
+        assert!(
+            l.grad_norm_max >= l.grad_norm_mean && l.value_loss >= 0.0,
+            "{l:?}"
+        );
+        assert!(l
+            .explained_variance
+            .is_none_or(|ev| ev.is_finite() && ev <= 1.0));
+    }
+    let with_rate = rows.iter().filter_map(|r| r.learning_rate);
+    assert!(with_rate.clone().count() > 0 && with_rate.clone().all(|lr| lr > 0.0));
+    assert!(rows.iter().any(|r| r.max_staleness.is_some()));
+    // Tags are plain bytes inside the event protobufs.
+    let events = std::fs::read_dir(run_dir.join("tensorboard"))
+        .unwrap()
+        .flatten()
+        .map(|e| std::fs::read(e.path()).unwrap())
+        .reduce(|mut a, b| {
+            a.extend(b);
+            a
+        })
+        .unwrap();
+    let has = |tag: &str| events.windows(tag.len()).any(|w| w == tag.as_bytes());
+    for tag in [
+        "losses/policy_loss",
+        "losses/entropy_rel",
+        "losses/clipped_share",
+        "values/explained_variance",
+        "charts/learning_rate",
+        "learner/staleness",
+    ] {
+        assert!(has(tag), "no {tag} in the TensorBoard events");
+    }
+}
+
 #[test]
 fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     let dir = tempfile::tempdir().unwrap();
@@ -188,6 +247,8 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
         Some(weights) => weights,
         None => panic!("the learner published no weights at shutdown"),
     };
+
+    learning_diagnostics_are_written_and_finite(&run_dir);
 
     let _resumed = start_learner(&cluster, logs, "learner-resumed", "loop", &run_dir);
     let after = wait_for("the resumed learner's weights", PATIENCE, || {

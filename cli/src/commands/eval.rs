@@ -1,7 +1,8 @@
 //! `rally eval`: drives a trained (or untrained) policy on any stage and prints the paper's
 //! figures; writes every run (runs.csv) and the whole report with its crash map (summary.json).
 
-use super::shared::{Printer, RespawnArg};
+use super::printer::Printer;
+use super::shared::RespawnArg;
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
 use rally_agent::Sampling;

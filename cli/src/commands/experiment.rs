@@ -2,7 +2,8 @@
 //! (`rally_cluster::experiment`): trains each variant of one factor, evaluates them the same
 //! way and writes a report; `speed-limit` sweeps speed caps over a trained policy.
 
-use super::shared::{positive_minutes, Printer};
+use super::printer::Printer;
+use super::shared::positive_minutes;
 use anyhow::{Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
 use rally_cluster::experiment::speed_limit::{speed_limit, SpeedLimitOptions};

@@ -1,6 +1,6 @@
 //! One module per subcommand; each has `Args` (clap) and `run`, and prints what the library
 //! crates (mostly `rally_cluster`) do. Commands do not import each other; what they share is
-//! in [`shared`].
+//! in [`shared`] and [`printer`].
 
 pub mod actor;
 pub mod bench;
@@ -14,6 +14,8 @@ pub mod learner;
 pub mod monitor;
 pub mod plot;
 pub mod predict;
+/// The evaluation console of eval and experiment (not a subcommand).
+pub mod printer;
 /// What several commands share (not a subcommand).
 pub mod shared;
 pub mod track;

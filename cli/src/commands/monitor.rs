@@ -131,5 +131,9 @@ fn render(s: &Status) -> String {
         r.mean_distance_m,
         r.mean_speed_kmh,
         r.hits_per_km
-    )
+    ) + &s
+        .learning
+        .as_ref()
+        .map(|l| format!(" | {l} | lr {:.2e}", s.learning_rate))
+        .unwrap_or_default()
 }

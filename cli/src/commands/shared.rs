@@ -1,14 +1,11 @@
 //! What several commands share at the command line: the run configuration's flags (as
-//! overrides of the config file), the respawn flag, budgets, and the evaluation progress bar.
+//! overrides of the config file), the respawn flag and budgets.
 
 use anyhow::Result;
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 use rally_actor::{GradDtype, Respawn};
 use rally_agent::{DeviceChoice, EncoderKind, HeadKind, RewardKind};
-use rally_cluster::experiment::Console;
 use rally_cluster::{Overrides, RunConfig};
-use rally_records::EvalRun;
 use rally_runner::RepeatOn;
 use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
 use std::path::PathBuf;
@@ -138,50 +135,6 @@ pub fn positive_minutes(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
         Ok(minutes) if minutes.is_finite() && minutes > 0.0 => Ok(minutes),
         _ => Err(format!("{text:?} is not a positive number of minutes")),
-    }
-}
-
-/// Prints a study's lines and draws a progress bar over each evaluation's runs.
-#[derive(Default)]
-pub struct Printer {
-    bar: Option<ProgressBar>,
-    total_m: f64,
-}
-
-impl Console for Printer {
-    fn line(&mut self, text: &str) {
-        println!("{text}");
-    }
-
-    fn eval_started(&mut self, runs: usize) {
-        let bar = ProgressBar::new(runs as u64);
-        if let Ok(style) =
-            ProgressStyle::with_template("[{elapsed_precise}] {bar:25} {pos}/{len} runs | {msg}")
-        {
-            bar.set_style(style);
-        }
-        self.bar = Some(bar);
-        self.total_m = 0.0;
-    }
-
-    fn eval_run(&mut self, run: &EvalRun) {
-        self.total_m += run.distance_m;
-        if let Some(bar) = &self.bar {
-            bar.inc(1);
-            bar.set_message(format!(
-                "last: {:.0} m, {:.1} km/h, {} ({:.2} km in all)",
-                run.distance_m,
-                run.avg_speed_kmh,
-                run.end_reason,
-                self.total_m / 1000.0
-            ));
-        }
-    }
-
-    fn eval_finished(&mut self) {
-        if let Some(bar) = self.bar.take() {
-            bar.finish_and_clear();
-        }
     }
 }
 

@@ -1,0 +1,200 @@
+//! The learning diagnostics (CleanRL's `losses/*`): every gradients message carries sums over
+//! its env steps ([`rally_proto::bus::LearningStats`] and the loss terms); [`LearningSums`] adds
+//! them up over any number of messages and [`LearningFigures`] are the means made of them.
+//!
+//! | figure | formula (sums over the env steps t of the messages) |
+//! | --- | --- |
+//! | `policy_loss`, `value_loss`, `entropy` | the loss terms' sums / steps (entropy in nats) |
+//! | `entropy_rel` | `entropy / ln(classes)`: 1 is the uniform policy, 0 a deterministic one |
+//! | `grad_norm_mean`, `grad_norm_max` | over messages, of the norm before clipping |
+//! | `clipped_share` | messages whose gradient was clipped / messages |
+//! | `return_mean`, `value_mean` | `sum R_t / n`, `sum V_t / n` |
+//! | `advantage_mean`, `advantage_std` | of `A_t = R_t - V_t` |
+//! | `explained_variance` | `1 - Var(A) / Var(R)`: 1 is a perfect critic, 0 one no better than the mean, below 0 worse |
+
+use rally_proto::bus::Gradients;
+use serde::{Deserialize, Serialize};
+
+/// Sums over gradients messages; [`LearningSums::figures`] turns them into means.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LearningSums {
+    /// Messages that carried learning stats.
+    pub updates: u64,
+    pub steps: u64,
+    policy_loss: f64,
+    value_loss: f64,
+    entropy: f64,
+    grad_norm: f64,
+    grad_norm_max: f64,
+    clipped: u64,
+    returns: f64,
+    returns_sq: f64,
+    values: f64,
+    advantages: f64,
+    advantages_sq: f64,
+}
+
+impl LearningSums {
+    /// Adds one message; one without learning stats (an older sender) or without steps adds
+    /// nothing and returns false.
+    pub fn add(&mut self, grads: &Gradients) -> bool {
+        let Some(stats) = grads.learning.as_ref().filter(|s| s.steps > 0) else {
+            return false;
+        };
+        self.updates += 1;
+        self.steps += u64::from(stats.steps);
+        self.policy_loss += f64::from(grads.policy_loss);
+        self.value_loss += f64::from(grads.value_loss);
+        self.entropy += f64::from(grads.entropy);
+        self.grad_norm += f64::from(stats.grad_norm);
+        self.grad_norm_max = self.grad_norm_max.max(f64::from(stats.grad_norm));
+        self.clipped += u64::from(stats.clipped);
+        self.returns += stats.return_sum;
+        self.returns_sq += stats.return_sq_sum;
+        self.values += stats.value_sum;
+        self.advantages += stats.advantage_sum;
+        self.advantages_sq += stats.advantage_sq_sum;
+        true
+    }
+
+    /// The means, when at least one message added to them; `classes` is the size of a discrete
+    /// policy's action set (None for a continuous head, whose entropy has no maximum).
+    pub fn figures(&self, classes: Option<usize>) -> Option<LearningFigures> {
+        if self.updates == 0 || self.steps == 0 {
+            return None;
+        }
+        let n = self.steps as f64;
+        let entropy = self.entropy / n;
+        let variance = |sum: f64, sum_sq: f64| (sum_sq / n - (sum / n).powi(2)).max(0.0);
+        let return_var = variance(self.returns, self.returns_sq);
+        let advantage_var = variance(self.advantages, self.advantages_sq);
+        Some(LearningFigures {
+            updates: self.updates,
+            steps: self.steps,
+            policy_loss: self.policy_loss / n,
+            value_loss: self.value_loss / n,
+            entropy,
+            entropy_rel: classes
+                .filter(|&c| c > 1)
+                .map(|c| entropy / (c as f64).ln()),
+            grad_norm_mean: self.grad_norm / self.updates as f64,
+            grad_norm_max: self.grad_norm_max,
+            clipped_share: self.clipped as f64 / self.updates as f64,
+            return_mean: self.returns / n,
+            value_mean: self.values / n,
+            advantage_mean: self.advantages / n,
+            advantage_std: advantage_var.sqrt(),
+            // Returns without spread (one step, or all alike) explain nothing either way.
+            explained_variance: (return_var > 1e-12).then(|| 1.0 - advantage_var / return_var),
+        })
+    }
+}
+
+/// The learning diagnostics over a set of gradients messages (the table in the module comment).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LearningFigures {
+    pub updates: u64,
+    pub steps: u64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub entropy_rel: Option<f64>,
+    pub grad_norm_mean: f64,
+    pub grad_norm_max: f64,
+    pub clipped_share: f64,
+    pub return_mean: f64,
+    pub value_mean: f64,
+    pub advantage_mean: f64,
+    pub advantage_std: f64,
+    pub explained_variance: Option<f64>,
+}
+
+/// One line for logs and `rally monitor`: `H 0.83 | EV 0.41 | |g| 85 (97% clipped)`.
+impl std::fmt::Display for LearningFigures {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.entropy_rel {
+            Some(rel) => write!(f, "H {rel:.2}")?,
+            None => write!(f, "H {:.2} nats", self.entropy)?,
+        }
+        match self.explained_variance {
+            Some(ev) => write!(f, " | EV {ev:.2}")?,
+            None => write!(f, " | EV n/a")?,
+        }
+        // Three significant digits: gradient norms range from 0.01 to thousands.
+        let g = self.grad_norm_mean;
+        let decimals = (2 - g.abs().max(1e-3).log10().floor() as i32).max(0) as usize;
+        write!(
+            f,
+            " | |g| {g:.decimals$} ({:.0}% clipped)",
+            100.0 * self.clipped_share
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rally_proto::bus::LearningStats;
+
+    /// A message of `values` V_t and `returns` R_t, with loss terms as the A3C loss sums them.
+    fn message(returns: &[f64], values: &[f64], grad_norm: f32, clipped: bool) -> Gradients {
+        let adv: Vec<f64> = returns.iter().zip(values).map(|(r, v)| r - v).collect();
+        Gradients {
+            policy_loss: 1.0,
+            value_loss: adv.iter().map(|a| 0.5 * a * a).sum::<f64>() as f32,
+            entropy: returns.len() as f32 * (32f32).ln(),
+            learning: Some(LearningStats {
+                steps: returns.len() as u32,
+                grad_norm,
+                clipped,
+                return_sum: returns.iter().sum(),
+                return_sq_sum: returns.iter().map(|r| r * r).sum(),
+                value_sum: values.iter().sum(),
+                advantage_sum: adv.iter().sum(),
+                advantage_sq_sum: adv.iter().map(|a| a * a).sum(),
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn two_messages_average_as_one_set_of_steps() {
+        let mut sums = LearningSums::default();
+        assert!(sums.add(&message(&[1.0, 3.0], &[1.0, 3.0], 10.0, false)));
+        assert!(sums.add(&message(&[5.0, 7.0], &[4.0, 8.0], 50.0, true)));
+        let f = sums.figures(Some(32)).unwrap();
+        assert_eq!((f.updates, f.steps), (2, 4));
+        assert_eq!(f.return_mean, 4.0);
+        assert_eq!(f.value_mean, 4.0);
+        assert_eq!(f.advantage_mean, 0.0);
+        // Advantages 0, 0, 1, -1: variance 0.5; returns 1, 3, 5, 7: variance 5.
+        assert!((f.advantage_std - 0.5f64.sqrt()).abs() < 1e-12);
+        assert!((f.explained_variance.unwrap() - 0.9).abs() < 1e-12);
+        assert!((f.entropy_rel.unwrap() - 1.0).abs() < 1e-6);
+        assert_eq!((f.grad_norm_mean, f.grad_norm_max), (30.0, 50.0));
+        assert_eq!(f.clipped_share, 0.5);
+        assert_eq!(f.policy_loss, 0.5);
+        assert_eq!(f.value_loss, 0.25);
+        assert_eq!(f.to_string(), "H 1.00 | EV 0.90 | |g| 30.0 (50% clipped)");
+    }
+
+    #[test]
+    fn a_critic_worse_than_the_mean_explains_a_negative_share() {
+        let mut sums = LearningSums::default();
+        sums.add(&message(&[1.0, 2.0], &[2.0, 1.0], 1.0, false));
+        let f = sums.figures(None).unwrap();
+        assert!(f.explained_variance.unwrap() < 0.0);
+        assert_eq!(f.entropy_rel, None);
+    }
+
+    #[test]
+    fn messages_without_stats_add_nothing() {
+        let mut sums = LearningSums::default();
+        assert!(!sums.add(&Gradients::default()));
+        assert_eq!(sums.figures(Some(32)), None);
+        // One step: the returns have no spread, so no explained variance.
+        sums.add(&message(&[2.0], &[1.0], 1.0, false));
+        assert_eq!(sums.figures(Some(32)).unwrap().explained_variance, None);
+    }
+}
