@@ -10,7 +10,8 @@
 #
 #   scripts/bench-seeds.sh [MINUTES] [extra rally train flags for every run...]
 #
-# VARIANTS is a space-separated list of NAME or NAME:FLAGS, FLAGS comma-separated, e.g.
+# VARIANTS is a space-separated list of NAME or NAME:FLAGS (NAME without dashes), FLAGS
+# comma-separated, e.g.
 # "defaults e1:--envs-per-worker=1 plain:--config=plain.toml" (default: "defaults", no flags).
 # RALLY_BIN, EVAL_RUNS and EVAL_MAX_STEPS as in bench-learning.sh. Results in
 # runs/bench-seeds-<UTC time>/ (summary.md, compare-*.png, one log per run); say in the docs
@@ -28,17 +29,19 @@ stamp="$(date -u +%Y%m%d-%H%M%S)"
 out="runs/${PREFIX:-bench-seeds}-$stamp"
 mkdir -p "$out"
 folders=()
-for variant in ${VARIANTS:-defaults}; do
-    vname="${variant%%:*}"
-    flags=()
-    if [[ "$variant" == *:* ]]; then
-        IFS=',' read -r -a flags <<< "${variant#*:}"
-    fi
-    for seed in ${SEEDS:-0 1 2}; do
+# Seed by seed, every variant in turn: a machine whose speed drifts over the hour then slows
+# every variant alike.
+for seed in ${SEEDS:-0 1 2}; do
+    for variant in ${VARIANTS:-defaults}; do
+        vname="${variant%%:*}"
+        flags=()
+        if [[ "$variant" == *:* ]]; then
+            IFS=',' read -r -a flags <<< "${variant#*:}"
+        fi
         name="$(basename "$out")-$vname-seed$seed"
         echo "== $vname seed $seed: $name (${flags[*]:-no flags})"
         NAME="$name" scripts/bench-learning.sh "$minutes" --seed "$seed" "${flags[@]}" "$@" \
-            | tee "$out/$name.txt" | grep -E 'untrained:|final:|ratio|training:'
+            2> "$out/$name.log" | tee "$out/$name.txt" | grep -E 'untrained:|final:|ratio|training:'
         folders+=("runs/$name")
     done
 done

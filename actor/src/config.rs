@@ -75,6 +75,9 @@ pub struct ActorConfig {
     pub stage: String,
     pub respawn: Respawn,
     pub reward: RewardKind,
+    /// Subtracted from the reward of a decision that ends its run in a crash (see
+    /// `rally_runner::RunnerConfig::crash_penalty`); 0: the paper's rewards alone.
+    pub crash_penalty: f32,
     pub grad_dtype: GradDtype,
     /// Seeds the workers' policies and games (worker i uses seed + i).
     pub seed: u64,
@@ -98,6 +101,7 @@ impl Default for ActorConfig {
             stage: "coast".into(),
             respawn: Respawn::default(),
             reward: RewardKind::default(),
+            crash_penalty: 0.0,
             grad_dtype: GradDtype::default(),
             seed: 0,
             game_timeout_ms: 10_000,

@@ -138,6 +138,12 @@ fn check(config: &ActorConfig) -> Result<(), ActorError> {
             config.action_repeat
         )));
     }
+    if !(config.crash_penalty.is_finite() && config.crash_penalty >= 0.0) {
+        return Err(ActorError::Config(format!(
+            "crash_penalty must be 0 or more, got {}",
+            config.crash_penalty
+        )));
+    }
     if !rally_bus::is_key_chunk(&config.name) {
         return Err(ActorError::Config(format!(
             "actor name {:?} is not one key chunk",

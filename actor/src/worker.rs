@@ -203,6 +203,7 @@ impl Worker {
             reward: Some(self.config.reward),
             max_frames_per_run: 0,
             repeat_on: self.config.repeat_on,
+            crash_penalty: self.config.crash_penalty,
         };
         let started = connected
             .map_err(rally_game_bridge::EnvError::from)

@@ -210,6 +210,18 @@ impl RunConfig {
         if self.a3c.t_max == 0 {
             return Err(ClusterError::Config("a3c.t_max must be at least 1".into()));
         }
+        let scale = self.a3c.reward_scale;
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(ClusterError::Config(format!(
+                "a3c.reward_scale must be a positive number, got {scale}"
+            )));
+        }
+        let penalty = self.actor.crash_penalty;
+        if !(penalty.is_finite() && penalty >= 0.0) {
+            return Err(ClusterError::Config(format!(
+                "actor.crash_penalty must be 0 or more (a negative one rewards crashing), got {penalty}"
+            )));
+        }
         self.train.validate()
     }
 }
@@ -323,5 +335,14 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("--workers"));
+
+        let mut config = RunConfig::default();
+        config.a3c.reward_scale = 0.0;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("a3c.reward_scale"), "{err}");
+        let mut config = RunConfig::default();
+        config.actor.crash_penalty = -1.0;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("actor.crash_penalty"), "{err}");
     }
 }

@@ -30,6 +30,12 @@ pub struct RunnerConfig {
     pub max_frames_per_run: u32,
     /// Who holds the action for the repeated frames.
     pub repeat_on: RepeatOn,
+    /// Subtracted from the reward of the decision that ends a run in a crash (stuck, wrong way,
+    /// off the road), in the reward's units (1 = one frame on the centre line at 100 km/h).
+    /// The paper's rewards alone make a crash cost nothing beyond the rewards it forgoes: a
+    /// policy whose driving still earns less than 0 learns to stop and be ended as stuck
+    /// (docs/training.md, "Learning, diagnosed"). 0: none. Not in the run's `total_reward`.
+    pub crash_penalty: f32,
 }
 
 /// Who runs a decision's repeated frames.
@@ -63,6 +69,7 @@ impl Default for RunnerConfig {
             reward: None,
             max_frames_per_run: 0,
             repeat_on: RepeatOn::Game,
+            crash_penalty: 0.0,
         }
     }
 }
@@ -289,8 +296,11 @@ pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
             .and_then(|()| episode.env.finish_step())
             .and_then(|first| episode.repeat_on_the_client(first, actions[i]));
         decisions.push(stepped.map(|stepped| {
-            let (reward, frames) = episode.apply(stepped, actions[i], next.row(i));
+            let (mut reward, frames) = episode.apply(stepped, actions[i], next.row(i));
             let finished = episode.end().map(|end| {
+                if end.is_crash() && episode.config.reward.is_some() {
+                    reward -= episode.config.crash_penalty;
+                }
                 episode.ended = true;
                 let frame_rate = episode.env.welcome().frame_rate_hz;
                 episode
@@ -378,8 +388,8 @@ mod tests {
         let on = |repeat_on| RunnerConfig {
             action_repeat: 4,
             reward: Some(RewardKind::default()),
-            max_frames_per_run: 0,
             repeat_on,
+            ..RunnerConfig::default()
         };
         let game_side = drive(on(RepeatOn::Game), 2, 12);
         assert_eq!(game_side, drive(on(RepeatOn::Client), 2, 12));
@@ -414,5 +424,52 @@ mod tests {
         episode.reset(ResetTo::Start).unwrap();
         assert_eq!(episode.figures().frames(), 0);
         assert!(episode.decide(&model, Sampling::Greedy, &mut rng).is_ok());
+    }
+
+    #[test]
+    fn only_a_crash_costs_the_crash_penalty() {
+        // Two games of an untrained policy, runs capped at 400 frames: some end in crashes,
+        // some at the cap (a clock, not a crash). (reward, how the run ended) per decision.
+        let drive = |crash_penalty| {
+            let config = RunnerConfig {
+                reward: Some(RewardKind::default()),
+                max_frames_per_run: 400,
+                crash_penalty,
+                ..RunnerConfig::default()
+            };
+            let model = small_model();
+            let mut episodes: Vec<Episode<LocalGame>> = (0..2)
+                .map(|g| Episode::start(game(g), config.clone(), &model, ResetTo::Start).unwrap())
+                .collect();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            let mut seen = Vec::new();
+            for _ in 0..400 {
+                let decisions = decide_batch(&model, &mut episodes, Sampling::Sample, &mut rng);
+                for (i, d) in decisions.unwrap().into_iter().enumerate() {
+                    let d = d.unwrap();
+                    let end = d.finished.as_ref().map(|run| run.end);
+                    seen.push((d.reward, end));
+                    if end.is_some() {
+                        episodes[i].reset(ResetTo::Start).unwrap();
+                    }
+                }
+            }
+            seen
+        };
+        let (plain, penalised) = (drive(0.0), drive(50.0));
+        let ends: Vec<_> = plain.iter().filter_map(|&(_, end)| end).collect();
+        assert!(ends.iter().any(|e| e.is_crash()), "{ends:?}");
+        assert!(ends.contains(&RunEnd::StepLimit), "{ends:?}");
+        // The same seeds drive the same frames: only the crashing decisions differ, by 50.
+        assert_eq!(plain.len(), penalised.len());
+        for (&(a, end), &(b, end_b)) in plain.iter().zip(&penalised) {
+            assert_eq!(end, end_b);
+            let expected = if end.is_some_and(RunEnd::is_crash) {
+                a - 50.0
+            } else {
+                a
+            };
+            assert_eq!(b, expected, "{end:?}");
+        }
     }
 }

@@ -43,6 +43,9 @@ pub struct CommonArgs {
     /// Reward: mnih, ours, ours-margin, ours-sigmoid.
     #[arg(long)]
     pub reward: Option<RewardKind>,
+    /// Subtracted from the reward of a decision that ends its run in a crash (0: none).
+    #[arg(long, value_name = "REWARD")]
+    pub crash_penalty: Option<f32>,
     /// Where runs restart.
     #[arg(long, value_enum)]
     pub respawn: Option<RespawnArg>,
@@ -84,6 +87,7 @@ impl CommonArgs {
             .set("model.head", self.head)
             .set_all(&["model.image_width", "model.image_height"], side)
             .set("actor.reward", self.reward)
+            .set("actor.crash_penalty", self.crash_penalty)
             .set("actor.respawn", self.respawn.map(RespawnArg::strategy))
             .set("actor.grad_dtype", self.grad_dtype)
             .set("actor.stage", self.track.as_ref())
