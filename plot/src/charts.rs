@@ -166,7 +166,10 @@ fn draw_chart(
             ctx.draw_series(std::iter::once(Circle::new(points[0], 4, c.filled())))
                 .map_err(|e| err(&e))?;
         } else {
-            ctx.draw_series(LineSeries::new(points, c.stroke_width(2)))
+            // Thick lines join with mitres: on a series zigzagging every few pixels (hundreds
+            // of noisy points in a panel) the mitres' spikes reach far outside the plot.
+            let width = if points.len() > 200 { 1 } else { 2 };
+            ctx.draw_series(LineSeries::new(points, c.stroke_width(width)))
                 .map_err(|e| err(&e))?;
         }
     }

@@ -1,0 +1,85 @@
+#!/usr/bin/env python3
+"""The table of a multi-seed learning benchmark (scripts/bench-seeds.sh), from its run folders.
+
+    scripts/seeds-summary.py MINUTES OUT_DIR RUN_FOLDER...
+
+Each folder is named ...-<variant>-seed<N> and holds metrics.csv, runs.csv and the evaluations
+eval/untrained and eval/final (scripts/bench-learning.sh). Per run and per variant (mean and
+worst over its seeds): the final evaluation (distance per run, speed, hits per km, the ratio to
+the untrained network's distance), the training rate, the collapse figure (after the first
+quarter of MINUTES, the lowest training distance, the mean of the learner's last 50 runs, as a
+share of its best so far; issue 12's rule: never below 0.5) and the share of the training runs
+of the last quarter that ended stuck. Writes OUT_DIR/summary.md and prints it.
+"""
+import csv
+import json
+import re
+import sys
+from collections import defaultdict
+
+
+def worst_share(rows, minutes):
+    """After the first quarter of the budget, min over rows of distance / best distance so far."""
+    best, worst = 0.0, None
+    for r in rows:
+        if int(r["runs_total"]) == 0:
+            continue
+        d = float(r["mean_distance_m"])
+        best = max(best, d)
+        if float(r["uptime_s"]) >= minutes * 60 / 4 and best > 0:
+            worst = d / best if worst is None else min(worst, d / best)
+    return worst
+
+
+def stuck_share(folder, minutes):
+    """Share of the training runs of the budget's last quarter that ended stuck."""
+    runs = list(csv.DictReader(open(f"{folder}/runs.csv")))
+    late = [r for r in runs if float(r["uptime_s"]) >= minutes * 60 * 3 / 4]
+    return sum(r["end_reason"] == "stuck" for r in late) / len(late) if late else None
+
+
+def main():
+    minutes, out, folders = float(sys.argv[1]), sys.argv[2], sys.argv[3:]
+    by_variant = defaultdict(list)
+    for folder in folders:
+        variant, seed = re.search(r"-([^-]+)-seed(\d+)$", folder.rstrip("/")).groups()
+        fig = lambda which: json.load(open(f"{folder}/eval/{which}/summary.json"))["figures"]
+        u, f = fig("untrained"), fig("final")
+        rows = list(csv.DictReader(open(f"{folder}/metrics.csv")))
+        half = rows[len(rows) // 2:]
+        by_variant[variant].append(dict(
+            seed=int(seed), distance=f["mean_distance_m"], speed=f["mean_speed_kmh"],
+            hits=f["hits_per_km"] or 0.0,
+            ratio=f["mean_distance_m"] / max(u["mean_distance_m"], 1e-9),
+            steps=int(rows[-1]["env_steps"]),
+            rate=sum(float(r["env_steps_per_s"]) for r in half) / max(len(half), 1),
+            share=worst_share(rows, minutes), stuck=stuck_share(folder, minutes)))
+
+    opt = lambda x, fmt: "n/a" if x is None else format(x, fmt)
+    lines = ["| variant | seed | final distance/run (m) | speed (km/h) | hits/km | x untrained | "
+             "lowest/best training distance after 1/4 | stuck, last 1/4 | env steps | env steps/s |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for v, rs in by_variant.items():
+        for r in sorted(rs, key=lambda r: r["seed"]):
+            lines.append(
+                f"| {v} | {r['seed']} | {r['distance']:.1f} | {r['speed']:.1f} | {r['hits']:.2f} | "
+                f"{r['ratio']:.2f} | {opt(r['share'], '.2f')} | {opt(r['stuck'], '.0%')} | "
+                f"{r['steps']} | {r['rate']:.0f} |")
+    lines += ["", "| variant | seeds | distance/run: mean (worst) | x untrained: mean (worst) | "
+              "speed: mean (worst) | lowest/best: worst | env steps/s: mean |",
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for v, rs in by_variant.items():
+        mean = lambda k: sum(r[k] for r in rs) / len(rs)
+        worst = lambda k: min(r[k] for r in rs)
+        shares = [r["share"] for r in rs if r["share"] is not None]
+        lines.append(
+            f"| {v} | {len(rs)} | {mean('distance'):.1f} ({worst('distance'):.1f}) | "
+            f"{mean('ratio'):.2f} ({worst('ratio'):.2f}) | {mean('speed'):.1f} ({worst('speed'):.1f}) | "
+            f"{opt(min(shares) if shares else None, '.2f')} | {mean('rate'):.0f} |")
+    text = "\n".join(lines)
+    open(f"{out}/summary.md", "w").write(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
