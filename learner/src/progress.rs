@@ -1,5 +1,5 @@
-//! What the learner counts for its status: this process's totals, the last interval's rates,
-//! (throughput, staleness, the learning diagnostics), and the recent finished runs.
+//! What the learner counts for its status: this process's totals, the last interval's figures
+//! (throughput, staleness, the learning diagnostics) and the recent finished runs.
 
 use crate::gradients::Applied;
 use crate::trainer::Trainer;
