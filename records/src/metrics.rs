@@ -191,7 +191,8 @@ fn header() -> String {
 }
 
 /// Rewrites `path` with today's header when its own differs (through a temporary file and a
-/// rename: a crash leaves the old file or the new one, never half of one).
+/// rename: a crash leaves the old file or the new one, never half of one); one that differs
+/// and does not read is renamed `metrics.csv.unreadable`.
 fn upgrade_header(path: &Path) -> Result<(), RecordsError> {
     let Ok(text) = std::fs::read_to_string(path) else {
         return Ok(()); // absent (or unreadable: the appender reports it)
@@ -200,7 +201,12 @@ fn upgrade_header(path: &Path) -> Result<(), RecordsError> {
     if first.is_empty() || first == header() {
         return Ok(());
     }
-    let rows = read_metrics(path)?;
+    // A file that does not read (a torn last line, say) must not stop a resume: it is kept
+    // aside, whole, and the curves start again in a new file.
+    let Ok(rows) = read_metrics(path) else {
+        let aside = path.with_extension("csv.unreadable");
+        return std::fs::rename(path, &aside).map_err(RecordsError::io(path));
+    };
     let tmp = path.with_extension("csv.upgrade");
     let _ = std::fs::remove_file(&tmp);
     {
@@ -306,6 +312,16 @@ learning_rate,max_staleness";
             (rows[1].mean_distance_m, rows[2].entropy_rel),
             (35.5, Some(0.75))
         );
+
+        // An old header over a torn row: kept aside whole, and a new file begun.
+        std::fs::write(&p, "uptime_s,env_steps\n1.0\n").unwrap();
+        MetricsCsv::open(dir.path()).unwrap();
+        let aside = dir.path().join("metrics.csv.unreadable");
+        assert_eq!(
+            std::fs::read_to_string(aside).unwrap(),
+            "uptime_s,env_steps\n1.0\n"
+        );
+        assert!(!p.exists() || std::fs::read_to_string(&p).unwrap().is_empty());
 
         std::fs::write(&p, "uptime_s,env_steps\n1.0\n").unwrap();
         let msg = read_metrics(&p).unwrap_err().to_string();
