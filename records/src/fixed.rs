@@ -33,10 +33,16 @@ pub fn opt_sig4<S: Serializer>(value: &Option<f64>, serializer: S) -> Result<S::
     match value {
         Some(v) if *v == 0.0 || !v.is_finite() => serializer.collect_str(v),
         Some(v) if (1e-3..1e6).contains(&v.abs()) => {
-            let decimals = (3 - v.abs().log10().floor() as i32).max(0) as usize;
+            let decimals = significant_decimals(*v, 4);
             serializer.collect_str(&format_args!("{v:.decimals$}"))
         }
         Some(v) => serializer.collect_str(&format_args!("{v:.3e}")),
         None => serializer.serialize_none(),
     }
+}
+
+/// Decimals that show `digits` significant digits of `value` (none for large values; values
+/// below 0.001 are taken as 0.001).
+pub(crate) fn significant_decimals(value: f64, digits: i32) -> usize {
+    (digits - 1 - value.abs().max(1e-3).log10().floor() as i32).max(0) as usize
 }

@@ -123,7 +123,7 @@ impl std::fmt::Display for LearningFigures {
         }
         // Three significant digits: gradient norms range from 0.01 to thousands.
         let g = self.grad_norm_mean;
-        let decimals = (2 - g.abs().max(1e-3).log10().floor() as i32).max(0) as usize;
+        let decimals = crate::fixed::significant_decimals(g, 3);
         write!(
             f,
             " | |g| {g:.decimals$} ({:.0}% clipped)",
