@@ -3,6 +3,7 @@
 
 mod build;
 mod file;
+pub mod generate;
 
 use crate::math::{Vec2, Vec3};
 use crate::world::{Barrier, RoadSample, Scene, SideObject, Surface, Theme};
@@ -17,7 +18,7 @@ pub const CHECKPOINT_SPACING_M: f64 = 100.0;
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
     #[error(
-        "no stage {name:?}: not a built-in stage (one of {builtins}) and not a readable file: {source}"
+        "no stage {name:?}: not a built-in stage (one of {builtins}), not generated:SEED and not a readable file: {source}"
     )]
     NotFound {
         name: String,
@@ -34,6 +35,11 @@ pub enum StageError {
         field: String,
         problem: String,
     },
+    /// A name starting with `generated:` that does not name a generated stage.
+    #[error(
+        "bad generated stage name {name:?}: {problem}; write generated:SEED or generated:SEED:THEME"
+    )]
+    BadName { name: String, problem: String },
 }
 
 /// The built-in stages, shipped in sim/stages/.
@@ -78,10 +84,15 @@ impl Stage {
     /// Stages never used by training defaults, for generalization: other layouts and looks.
     pub const HELD_OUT: [&'static str; 2] = ["desert", "forest"];
 
-    /// Loads a built-in stage by name, or a stage file by path.
+    /// Loads a built-in stage by name, a generated one (`generated:SEED`, `generated:SEED:THEME`;
+    /// see [`generate`]), or a stage file by path.
     pub fn load(name_or_path: &str) -> Result<Stage, StageError> {
         if let Some((name, text)) = BUILT_IN.iter().find(|(name, _)| *name == name_or_path) {
             return Self::from_toml_str(text, &format!("built-in stage {name}"));
+        }
+        if generate::is_generated(name_or_path) {
+            let name = generate::GeneratedName::parse(name_or_path)?;
+            return generate::generate(name.seed, name.theme);
         }
         let path = Path::new(name_or_path);
         match std::fs::read_to_string(path) {
