@@ -5,6 +5,7 @@
 //! server side on tokio, [`client`] a blocking client for actor threads. [`env`](mod@env) puts the client
 //! and an in-process game behind one [`Environment`] trait.
 
+pub mod catalog;
 pub mod client;
 mod connection;
 pub mod env;

@@ -8,93 +8,17 @@ use rally_proto::game::{
     PROTOCOL_VERSION,
 };
 use rally_sim::controls::{self, Controls};
-use rally_sim::{Game, GameConfig, ResetPosition, Stage};
-use std::collections::HashMap;
+use rally_sim::{Game, GameConfig, ResetPosition};
 use std::ops::RangeInclusive;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 // The conversions moved to `play`, beside the stepping they serve; still importable from here.
 pub use crate::play::{end_reason_to_proto, surface_to_proto, telemetry_to_proto};
+// The catalog has its own module; still importable from here.
+pub use crate::catalog::StageCatalog;
 
 /// Image side used when a Hello leaves the size at 0 (clamped to the server's range).
 pub const DEFAULT_IMAGE_SIDE: u32 = 84;
-
-/// The stages a server offers and how it finds them, shared by all its sessions.
-pub struct StageCatalog {
-    default_stage: Arc<Stage>,
-    allow_stage_files: bool,
-    /// Built-in stages are built once and shared: building one takes far longer than a Hello.
-    built_in: Mutex<HashMap<String, Arc<Stage>>>,
-}
-
-impl StageCatalog {
-    /// Loads the default stage now so that a bad `--track` fails at start, not at the first
-    /// client.
-    pub fn new(
-        default_stage: &str,
-        allow_stage_files: bool,
-    ) -> Result<Self, rally_sim::StageError> {
-        let stage = Arc::new(Stage::load(default_stage)?);
-        let mut built_in = HashMap::new();
-        if Stage::built_in_names().contains(&default_stage) {
-            built_in.insert(default_stage.to_string(), Arc::clone(&stage));
-        }
-        Ok(Self {
-            default_stage: stage,
-            allow_stage_files,
-            built_in: Mutex::new(built_in),
-        })
-    }
-
-    pub fn default_stage(&self) -> &Arc<Stage> {
-        &self.default_stage
-    }
-
-    /// The stage a Hello asks for: empty means the default, then built-in names, then (only
-    /// if the server allows it) a file path.
-    fn resolve(&self, requested: &str) -> Result<Arc<Stage>, ProtocolError> {
-        if requested.is_empty() {
-            return Ok(Arc::clone(&self.default_stage));
-        }
-        let built_in_names = Stage::built_in_names();
-        if built_in_names.contains(&requested) {
-            // A poisoned lock only means another session panicked mid-insert; the map is
-            // still a valid cache.
-            let mut cache = self
-                .built_in
-                .lock()
-                .unwrap_or_else(|poisoned| poisoned.into_inner());
-            if let Some(stage) = cache.get(requested) {
-                return Ok(Arc::clone(stage));
-            }
-            let stage = Arc::new(Stage::load(requested).map_err(|err| {
-                ProtocolError::new(ErrorCode::Internal, format!("built-in stage: {err}"))
-            })?);
-            cache.insert(requested.to_string(), Arc::clone(&stage));
-            return Ok(stage);
-        }
-        if !self.allow_stage_files {
-            return Err(ProtocolError::new(
-                ErrorCode::UnknownStage,
-                format!(
-                    "no built-in stage {requested:?} (one of {}); this server does not load \
-                     stage files (start it with --allow-stage-files)",
-                    built_in_names.join(", ")
-                ),
-            ));
-        }
-        match Stage::load(requested) {
-            Ok(stage) => Ok(Arc::new(stage)),
-            Err(err @ rally_sim::StageError::NotFound { .. }) => {
-                Err(ProtocolError::new(ErrorCode::UnknownStage, err.to_string()))
-            }
-            Err(err) => Err(ProtocolError::new(
-                ErrorCode::InvalidArgument,
-                format!("stage file refused: {err}"),
-            )),
-        }
-    }
-}
 
 /// Limits every session of a server applies to its Hello.
 #[derive(Clone, Debug, PartialEq)]

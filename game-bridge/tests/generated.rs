@@ -1,0 +1,92 @@
+//! Generated stages over real TCP: a Hello naming `generated:SEED` plays that stage on a server
+//! that loads no stage files, and a malformed name is refused with a message saying what is
+//! wrong.
+
+mod common;
+
+use common::*;
+use rally_game_bridge::session::telemetry_to_proto;
+use rally_game_bridge::{GameClient, ResetTo, SessionOptions};
+use rally_proto::game::{client_message::Body, ErrorCode, Hello};
+use rally_sim::{Expert, Game, GameConfig, ResetPosition, Stage};
+use std::sync::Arc;
+
+#[test]
+fn a_hello_naming_a_generated_stage_plays_it() {
+    // `test_config` leaves `allow_stage_files` off: generated names need no files.
+    let server = start_server();
+    let seed = 9;
+    let options = SessionOptions {
+        stage: "generated:42".into(),
+        seed,
+        client_name: "generated-test".into(),
+        ..SessionOptions::default()
+    };
+    let (mut client, welcome) =
+        GameClient::connect(server.local_addr(), &options, TIMEOUT).unwrap();
+    let stage = Arc::new(Stage::load("generated:42").unwrap());
+    assert_eq!(welcome.stage, "generated:42");
+    assert_eq!(welcome.stage_length_m, stage.length_m());
+    assert_eq!(welcome.checkpoints_m, stage.checkpoints_m());
+
+    // The expert drives 300 frames; every observation is what the game in-process answers.
+    let mut game = Game::new(
+        Arc::clone(&stage),
+        GameConfig {
+            seed,
+            ..GameConfig::default()
+        },
+    )
+    .unwrap();
+    let expert = Expert::default();
+    let mut local = game.reset(ResetPosition::Start).unwrap();
+    let mut remote = client.reset(ResetTo::Start).unwrap();
+    for _ in 0..300 {
+        assert!(remote.image == local.image, "frame {}", local.frame);
+        assert_eq!(remote.telemetry, telemetry_to_proto(&local.telemetry));
+        let controls = expert.drive(&stage, &local.telemetry);
+        local = game.step(controls).unwrap();
+        remote = client.step(controls).unwrap();
+    }
+    assert!(
+        remote.telemetry.distance_m > 50.0,
+        "{} m",
+        remote.telemetry.distance_m
+    );
+    client.close().unwrap();
+
+    // The theme spelled out names the same stage; the Welcome gives its one spelling.
+    let theme = rally_sim::stage::generate::theme_name(stage.theme());
+    let options = SessionOptions {
+        stage: format!("generated:42:{theme}"),
+        ..SessionOptions::default()
+    };
+    let (client, welcome) = GameClient::connect(server.local_addr(), &options, TIMEOUT).unwrap();
+    assert_eq!(welcome.stage, "generated:42");
+    client.close().unwrap();
+}
+
+#[test]
+fn malformed_generated_names_are_refused_saying_why() {
+    let server = start_server();
+    let addr = server.local_addr();
+    for (name, says) in [
+        ("generated:", "the seed \"\" is not a whole number"),
+        ("generated:abc", "the seed \"abc\" is not a whole number"),
+        ("generated:1:lava", "no theme \"lava\""),
+    ] {
+        let mut stream = raw_connect(addr);
+        send(
+            &mut stream,
+            Body::Hello(Hello {
+                stage: name.into(),
+                ..hello(0)
+            }),
+        );
+        let (code, message) = expect_error(&mut stream);
+        assert_eq!(code, ErrorCode::UnknownStage, "{name}: {message}");
+        assert!(message.contains(says), "{name}: {message}");
+        expect_closed(&mut stream);
+    }
+    assert_still_serves(addr);
+}
