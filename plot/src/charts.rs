@@ -8,6 +8,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::canvas::{draw_err, png, text, Area};
+use crate::grouped_bars::grouped_bar_chart;
 use crate::{colour, Chart, PlotError};
 
 pub(crate) const CHART_SIZE: (u32, u32) = (1200, 700);
@@ -17,12 +18,12 @@ const PANEL_SIZE: (u32, u32) = (640, 440);
 
 /// The width of a chart's legend and the characters of a legend line, which must fit in it.
 #[derive(Clone, Copy)]
-struct LegendSize {
-    width: u32,
+pub(crate) struct LegendSize {
+    pub(crate) width: u32,
     chars: usize,
 }
 
-const CHART_LEGEND: LegendSize = LegendSize {
+pub(crate) const CHART_LEGEND: LegendSize = LegendSize {
     width: 290,
     chars: 28,
 };
@@ -187,7 +188,8 @@ fn draw_chart(
     legend_wrapped(path, &legend_area, &entries, legend_size.chars)
 }
 
-/// Draws one bar per `(name, value)` with its value written above it, 1200x700.
+/// Draws one bar per `(name, value)` with its value written above it, 1200x700: a
+/// [`grouped_bar_chart`] of one series, named by `y_label` in the legend.
 pub fn bar_chart(
     path: &Path,
     title: &str,
@@ -195,71 +197,16 @@ pub fn bar_chart(
     y_label: &str,
     bars: &[(String, f64)],
 ) -> Result<(), PlotError> {
-    if bars.is_empty() || bars.iter().any(|(_, v)| !v.is_finite()) {
-        return Err(PlotError::Data {
-            path: path.to_path_buf(),
-            message: format!("{title:?}: needs at least one bar, all finite"),
-        });
-    }
-    let values: Vec<f64> = bars.iter().map(|(_, v)| *v).chain([0.0]).collect();
-    let y_range = padded(&values, 0.12, true);
-    // Bar i spans i - 0.4 to i + 0.4; names are written under the axis at x = i.
-    let n = bars.len();
-    let x_range = -0.5..(n as f64 - 0.5);
-    png(path, CHART_SIZE, |root| {
-        let err = draw_err(path);
-        root.fill(&WHITE).map_err(|e| err(&e))?;
-        let body = self::title(path, root, title)?;
-        let (plot_area, legend_area) = body.split_horizontally(CHART_SIZE.0 - CHART_LEGEND.width);
-        let mut ctx = ChartBuilder::on(&plot_area)
-            .margin(16)
-            .x_label_area_size(56)
-            .y_label_area_size(86)
-            .build_cartesian_2d(x_range.clone(), y_range.clone())
-            .map_err(|e| err(&e))?;
-        ctx.configure_mesh()
-            .disable_x_mesh()
-            .x_labels(0)
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .label_style(text(15.0))
-            .axis_desc_style(text(18.0))
-            .bold_line_style(RGBColor(200, 200, 200))
-            .light_line_style(RGBColor(235, 235, 235))
-            .y_label_formatter(&|v| axis_number(*v))
-            .draw()
-            .map_err(|e| err(&e))?;
-        let c = colour::series(0);
-        ctx.draw_series(bars.iter().enumerate().map(|(i, (_, v))| {
-            let x = i as f64;
-            Rectangle::new([(x - 0.4, 0.0), (x + 0.4, *v)], c.filled())
-        }))
-        .map_err(|e| err(&e))?;
-        let centred = |v: VPos| text(15.0).pos(Pos::new(HPos::Center, v));
-        ctx.draw_series(bars.iter().enumerate().map(|(i, (_, v))| {
-            Text::new(
-                value_label(*v),
-                (i as f64, v.max(0.0)),
-                centred(VPos::Bottom),
-            )
-        }))
-        .map_err(|e| err(&e))?;
-        for (i, (name, _)) in bars.iter().enumerate() {
-            let (px, py) = ctx.backend_coord(&(i as f64, y_range.start));
-            root.draw_text(name, &centred(VPos::Top), (px, py + 8))
-                .map_err(|e| err(&e))?;
-        }
-        legend(
-            path,
-            &legend_area,
-            &[LegendEntry {
-                label: y_label.to_string(),
-                colour: c,
-                band: false,
-                bar: true,
-            }],
-        )
-    })
+    let names: Vec<String> = bars.iter().map(|(name, _)| name.clone()).collect();
+    let values = bars.iter().map(|(_, v)| *v).collect();
+    grouped_bar_chart(
+        path,
+        title,
+        x_label,
+        y_label,
+        &names,
+        &[(y_label.to_string(), values)],
+    )
 }
 
 /// Height of the title band of every picture.
@@ -325,7 +272,7 @@ pub(crate) fn axis_number(v: f64) -> String {
     }
 }
 
-fn value_label(v: f64) -> String {
+pub(crate) fn value_label(v: f64) -> String {
     if v.abs() >= 100.0 {
         format!("{v:.0}")
     } else {

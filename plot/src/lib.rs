@@ -12,6 +12,7 @@ mod colour;
 mod crash_map;
 pub mod font;
 mod frames;
+mod grouped_bars;
 pub mod run_folder;
 pub mod stage_map;
 
@@ -20,6 +21,7 @@ use std::path::PathBuf;
 pub use charts::{bar_chart, line_chart, panel_chart};
 pub use crash_map::crash_map;
 pub use frames::{contact_sheet, saliency_picture, RgbFrame, SheetCell};
+pub use grouped_bars::grouped_bar_chart;
 pub use run_folder::{draw_run_folder, Drawn};
 pub use stage_map::{stage_facts, stage_map, StageFacts};
 
