@@ -1,9 +1,10 @@
 //! The actor's own settings (the network and the A3C loss have theirs in the agent crate).
 
-use rally_agent::{DeviceChoice, RewardKind};
+use rally_agent::{Augment, DeviceChoice, RewardKind};
 use rally_bus::Dtype;
 use rally_proto::game::RespawnStrategy;
 use rally_runner::RepeatOn;
+use rally_sim::{TrackSpec, TrackSpecError};
 use serde::{Deserialize, Serialize};
 
 /// Games per worker by default: where decisions/s stopped growing on a 2-core machine
@@ -71,13 +72,18 @@ pub struct ActorConfig {
     pub repeat_on: RepeatOn,
     /// Game server addresses (`host:port`).
     pub games: Vec<String>,
-    /// Stage name or file asked of the game servers; empty: the server's default.
+    /// The stages the games drive, a track spec ([`rally_sim::TrackSpec`]): a stage name or
+    /// file, a comma list (game g of the actor on part g mod k), `training`, or a generated
+    /// pool `generated:A..B` (a fresh draw every run); empty: the servers' default stage.
     pub stage: String,
     pub respawn: Respawn,
     pub reward: RewardKind,
     /// Subtracted from the reward of a decision that ends its run in a crash (see
     /// `rally_runner::RunnerConfig::crash_penalty`); 0: the paper's rewards alone.
     pub crash_penalty: f32,
+    /// How the images a worker's policy sees are changed (`none`, `random-shift`; see
+    /// `rally_runner::RunnerConfig::augment`); evaluation never augments.
+    pub augment: Augment,
     pub grad_dtype: GradDtype,
     /// Seeds the workers' policies and games (worker i uses seed + i).
     pub seed: u64,
@@ -102,6 +108,7 @@ impl Default for ActorConfig {
             respawn: Respawn::default(),
             reward: RewardKind::default(),
             crash_penalty: 0.0,
+            augment: Augment::None,
             grad_dtype: GradDtype::default(),
             seed: 0,
             game_timeout_ms: 10_000,
@@ -122,6 +129,14 @@ pub fn default_actor_name() -> String {
 }
 
 impl ActorConfig {
+    /// The parsed track spec; `None` when `stage` is empty (the servers' default).
+    pub fn track(&self) -> Result<Option<TrackSpec>, TrackSpecError> {
+        if self.stage.is_empty() {
+            return Ok(None);
+        }
+        TrackSpec::parse(&self.stage).map(Some)
+    }
+
     /// The game server address of game `env` of worker `worker`.
     pub fn game_addr(&self, worker: usize, env: usize) -> &str {
         &self.games[(worker * self.envs_per_worker + env) % self.games.len()]

@@ -9,6 +9,7 @@ use crate::{receiver, ActorError};
 use rally_agent::{A3cConfig, ModelConfig};
 use rally_bus::zenoh::Wait;
 use rally_bus::{zenoh_error, Keys, Session};
+use rally_sim::TrackPart;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -47,12 +48,24 @@ pub fn run(
         .device
         .resolve()
         .map_err(|err| ActorError::Config(err.to_string()))?;
+    let track = config
+        .track()
+        .map_err(|err| ActorError::Config(err.to_string()))?;
     let mut handles = Vec::with_capacity(config.workers);
     for index in 0..config.workers {
         let worker = Worker {
             index: index as u32,
             game_addrs: (0..config.envs_per_worker)
                 .map(|env| config.game_addr(index, env).to_string())
+                .collect(),
+            // Worker i's game k is the actor's game i * E + k: the parts spread over all games.
+            tracks: (0..config.envs_per_worker)
+                .map(|env| match &track {
+                    Some(spec) => spec
+                        .part_of_game(index * config.envs_per_worker + env)
+                        .clone(),
+                    None => TrackPart::Stage(String::new()),
+                })
                 .collect(),
             device,
             session: session.clone(),
@@ -144,6 +157,9 @@ fn check(config: &ActorConfig) -> Result<(), ActorError> {
             config.crash_penalty
         )));
     }
+    config
+        .track()
+        .map_err(|err| ActorError::Config(err.to_string()))?;
     if !rally_bus::is_key_chunk(&config.name) {
         return Err(ActorError::Config(format!(
             "actor name {:?} is not one key chunk",

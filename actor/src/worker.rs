@@ -14,6 +14,7 @@ use rally_agent::{
 use rally_bus::{put_reliable, Keys, Session};
 use rally_game_bridge::{Backoff, GameClient, ResetTo, SessionOptions};
 use rally_runner::{decide_batch, Episode, FinishedRun, RunnerConfig};
+use rally_sim::TrackPart;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::Ordering;
@@ -26,6 +27,8 @@ pub struct Worker {
     pub index: u32,
     /// One game server address per game this worker drives (`envs_per_worker` of them).
     pub game_addrs: Vec<String>,
+    /// The part of the track spec each game drives (same order as `game_addrs`).
+    pub tracks: Vec<TrackPart>,
     pub session: Session,
     pub keys: Keys,
     pub model_cfg: ModelConfig,
@@ -70,12 +73,26 @@ impl Segment {
 /// Between reconnect attempts of a lost game while the worker's other games are driven.
 const RECONNECT_EVERY: Duration = Duration::from_secs(1);
 
+/// Mixed into the worker's seed for its stage draws.
+const STAGE_STREAM: u64 = 0x5354_4147_4553; // "STAGES"
+
+/// The worker's two random streams: the policy's samples and the stages drawn from pools.
+struct Rngs<'a> {
+    policy: &'a mut ChaCha8Rng,
+    stages: &'a mut ChaCha8Rng,
+}
+
 impl Worker {
     /// Drives the games until shutdown. Only a network that cannot be built ends it early.
     pub fn run(self) -> Result<(), AgentError> {
         let mut model = ActorCritic::try_new(&self.model_cfg, self.device)?;
         let mut rng =
             ChaCha8Rng::seed_from_u64(self.config.seed.wrapping_add(u64::from(self.index)));
+        // The stages of generated pools come from their own stream, so that drawing them does
+        // not change the policy's samples.
+        let mut stages = ChaCha8Rng::seed_from_u64(
+            self.config.seed.wrapping_add(u64::from(self.index)) ^ STAGE_STREAM,
+        );
         let mut loaded: Option<Loaded> = None;
         let mut games: Vec<Driven> = Vec::new();
         // When each missing game may be tried next.
@@ -87,11 +104,15 @@ impl Worker {
                 self.pause(Duration::from_millis(100));
                 continue;
             }
-            self.reconnect(&model, &mut games, &mut missing);
+            self.reconnect(&model, &mut games, &mut missing, &mut stages);
             if games.is_empty() {
                 continue;
             }
-            self.rollout(&mut model, &mut games, &mut missing, &mut loaded, &mut rng);
+            let mut rngs = Rngs {
+                policy: &mut rng,
+                stages: &mut stages,
+            };
+            self.rollout(&mut model, &mut games, &mut missing, &mut loaded, &mut rngs);
         }
         for game in games {
             let _ = game.episode.into_env().close();
@@ -135,6 +156,7 @@ impl Worker {
         model: &ActorCritic,
         games: &mut Vec<Driven>,
         missing: &mut Vec<(usize, Instant)>,
+        stages: &mut ChaCha8Rng,
     ) {
         let now = Instant::now();
         let mut i = 0;
@@ -144,7 +166,7 @@ impl Worker {
                 i += 1;
                 continue;
             }
-            match self.connect(model, slot, games.is_empty()) {
+            match self.connect(model, slot, games.is_empty(), stages) {
                 Some(episode) => {
                     missing.swap_remove(i);
                     games.push(Driven {
@@ -164,17 +186,18 @@ impl Worker {
         }
     }
 
-    /// A new game session on game `slot`, reset for its first run.
+    /// A new game session on game `slot`, on its part's next stage, reset for its first run.
     fn connect(
         &self,
         model: &ActorCritic,
         slot: usize,
         patient: bool,
+        stages: &mut ChaCha8Rng,
     ) -> Option<Episode<GameClient>> {
         let addr = self.game_addrs[slot].as_str();
         let envs = self.game_addrs.len() as u64;
         let options = SessionOptions {
-            stage: self.config.stage.clone(),
+            stage: self.tracks[slot].next_stage(stages),
             image_width: self.model_cfg.image_width as u32,
             image_height: self.model_cfg.image_height as u32,
             respawn: self.config.respawn.to_proto(),
@@ -204,6 +227,8 @@ impl Worker {
             max_frames_per_run: 0,
             repeat_on: self.config.repeat_on,
             crash_penalty: self.config.crash_penalty,
+            augment: self.config.augment,
+            augment_seed: options.seed,
         };
         let started = connected
             .map_err(rally_game_bridge::EnvError::from)
@@ -227,7 +252,7 @@ impl Worker {
         games: &mut Vec<Driven>,
         missing: &mut Vec<(usize, Instant)>,
         loaded: &mut Option<Loaded>,
-        rng: &mut ChaCha8Rng,
+        rngs: &mut Rngs,
     ) {
         self.load_newest(model, loaded);
         // The gradients name the weights the rollouts were driven with, even if newer ones come
@@ -252,7 +277,8 @@ impl Worker {
                     (game.slot, game.segment)
                 })
                 .unzip();
-            let decisions = match decide_batch(model, &mut episodes, Sampling::Sample, rng) {
+            let decisions = match decide_batch(model, &mut episodes, Sampling::Sample, rngs.policy)
+            {
                 Ok(decisions) => decisions,
                 Err(err) => {
                     // A network that cannot act: drop the games, start again from fresh ones.
@@ -287,7 +313,17 @@ impl Worker {
                         steps: segment.steps,
                         bootstrap,
                     });
-                    if let Err(err) = episode.reset(ResetTo::Default) {
+                    if self.tracks[slot].is_pool() {
+                        // A fresh stage for every run: a new session on the next draw.
+                        let _ = episode.into_env().close();
+                        match self.connect(model, slot, false, rngs.stages) {
+                            Some(next) => episode = next,
+                            None => {
+                                missing.push((slot, Instant::now() + RECONNECT_EVERY));
+                                continue;
+                            }
+                        }
+                    } else if let Err(err) = episode.reset(ResetTo::Default) {
                         self.lost(slot, " at reset", &err, missing);
                         continue;
                     }

@@ -3,14 +3,15 @@
 //!
 //! - [`actions`]: the paper's 32 control classes (from `rally-sim`) and [`Action`].
 //! - [`reward`]: the paper's four rewards, with their units and scaling.
-//! - [`model`]: the two state encoders (the paper's and Mnih et al.'s), the discrete and continuous
-//!   policy heads, the value head, [`ActorCritic::act`] for stepping a game.
+//! - [`model`]: the state encoders (the paper's, Mnih et al.'s, IMPALA's), the discrete and
+//!   continuous policy heads, the value head, [`ActorCritic::act`] for stepping a game.
 //! - [`a3c`]: the A3C loss over one rollout and its clipped gradients.
 //! - [`optim`]: RMSProp with shared statistics and a linearly annealed learning rate.
 //! - [`codec`]: weights and gradients to and from the bus messages (f32 or bf16).
 //! - [`checkpoint`]: safetensors checkpoints that PyTorch loads.
 //! - [`device`]: [`DeviceChoice`], CPU or CUDA.
 //! - [`saliency`]: guided backpropagation of a policy output to the input image.
+//! - [`augment`]: random shifts of the images a training policy sees ([`Augment`]).
 //!
 //! A model is one [`tch::nn::VarStore`]: keep one per thread and move bytes (the codecs) between
 //! threads, not tensors. Set `tch::set_num_threads(1)` in each worker thread.
@@ -18,6 +19,7 @@
 
 pub mod a3c;
 pub mod actions;
+pub mod augment;
 pub mod checkpoint;
 pub mod codec;
 pub mod device;
@@ -33,6 +35,7 @@ pub use a3c::{
     RolloutStep,
 };
 pub use actions::{Action, Controls, CONTROL_CLASSES, NUM_CLASSES};
+pub use augment::Augment;
 pub use checkpoint::Counters;
 pub use codec::{CodecError, GradientsMeta};
 pub use device::DeviceChoice;

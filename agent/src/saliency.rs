@@ -177,6 +177,14 @@ pub fn guided_backprop(
             "policy output {output} past the {outputs} outputs of the {head} head"
         )));
     }
+    if model.impala.is_some() {
+        // The layer-by-layer guided rule needs a chain of layers; a residual block's skip
+        // connection adds a second path around its ReLUs.
+        return Err(AgentError::Input(format!(
+            "guided backpropagation works on the paper and mnih encoders, not on the {} encoder's residual blocks",
+            model.config().encoder
+        )));
+    }
     let mut layers: Vec<Layer> = model
         .convs
         .iter()

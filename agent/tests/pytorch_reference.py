@@ -15,7 +15,8 @@ loss.value, loss.entropy, loss.total, grad_norm (before clipping), final.h, fina
 grad.<name> (clipped) for every parameter, all float64.
 
 The network follows docs/agent.md: convolutions (ReLU, then max pooling where the encoder has
-it), a fully connected layer of 256 (ReLU), an LSTMCell over [features, speed / (100 km/h),
+it) or, for the impala encoder, three residual stacks (ImpalaStack below), then a fully connected
+layer of 256 (ReLU), an LSTMCell over [features, speed / (100 km/h),
 previous action], linear policy and value heads. Computed in float64, so that the comparison
 measures the Rust (float32) side's error.
 
@@ -42,6 +43,35 @@ ENCODERS = {
     "mnih": [(16, 8, 4, 1), (32, 4, 2, 1)],
 }
 
+# The impala encoder's stacks (Espeholt et al. 2018, as in Procgen): output channels of each.
+IMPALA_STACKS = [16, 32, 32]
+
+
+class ResidualBlock(nn.Module):
+    """x + conv2(relu(conv1(relu(x)))), 3x3 convolutions with padding 1."""
+
+    def __init__(self, channels):
+        super().__init__()
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
+
+    def forward(self, x):
+        return x + self.conv2(torch.relu(self.conv1(torch.relu(x))))
+
+
+class ImpalaStack(nn.Module):
+    """3x3 convolution (padding 1), 3x3 max pooling of stride 2 (padding 1), two residual blocks."""
+
+    def __init__(self, in_channels, out_channels):
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, out_channels, 3, padding=1)
+        self.pool = nn.MaxPool2d(3, stride=2, padding=1)
+        self.res1 = ResidualBlock(out_channels)
+        self.res2 = ResidualBlock(out_channels)
+
+    def forward(self, x):
+        return self.res2(self.res1(self.pool(self.conv(x))))
+
 
 class Net(nn.Module):
     def __init__(self, encoder, head, height, width, lstm_size):
@@ -49,13 +79,19 @@ class Net(nn.Module):
         self.head = head
         self.pools = []
         channels, h, w = 3, height, width
-        for i, (out, k, s, pool) in enumerate(ENCODERS[encoder]):
+        self.impala = encoder == "impala"
+        if self.impala:
+            for i, out in enumerate(IMPALA_STACKS):
+                setattr(self, f"stack{i + 1}", ImpalaStack(channels, out))
+                channels = out
+                h, w = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+        for i, (out, k, s, pool) in enumerate(ENCODERS.get(encoder, [])):
             setattr(self, f"conv{i + 1}", nn.Conv2d(channels, out, k, stride=s))
             self.pools.append(nn.MaxPool2d(pool) if pool > 1 else nn.Identity())
             channels = out
             h, w = (h - k) // s + 1, (w - k) // s + 1
             h, w = h // pool, w // pool
-        self.n_convs = len(ENCODERS[encoder])
+        self.n_convs = len(ENCODERS.get(encoder, []))
         self.fc = nn.Linear(channels * h * w, 256)
         action_inputs = NUM_CLASSES if head == "discrete" else 4
         self.lstm = nn.LSTMCell(256 + 1 + action_inputs, lstm_size)
@@ -66,6 +102,10 @@ class Net(nn.Module):
 
     def features(self, images):
         x = images.permute(0, 3, 1, 2).to(torch.float64) / 255.0 - 0.5
+        if self.impala:
+            for i in range(len(IMPALA_STACKS)):
+                x = getattr(self, f"stack{i + 1}")(x)
+            x = torch.relu(x)
         for i in range(self.n_convs):
             x = self.pools[i](torch.relu(getattr(self, f"conv{i + 1}")(x)))
         return torch.relu(self.fc(x.flatten(1)))

@@ -129,6 +129,30 @@ fn cases() -> Vec<Case> {
             normalize_advantages: true,
             mutations: both,
         },
+        Case {
+            name: "impala-discrete",
+            encoder: Impala,
+            head: Discrete,
+            steps: 5,
+            terminal: false,
+            first_prev_none: true,
+            max_grad_norm: 1e6,
+            reward_scale: 1.0,
+            normalize_advantages: false,
+            mutations: both,
+        },
+        Case {
+            name: "impala-continuous-terminal-clipped",
+            encoder: Impala,
+            head: Continuous,
+            steps: 3,
+            terminal: true,
+            first_prev_none: false,
+            max_grad_norm: 0.5,
+            reward_scale: 1.0,
+            normalize_advantages: false,
+            mutations: &["flip-entropy"],
+        },
     ]
 }
 

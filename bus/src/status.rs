@@ -40,6 +40,9 @@ pub struct Status {
     pub dropped: BTreeMap<String, u64>,
     /// Driving figures over the most recent finished runs.
     pub recent: DrivingFigures,
+    /// The same by stage, generated stages as one family (`generated`): the most recent runs
+    /// of each.
+    pub by_stage: BTreeMap<String, DrivingFigures>,
     /// Seconds since this learner process started.
     pub uptime_s: f64,
     /// The learning diagnostics of the gradients applied in the last interval (losses, entropy,

@@ -222,6 +222,9 @@ impl RunConfig {
                 "actor.crash_penalty must be 0 or more (a negative one rewards crashing), got {penalty}"
             )));
         }
+        self.actor
+            .track()
+            .map_err(|err| ClusterError::Config(format!("actor.stage (--track): {err}")))?;
         self.train.validate()
     }
 }
@@ -344,5 +347,20 @@ mod tests {
         config.actor.crash_penalty = -1.0;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("actor.crash_penalty"), "{err}");
+    }
+
+    #[test]
+    fn the_impala_encoder_and_random_shifts_are_config_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        let text = "[model]\nencoder = \"impala\"\n\n[actor]\naugment = \"random-shift\"\n";
+        std::fs::write(&path, text).unwrap();
+        let config = RunConfig::load(Some(&path)).unwrap();
+        assert_eq!(config.model.encoder, EncoderKind::Impala);
+        assert_eq!(config.actor.augment, rally_agent::Augment::RandomShift);
+        assert_eq!(RunConfig::default().actor.augment, rally_agent::Augment::None);
+        std::fs::write(&path, "[actor]\naugment = \"crop\"\n").unwrap();
+        let err = RunConfig::load(Some(&path)).unwrap_err().to_string();
+        assert!(err.contains("crop") && err.contains("random-shift"), "{err}");
     }
 }

@@ -13,7 +13,7 @@ use rally_bus::zenoh::Wait;
 use rally_bus::{BusConfig, Status};
 use rally_game_bridge::{ServerConfig, ServerHandle};
 use rally_learner::LearnerReport;
-use rally_sim::Stage;
+use rally_sim::{Stage, TrackSpec};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
@@ -67,12 +67,9 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
         (name, config)
     } else {
         let config = RunConfig::resolve(request.config_file.as_deref(), &request.overrides)?;
-        let track = Path::new(&config.actor.stage)
-            .file_stem()
-            .and_then(|s| s.to_str())
+        let track = Some(track_spec(&config)?.short_name())
             .filter(|s| rally_bus::is_key_chunk(s))
-            .unwrap_or("run")
-            .to_string();
+            .unwrap_or_else(|| "run".into());
         let name = request
             .name
             .clone()
@@ -109,8 +106,11 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
     config.actor.games.clear();
     config.validate()?;
     config.keys()?;
-    Stage::load(&config.actor.stage)
-        .map_err(|err| ClusterError::stage(&config.actor.stage, err))?;
+    // Every stage the games will ask for loads (a pool: its first stage stands for the rest).
+    for part in track_spec(&config)?.parts() {
+        let stage = part.example_stage();
+        Stage::load(&stage).map_err(|err| ClusterError::stage(&stage, err))?;
+    }
 
     let fresh = !run_dir.exists();
     std::fs::create_dir_all(&run_dir)
@@ -124,6 +124,15 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
         .config
         .save(&prepared.run_dir.join("config.toml"))?;
     Ok(prepared)
+}
+
+/// The run's track spec (`actor.stage`), which a local run needs non-empty.
+pub fn track_spec(config: &RunConfig) -> Result<TrackSpec, ClusterError> {
+    config
+        .actor
+        .track()
+        .map_err(|err| ClusterError::Config(err.to_string()))?
+        .ok_or_else(|| ClusterError::Config("actor.stage (--track) is empty".into()))
 }
 
 /// The most recently modified run folder holding a config.toml.
@@ -149,11 +158,19 @@ fn newest_run(runs_dir: &Path) -> Result<String, ClusterError> {
 
 /// Game servers on loopback ephemeral ports, one per worker, each serving `sessions` games at
 /// once (the worker's games, plus one for a reconnect that overlaps the old session's end).
+/// Sessions ask for their stages; `track`'s first stage is the servers' default.
 pub fn start_local_games(
     count: usize,
     sessions: usize,
-    stage: &str,
+    track: &str,
 ) -> Result<Vec<ServerHandle>, ClusterError> {
+    let stage = match track {
+        "" => Stage::TRAINING[0].to_string(),
+        spec => match TrackSpec::parse(spec) {
+            Ok(spec) => spec.parts()[0].example_stage(),
+            Err(err) => return Err(ClusterError::Config(err.to_string())),
+        },
+    };
     (0..count)
         .map(|_| {
             let config = ServerConfig {
@@ -244,11 +261,30 @@ pub fn status_line(status: &Status) -> String {
         r.mean_distance_m,
         r.mean_speed_kmh,
         r.hits_per_km
-    ) + &status
-        .learning
-        .as_ref()
-        .map(|l| format!(" | {l}"))
-        .unwrap_or_default()
+    ) + &stages_part(status)
+        + &status
+            .learning
+            .as_ref()
+            .map(|l| format!(" | {l}"))
+            .unwrap_or_default()
+}
+
+/// ` | coast 120 m 31 km/h, snow 60 m 20 km/h` where the runs drive several stages.
+pub fn stages_part(status: &Status) -> String {
+    if status.by_stage.len() < 2 {
+        return String::new();
+    }
+    let stages: Vec<String> = status
+        .by_stage
+        .iter()
+        .map(|(stage, f)| {
+            format!(
+                "{stage} {:.0} m {:.0} km/h",
+                f.mean_distance_m, f.mean_speed_kmh
+            )
+        })
+        .collect();
+    format!(" | {}", stages.join(", "))
 }
 
 /// Runs the prepared run until its budget is spent or `shutdown` is cancelled.

@@ -1,15 +1,17 @@
-//! The run folder's learning curves: `metrics.csv` (one [`rally_records::MetricsRow`] per status)
-//! and TensorBoard events.
+//! The run folder's learning curves: `metrics.csv` (one [`rally_records::MetricsRow`] per status),
+//! `stages.csv` (one [`rally_records::StageRow`] per stage per status) and TensorBoard events.
 
 use crate::runs::{to_io, TrainingRuns};
 use crate::tensorboard::EventWriter;
 use rally_bus::Status;
-use rally_records::{MetricsCsv, MetricsRow};
+use rally_records::{MetricsCsv, MetricsRow, StageRow, StagesCsv};
 use std::path::Path;
 
-/// Appends each status to `metrics.csv` and to a TensorBoard event file under `tensorboard/`.
+/// Appends each status to `metrics.csv`, `stages.csv` and a TensorBoard event file under
+/// `tensorboard/`.
 pub struct MetricsWriter {
     csv: MetricsCsv,
+    stages: StagesCsv,
     events: EventWriter,
 }
 
@@ -18,8 +20,13 @@ impl MetricsWriter {
     pub fn open(run_dir: &Path) -> std::io::Result<MetricsWriter> {
         std::fs::create_dir_all(run_dir)?;
         let csv = MetricsCsv::open(run_dir).map_err(to_io)?;
+        let stages = StagesCsv::open(run_dir).map_err(to_io)?;
         let events = EventWriter::create(&run_dir.join("tensorboard"))?;
-        Ok(MetricsWriter { csv, events })
+        Ok(MetricsWriter {
+            csv,
+            stages,
+            events,
+        })
     }
 
     /// One row and one event per status; `runs` adds the rolling figures and exploration,
@@ -66,6 +73,8 @@ impl MetricsWriter {
             row.set_learning(learning);
         }
         self.csv.append(&row).map_err(to_io)?;
+        let stage_rows = self.stage_rows(status, runs);
+        self.stages.append(&stage_rows).map_err(to_io)?;
         let mut scalars: Vec<(&str, f64)> = vec![
             ("learner/updates_per_s", status.updates_per_s),
             ("learner/env_steps_per_s", status.env_steps_per_s),
@@ -113,7 +122,9 @@ impl MetricsWriter {
                 scalars.push(("values/explained_variance", ev));
             }
         }
-        let mut named: Vec<(String, f64)> = exploration
+        // By family: a generated pool is one series, not hundreds.
+        let mut named: Vec<(String, f64)> = runs
+            .exploration_by_group()
             .iter()
             .map(|(stage, share)| (format!("exploration/{stage}"), *share))
             .collect();
@@ -126,10 +137,53 @@ impl MetricsWriter {
                 }
             }
         }
+        // One series per stage only where a run trains on several.
+        if stage_rows.len() > 1 {
+            for row in &stage_rows {
+                let stage = &row.stage;
+                named.extend([
+                    (
+                        format!("stages/{stage}/mean_distance_m"),
+                        row.mean_distance_m,
+                    ),
+                    (format!("stages/{stage}/mean_speed_kmh"), row.mean_speed_kmh),
+                    (format!("stages/{stage}/hits_per_km"), row.hits_per_km),
+                ]);
+                if row.rolling_runs > 0 {
+                    named.push((
+                        format!("stages/{stage}/rolling_distance_m"),
+                        row.rolling_distance_mean_m,
+                    ));
+                }
+            }
+        }
         scalars.extend(named.iter().map(|(name, v)| (name.as_str(), *v)));
         self.events.scalars(status.env_steps, &scalars)?;
         self.events
             .histogram(status.env_steps, "learner/staleness", stalenesses)
+    }
+}
+
+impl MetricsWriter {
+    /// One row per stage (family) that has finished runs.
+    fn stage_rows(&self, status: &Status, runs: &TrainingRuns) -> Vec<StageRow> {
+        let rolling = runs.rolling_by_group();
+        let exploration = runs.exploration_by_group();
+        status
+            .by_stage
+            .iter()
+            .map(|(stage, recent)| StageRow {
+                uptime_s: status.uptime_s,
+                version: status.version,
+                env_steps: status.env_steps,
+                ..StageRow::new(
+                    stage,
+                    recent,
+                    rolling.get(stage).copied().unwrap_or_default(),
+                    exploration.get(stage).copied(),
+                )
+            })
+            .collect()
     }
 }
 

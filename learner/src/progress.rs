@@ -4,16 +4,19 @@
 use crate::gradients::Applied;
 use crate::trainer::Trainer;
 use rally_bus::{DrivingFigures, LearningFigures, LearningSums, RunStats, WorkerLearning};
+use rally_records::stage_group;
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
-/// The last finished runs reported on the bus.
+/// The last finished runs reported on the bus, all together and by stage.
 pub struct RecentRuns {
     runs: VecDeque<RunStats>,
     /// Runs not yet written to runs.csv.
     pending: Vec<RunStats>,
     capacity: usize,
     total: u64,
+    /// The last `capacity` runs of each stage (generated ones as one family), with the count.
+    by_stage: BTreeMap<String, (VecDeque<RunStats>, u64)>,
 }
 
 impl RecentRuns {
@@ -23,6 +26,7 @@ impl RecentRuns {
             pending: Vec::new(),
             capacity,
             total: 0,
+            by_stage: BTreeMap::new(),
         }
     }
 
@@ -30,6 +34,15 @@ impl RecentRuns {
         if self.runs.len() == self.capacity {
             self.runs.pop_front();
         }
+        let (stage, total) = self
+            .by_stage
+            .entry(stage_group(&run.stage).to_string())
+            .or_default();
+        if stage.len() == self.capacity {
+            stage.pop_front();
+        }
+        stage.push_back(run.clone());
+        *total += 1;
         self.runs.push_back(run.clone());
         self.pending.push(run);
         self.total += 1;
@@ -42,6 +55,14 @@ impl RecentRuns {
 
     pub fn figures(&self) -> DrivingFigures {
         DrivingFigures::from_runs(&self.runs, self.total)
+    }
+
+    /// The figures of each stage's last runs.
+    pub fn figures_by_stage(&self) -> BTreeMap<String, DrivingFigures> {
+        self.by_stage
+            .iter()
+            .map(|(stage, (runs, total))| (stage.clone(), DrivingFigures::from_runs(runs, *total)))
+            .collect()
     }
 }
 
@@ -145,5 +166,37 @@ impl Window {
                 (name.clone(), learning)
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_figures_by_stage_add_up_to_the_total() {
+        let mut recent = RecentRuns::new(2);
+        for (stage, distance_m) in [
+            ("coast", 10.0),
+            ("snow", 30.0),
+            ("coast", 20.0),
+            ("coast", 40.0),
+        ] {
+            recent.push(RunStats {
+                stage: stage.into(),
+                distance_m,
+                steps: 10,
+                ..Default::default()
+            });
+        }
+        let by_stage = recent.figures_by_stage();
+        assert_eq!(
+            by_stage["coast"].runs_total + by_stage["snow"].runs_total,
+            4
+        );
+        // Each stage keeps its own last 2 runs, whatever the other stages did.
+        assert_eq!(by_stage["coast"].runs, 2);
+        assert!((by_stage["coast"].mean_distance_m - 30.0).abs() < 1e-9);
+        assert!((by_stage["snow"].mean_distance_m - 30.0).abs() < 1e-9);
     }
 }

@@ -2,7 +2,7 @@
 //! ([`rally_records::TrainingRun`]), stage exploration, and the rolling figures of `metrics.csv`.
 
 use rally_bus::RunStats;
-use rally_records::{Rolling, RunsCsv, StageSegments, TrainingRun};
+use rally_records::{stage_group, Rolling, RunsCsv, StageSegments, TrainingRun};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 
@@ -74,31 +74,57 @@ impl TrainingRuns {
             .collect()
     }
 
+    /// The exploration of each stage family ([`stage_group`]): a family's is the mean over its
+    /// stages.
+    pub fn exploration_by_group(&self) -> BTreeMap<String, f64> {
+        let mut sums: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+        for (stage, segments) in &self.stages {
+            let sum = sums.entry(stage_group(stage).to_string()).or_default();
+            *sum = (sum.0 + segments.exploration(), sum.1 + 1);
+        }
+        sums.into_iter()
+            .map(|(group, (sum, n))| (group, sum / n as f64))
+            .collect()
+    }
+
     /// Mean and standard deviation over the runs of the last [`ROLLING_STEPS`] env steps.
     pub fn rolling(&self) -> Rolling {
-        let n = self.recent.len();
-        if n == 0 {
-            return Rolling::default();
+        let runs: Vec<&RunStats> = self.recent.iter().map(|(_, r)| r).collect();
+        rolling_of(&runs)
+    }
+
+    /// [`Self::rolling`] of each stage family's runs.
+    pub fn rolling_by_group(&self) -> BTreeMap<String, Rolling> {
+        let mut groups: BTreeMap<&str, Vec<&RunStats>> = BTreeMap::new();
+        for (_, run) in &self.recent {
+            groups.entry(stage_group(&run.stage)).or_default().push(run);
         }
-        let mean_std = |value: fn(&RunStats) -> f64| {
-            let mean = self.recent.iter().map(|(_, r)| value(r)).sum::<f64>() / n as f64;
-            let var = self
-                .recent
-                .iter()
-                .map(|(_, r)| (value(r) - mean).powi(2))
-                .sum::<f64>()
-                / n as f64;
-            (mean, var.sqrt())
-        };
-        let (speed_mean_kmh, speed_std_kmh) = mean_std(|r| r.avg_speed_kmh);
-        let (distance_mean_m, distance_std_m) = mean_std(|r| r.distance_m);
-        Rolling {
-            runs: n as u64,
-            speed_mean_kmh,
-            speed_std_kmh,
-            distance_mean_m,
-            distance_std_m,
-        }
+        groups
+            .into_iter()
+            .map(|(group, runs)| (group.to_string(), rolling_of(&runs)))
+            .collect()
+    }
+}
+
+/// Mean and standard deviation of speed and distance over `runs`.
+fn rolling_of(runs: &[&RunStats]) -> Rolling {
+    let n = runs.len();
+    if n == 0 {
+        return Rolling::default();
+    }
+    let mean_std = |value: fn(&RunStats) -> f64| {
+        let mean = runs.iter().map(|r| value(r)).sum::<f64>() / n as f64;
+        let var = runs.iter().map(|r| (value(r) - mean).powi(2)).sum::<f64>() / n as f64;
+        (mean, var.sqrt())
+    };
+    let (speed_mean_kmh, speed_std_kmh) = mean_std(|r| r.avg_speed_kmh);
+    let (distance_mean_m, distance_std_m) = mean_std(|r| r.distance_m);
+    Rolling {
+        runs: n as u64,
+        speed_mean_kmh,
+        speed_std_kmh,
+        distance_mean_m,
+        distance_std_m,
     }
 }
 
@@ -142,5 +168,27 @@ mod tests {
         let rows = rally_records::training::read_runs(&dir.path().join("runs.csv")).unwrap();
         assert_eq!(rows.len(), 3);
         assert_eq!((rows[2].env_steps, rows[2].actor.as_str()), (2000, "a_b"));
+    }
+
+    #[test]
+    fn generated_stages_are_one_family_and_the_families_add_up() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut runs = TrainingRuns::open(dir.path()).unwrap();
+        let on = |stage: &str, distance_m: f64| RunStats {
+            stage: stage.into(),
+            ..run(100, distance_m, 20.0)
+        };
+        runs.record(&on("coast", 20.0), 1.0, 1, 100).unwrap();
+        runs.record(&on("generated:3", 40.0), 2.0, 2, 200).unwrap();
+        runs.record(&on("generated:8", 60.0), 3.0, 3, 300).unwrap();
+        let by_group = runs.rolling_by_group();
+        assert_eq!(by_group.keys().collect::<Vec<_>>(), ["coast", "generated"]);
+        assert!((by_group["generated"].distance_mean_m - 50.0).abs() < 1e-9);
+        let counted: u64 = by_group.values().map(|r| r.runs).sum();
+        assert_eq!(counted, runs.rolling().runs);
+        // A family's exploration is the mean over its stages; each stage keeps its own.
+        let spans = runs.exploration();
+        let family = runs.exploration_by_group()["generated"];
+        assert!((family - (spans["generated:3"] + spans["generated:8"]) / 2.0).abs() < 1e-12);
     }
 }

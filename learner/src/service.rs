@@ -212,6 +212,12 @@ impl<'a> Learner<'a> {
                 .lock()
                 .map(|runs| runs.figures())
                 .unwrap_or_default(),
+            by_stage: self
+                .listeners
+                .recent_runs
+                .lock()
+                .map(|runs| runs.figures_by_stage())
+                .unwrap_or_default(),
             uptime_s: self.started.elapsed().as_secs_f64(),
             learning: self.window.learning(self.trainer.action_classes()),
             learning_rate: self.trainer.learning_rate(),

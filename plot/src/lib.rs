@@ -14,6 +14,7 @@ pub mod font;
 mod frames;
 mod grouped_bars;
 pub mod run_folder;
+mod stage_curves;
 pub mod stage_map;
 
 use std::path::PathBuf;
@@ -23,6 +24,7 @@ pub use crash_map::crash_map;
 pub use frames::{contact_sheet, saliency_picture, RgbFrame, SheetCell};
 pub use grouped_bars::grouped_bar_chart;
 pub use run_folder::{draw_run_folder, Drawn};
+pub use stage_curves::stage_curves;
 pub use stage_map::{stage_facts, stage_map, StageFacts};
 
 /// What can go wrong reading a run's files or drawing a picture.

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use rally_records::metrics::read_metrics;
 use rally_records::segments::{exploration_curve, stages};
+use rally_records::stage_group;
 use rally_records::training::read_runs;
 use rally_records::{files, EvalSummary, MetricsRow, Rolling, StageSegments, TrainingRun};
 use rally_sim::Stage;
@@ -66,6 +67,11 @@ pub fn draw_run_folder(
     } else {
         let note = format!("{}: absent, no training curves", metrics_path.display());
         drawn.notes.push(note);
+    }
+    let stages_path = run.join(files::STAGES);
+    if stages_path.exists() {
+        let rows = rally_records::stages::read_stages(&stages_path)?;
+        drawn.written.extend(crate::stage_curves(&rows, out)?);
     }
     if !runs.is_empty() {
         drawn
@@ -314,7 +320,17 @@ fn training_runs(
 ) -> Result<Vec<PathBuf>, PlotError> {
     let mut written = Vec::new();
     let mut exploration = Vec::new();
-    for (name, length_in_csv) in stages(runs) {
+    let (generated, named): (Vec<_>, Vec<_>) = stages(runs)
+        .into_iter()
+        .partition(|(name, _)| stage_group(name) != name.as_str());
+    if !generated.is_empty() {
+        notes.push(format!(
+            "runs.csv: {} generated stages, each driven a few times: no crash map or \
+             exploration curve of their own",
+            generated.len()
+        ));
+    }
+    for (name, length_in_csv) in named {
         let stage = load_stage(&name, config_stage)?;
         let length = stage.length_m();
         if (length - length_in_csv).abs() > 1.0 {
@@ -336,6 +352,9 @@ fn training_runs(
             points: curve.into_iter().map(|(x, s)| (x, 100.0 * s)).collect(),
             band: None,
         });
+    }
+    if exploration.is_empty() {
+        return Ok(written);
     }
     let path = out.join("exploration.png");
     line_chart(

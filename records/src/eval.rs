@@ -132,14 +132,21 @@ pub struct EvalSummary<C = serde_json::Value> {
     pub segments: StageSegments,
 }
 
+/// The header of [`EvalSummary::table`]'s markdown table.
+pub const TABLE_HEADER: &str = "| stage | runs | mean distance/run (m) | std (m) | mean speed (km/h) | hits/km | crashes | finished | exploration |\n\
+     | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+
 impl<C> EvalSummary<C> {
     /// The figures as a small aligned table for a terminal or a markdown file.
     pub fn table(&self) -> String {
+        format!("{}{}", TABLE_HEADER, self.table_row())
+    }
+
+    /// The figures as one row of [`TABLE_HEADER`]'s table (several stages, one row each).
+    pub fn table_row(&self) -> String {
         let f = &self.figures;
         format!(
-            "| stage | runs | mean distance/run (m) | std (m) | mean speed (km/h) | hits/km | crashes | finished | exploration |\n\
-             | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n\
-             | {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.1}% |\n",
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.1}% |\n",
             self.stage,
             f.runs,
             f.mean_distance_m,

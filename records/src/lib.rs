@@ -1,5 +1,5 @@
 //! The run folder's records, one home for each: `runs.csv` (finished training runs),
-//! `metrics.csv` (the learner's curves) and evaluation summaries, with the rules they share.
+//! `metrics.csv` (the learner's curves), `stages.csv` (its curves per stage) and evaluation summaries, with the rules they share.
 //!
 //! Every file is read and written here with serde types ([`csv`] for the tables, JSON for
 //! summaries), so a column has one name in one place. [`segments`] cuts a stage into the
@@ -15,6 +15,7 @@ mod fixed;
 pub mod learning;
 pub mod metrics;
 pub mod segments;
+pub mod stages;
 mod table;
 pub mod training;
 
@@ -25,6 +26,7 @@ pub use figures::{DrivenRun, DrivingFigures};
 pub use learning::{LearningFigures, LearningSums};
 pub use metrics::{MetricsCsv, MetricsRow, Rolling};
 pub use segments::{StageSegments, SEGMENT_M};
+pub use stages::{stage_group, StageRow, StagesCsv};
 pub use table::read_rows as read_csv;
 pub use training::{RunsCsv, TrainingRun};
 
@@ -34,6 +36,8 @@ pub mod files {
     pub const RUNS: &str = "runs.csv";
     /// One row per learner status (written by the learner).
     pub const METRICS: &str = "metrics.csv";
+    /// One row per stage (or family of generated stages) per learner status.
+    pub const STAGES: &str = "stages.csv";
     /// An evaluation's whole report (in `eval/<stage>-v<version>/`, beside its own `runs.csv`).
     pub const EVAL_SUMMARY: &str = "summary.json";
 }

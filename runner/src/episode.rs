@@ -2,10 +2,14 @@
 //! ([`decide_batch`]).
 
 use crate::figures::{end_of, FinishedRun, RunFigures};
-use rally_agent::{Action, ActorCritic, AgentError, LstmState, PolicyInput, RewardKind, Sampling};
+use rally_agent::augment::Shift;
+use rally_agent::{
+    Action, ActorCritic, AgentError, Augment, LstmState, PolicyInput, RewardKind, Sampling,
+};
 use rally_game_bridge::{EnvError, Environment, GameFrame, ResetTo, StepAction, Stepped};
 use rally_records::RunEnd;
-use rand::Rng;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 
 /// What stops a drive.
 #[derive(Debug, thiserror::Error)]
@@ -36,6 +40,14 @@ pub struct RunnerConfig {
     /// policy whose driving still earns less than 0 learns to stop and be ended as stuck
     /// (docs/training.md, "Learning, diagnosed"). 0: none. Not in the run's `total_reward`.
     pub crash_penalty: f32,
+    /// How the images the policy sees are changed: for training only (evaluation and
+    /// explanations leave it [`Augment::None`]). It changes the observation itself, so that
+    /// acting and the gradient see the same image (changing it only in the gradient's pass would
+    /// make the on-policy A3C gradient off-policy). One shift per decision, drawn when the frame
+    /// arrives; the rollout's bootstrap observation of that frame has the same one.
+    pub augment: Augment,
+    /// Seeds the augmentation's draws (workers pass the game's seed, so a game's shifts repeat).
+    pub augment_seed: u64,
 }
 
 /// Who runs a decision's repeated frames.
@@ -70,6 +82,8 @@ impl Default for RunnerConfig {
             max_frames_per_run: 0,
             repeat_on: RepeatOn::Game,
             crash_penalty: 0.0,
+            augment: Augment::None,
+            augment_seed: 0,
         }
     }
 }
@@ -99,6 +113,10 @@ pub struct Episode<E> {
     prev_action: Option<Action>,
     figures: RunFigures,
     ended: bool,
+    /// Draws the augmentation's shifts (nothing is drawn without one).
+    augment_rng: StdRng,
+    /// The shift of the current frame's image as the policy sees it.
+    shift: Shift,
 }
 
 impl<E: Environment> Episode<E> {
@@ -115,6 +133,8 @@ impl<E: Environment> Episode<E> {
             ));
         }
         let frame = env.reset(to)?;
+        let mut augment_rng = StdRng::seed_from_u64(config.augment_seed);
+        let shift = config.augment.draw(&mut augment_rng);
         Ok(Self {
             figures: RunFigures::new(&frame.telemetry),
             env,
@@ -123,6 +143,8 @@ impl<E: Environment> Episode<E> {
             state: model.initial_state(),
             prev_action: None,
             ended: false,
+            augment_rng,
+            shift,
         })
     }
 
@@ -136,13 +158,15 @@ impl<E: Environment> Episode<E> {
         };
         self.prev_action = None;
         self.ended = false;
+        self.shift = self.config.augment.draw(&mut self.augment_rng);
         Ok(())
     }
 
-    /// What the policy sees now (a copy: e.g. a rollout's bootstrap observation).
+    /// What the policy sees now (a copy: e.g. a rollout's bootstrap observation), augmented as
+    /// the next decision's will be.
     pub fn observation(&self) -> PolicyInput {
         PolicyInput {
-            image: self.frame.image.clone(),
+            image: self.seen(self.frame.image.clone()),
             speed_mps: self.frame.telemetry.speed_mps,
             prev_action: self.prev_action,
         }
@@ -153,7 +177,7 @@ impl<E: Environment> Episode<E> {
         &self.state
     }
 
-    /// The frame the policy sees now.
+    /// The frame the policy sees now, as the game rendered it (before any augmentation).
     pub fn frame(&self) -> &GameFrame {
         &self.frame
     }
@@ -182,6 +206,13 @@ impl<E: Environment> Episode<E> {
         Ok(one.remove(0)?)
     }
 
+    /// `image` (the current frame's) as the policy sees it: shifted when augmenting.
+    fn seen(&self, image: Vec<u8>) -> Vec<u8> {
+        let welcome = self.env.welcome();
+        let (width, height) = (welcome.image_width as usize, welcome.image_height as usize);
+        self.shift.apply(image, width, height)
+    }
+
     /// Frames the next decision holds its action for.
     fn repeat(&self) -> u32 {
         let limit = self.config.max_frames_per_run;
@@ -208,6 +239,7 @@ impl<E: Environment> Episode<E> {
             reward += frame_reward;
         }
         self.frame = stepped.frame;
+        self.shift = self.config.augment.draw(&mut self.augment_rng);
         self.state = next;
         self.prev_action = Some(action);
         (reward, stepped.frames.len() as u32)
@@ -263,11 +295,14 @@ pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
     }
     let observations: Vec<PolicyInput> = episodes
         .iter_mut()
-        .map(|e| PolicyInput {
+        .map(|e| {
             // The step's answer replaces the frame; the image moves into the observation.
-            image: std::mem::take(&mut e.frame.image),
-            speed_mps: e.frame.telemetry.speed_mps,
-            prev_action: e.prev_action,
+            let image = std::mem::take(&mut e.frame.image);
+            PolicyInput {
+                image: e.seen(image),
+                speed_mps: e.frame.telemetry.speed_mps,
+                prev_action: e.prev_action,
+            }
         })
         .collect();
     let states: Vec<&LstmState> = episodes.iter().map(|e| &e.state).collect();
@@ -395,6 +430,66 @@ mod tests {
         assert_eq!(game_side, drive(on(RepeatOn::Client), 2, 12));
         assert!(game_side.iter().all(|&(_, frames, _)| frames == 4));
         assert!(game_side.iter().any(|&(reward, _, _)| reward != 0.0));
+    }
+
+    /// The shift (at most `SHIFT_PAD` px, edges replicated) that makes `seen` out of `rendered`.
+    fn shift_between(rendered: &[u8], seen: &[u8]) -> Option<Shift> {
+        let pad = rally_agent::augment::SHIFT_PAD;
+        (-pad..=pad)
+            .flat_map(|dy| (-pad..=pad).map(move |dx| Shift { dx, dy }))
+            .find(|shift| shift.apply(rendered.to_vec(), 32, 32) == seen)
+    }
+
+    /// (image rendered, image the decision saw) of 24 decisions of one game.
+    fn seen_images(augment: Augment) -> Vec<(Vec<u8>, Vec<u8>)> {
+        let model = small_model();
+        let config = RunnerConfig {
+            augment,
+            augment_seed: 11,
+            ..RunnerConfig::default()
+        };
+        let mut episode = Episode::start(game(0), config, &model, ResetTo::Start).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let mut seen = Vec::new();
+        for _ in 0..24 {
+            let rendered = episode.frame().image.clone();
+            let bootstrap = episode.observation().image;
+            let d = episode.decide(&model, Sampling::Sample, &mut rng).unwrap();
+            // A rollout's bootstrap observation is the image its next decision acts on.
+            assert_eq!(bootstrap, d.observation.image);
+            if d.finished.is_some() {
+                episode.reset(ResetTo::Start).unwrap();
+            }
+            seen.push((rendered, d.observation.image));
+        }
+        seen
+    }
+
+    #[test]
+    fn random_shifts_move_what_the_policy_sees_and_none_leaves_it_as_rendered() {
+        for (rendered, seen) in seen_images(Augment::None) {
+            assert_eq!(rendered, seen);
+        }
+        let shifted = seen_images(Augment::RandomShift);
+        for (i, (rendered, seen)) in shifted.iter().enumerate() {
+            assert!(
+                shift_between(rendered, seen).is_some(),
+                "decision {i}: not a shift of the rendered image by at most 4 px"
+            );
+        }
+        let moved = shifted.iter().filter(|(r, s)| r != s).count();
+        assert!(
+            moved > shifted.len() / 2,
+            "{moved} of {} moved",
+            shifted.len()
+        );
+        assert_eq!(shifted, seen_images(Augment::RandomShift), "seeded");
+    }
+
+    #[test]
+    fn runs_are_not_augmented_unless_asked() {
+        // Evaluation and explanations build their RunnerConfig from the default.
+        assert_eq!(RunnerConfig::default().augment, Augment::None);
     }
 
     #[test]

@@ -14,4 +14,4 @@ pub use expert::Expert;
 pub use game::{
     EndReason, Frame, Game, GameConfig, ResetPosition, SimError, Telemetry, FRAME_RATE_HZ,
 };
-pub use stage::{RoadPoint, Stage, StageError};
+pub use stage::{RoadPoint, Stage, StageError, TrackPart, TrackSpec, TrackSpecError};

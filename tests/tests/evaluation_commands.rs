@@ -239,3 +239,121 @@ fn bench_compute_prints_a_positive_limit() {
     let refused = rally_fails(&["bench", "compute", "--batch", "0"]);
     assert!(refused.contains("--batch"), "{refused}");
 }
+
+/// The rows of a CSV file as maps from column name to value.
+fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    lines
+        .filter(|l| !l.trim().is_empty())
+        .map(|line| {
+            let values = line.split(',').map(str::to_string);
+            header.iter().map(|h| h.to_string()).zip(values).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "train",
+        "--track",
+        "coast,snow",
+        "--name",
+        "two",
+        "--runs-dir",
+        dir.path().to_str().unwrap(),
+        "--minutes",
+        "0.3",
+        "--workers",
+        "1",
+        "--envs-per-worker",
+        "2",
+        "--no-progress",
+    ];
+    args.extend(MODEL);
+    rally(&args);
+    let run = dir.path().join("two");
+
+    // Game 0 drives coast, game 1 snow: every run is on one of them, and both have runs.
+    let runs = csv_rows(&run.join("runs.csv"));
+    let on = |stage: &str| runs.iter().filter(|r| r["stage"] == stage).count() as u64;
+    assert_eq!(on("coast") + on("snow"), runs.len() as u64);
+    assert!(on("coast") > 0 && on("snow") > 0, "runs: {runs:?}");
+
+    // stages.csv: at each status, the stages' run counts add up to metrics.csv's.
+    let stages = csv_rows(&run.join("stages.csv"));
+    let metrics = csv_rows(&run.join("metrics.csv"));
+    let mut checked = 0;
+    for row in &metrics {
+        let at = |r: &std::collections::BTreeMap<String, String>| {
+            r["uptime_s"] == row["uptime_s"] && r["env_steps"] == row["env_steps"]
+        };
+        let per_stage: u64 = stages
+            .iter()
+            .filter(|r| at(r))
+            .map(|r| r["runs_total"].parse::<u64>().unwrap())
+            .sum();
+        let total: u64 = row["runs_total"].parse().unwrap();
+        if total > 0 {
+            assert_eq!(per_stage, total, "at {row:?}");
+            checked += 1;
+        }
+    }
+    assert!(checked > 0, "no status with finished runs");
+    // The last row of each stage counts that stage's runs in runs.csv.
+    for stage in ["coast", "snow"] {
+        let last = stages.iter().rev().find(|r| r["stage"] == stage).unwrap();
+        assert_eq!(
+            last["runs_total"].parse::<u64>().unwrap(),
+            on(stage),
+            "{stage}"
+        );
+    }
+
+    // One evaluation row per stage, and a table of all of them.
+    let out = dir.path().join("eval");
+    let printed = rally(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--track",
+        "coast,snow",
+        "--runs",
+        "1",
+        "--max-steps",
+        "60",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(printed.contains("all stages"), "{printed}");
+    for stage in ["coast", "snow"] {
+        assert!(
+            printed.matches(&format!("| {stage} |")).count() >= 2,
+            "{printed}"
+        );
+        let folder = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| {
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with(&format!("{stage}-v"))
+            })
+            .unwrap_or_else(|| panic!("no evaluation folder of {stage} in {}", out.display()));
+        assert_eq!(read_json(&folder.join("summary.json"))["stage"], stage);
+    }
+
+    // One curve per stage.
+    let plots = dir.path().join("plots");
+    rally(&[
+        "plot",
+        run.to_str().unwrap(),
+        "--out",
+        plots.to_str().unwrap(),
+    ]);
+    assert!(std::fs::metadata(plots.join("stages.png")).unwrap().len() > 1000);
+}

@@ -1,7 +1,8 @@
 //! The layers of the two state encoders and the two policy heads, and their names.
 //!
-//! All layer sizes are in this file's constants ([`PAPER_CONVS`], [`MNIH_CONVS`], [`FC_SIZE`]);
-//! `docs/agent.md` gives the reasoning.
+//! All layer sizes are in this file's constants ([`PAPER_CONVS`], [`MNIH_CONVS`],
+//! [`IMPALA_STACKS`], [`IMPALA_RESIDUAL_BLOCKS`], [`FC_SIZE`]); `docs/agent.md` gives the
+//! reasoning. The IMPALA encoder's layers are built in `impala.rs`.
 
 use strum::VariantNames;
 
@@ -59,14 +60,23 @@ pub const MNIH_CONVS: [ConvLayer; 2] = [
     },
 ];
 
-/// Width of the fully connected layer after the convolutions (both encoders).
+/// Output channels of the IMPALA encoder's three stacks (Espeholt et al. 2018's "deep" network,
+/// as in Procgen, Cobbe et al. 2019). Each stack: a 3x3 convolution (stride 1, padding 1), a 3x3
+/// max pooling of stride 2 (padding 1), then [`IMPALA_RESIDUAL_BLOCKS`] residual blocks. On
+/// 84x84: 42, 21, 11, so 32 x 11 x 11 = 3872 features.
+pub const IMPALA_STACKS: [i64; 3] = [16, 32, 32];
+
+/// Residual blocks per IMPALA stack, each `x + conv(relu(conv(relu(x))))` with 3x3 convolutions.
+pub const IMPALA_RESIDUAL_BLOCKS: usize = 2;
+
+/// Width of the fully connected layer after the convolutions (every encoder).
 pub const FC_SIZE: i64 = 256;
 
 /// Scale of the policy head's initial weights (PyTorch's default initialisation times this), so
 /// that the initial policy is close to uniform.
 pub const POLICY_INIT_SCALE: f64 = 0.01;
 
-/// Which state encoder. Its name (`paper`, `mnih`) is the same in configs, on the command line
+/// Which state encoder. Its name (`paper`, `mnih`, `impala`) is the same in configs, on the command line
 /// and in model ids.
 #[derive(
     Clone,
@@ -95,6 +105,9 @@ pub enum EncoderKind {
     Paper,
     /// Mnih et al. 2016's ([`MNIH_CONVS`]).
     Mnih,
+    /// Espeholt et al. 2018's residual network, Procgen's choice for generalising to unseen
+    /// levels ([`IMPALA_STACKS`]).
+    Impala,
 }
 
 impl EncoderKind {
@@ -110,10 +123,13 @@ impl EncoderKind {
         }
     }
 
+    /// The plain convolutions of the paper's and Mnih's encoders; empty for the IMPALA encoder,
+    /// whose residual stacks are not a chain of [`ConvLayer`]s.
     pub fn conv_layers(self) -> &'static [ConvLayer] {
         match self {
             EncoderKind::Paper => &PAPER_CONVS,
             EncoderKind::Mnih => &MNIH_CONVS,
+            EncoderKind::Impala => &[],
         }
     }
 }
@@ -186,7 +202,7 @@ mod tests {
 
     #[test]
     fn names_parse_and_print_the_same() {
-        for kind in [EncoderKind::Paper, EncoderKind::Mnih] {
+        for kind in [EncoderKind::Paper, EncoderKind::Mnih, EncoderKind::Impala] {
             assert_eq!(kind.name().parse::<EncoderKind>().unwrap(), kind);
             assert_eq!(kind.to_string(), kind.name());
         }
@@ -198,7 +214,7 @@ mod tests {
         let err = "lstm".parse::<EncoderKind>().unwrap_err();
         assert_eq!(
             err.to_string(),
-            r#"unknown encoder "lstm" (expected one of paper, mnih)"#
+            r#"unknown encoder "lstm" (expected one of paper, mnih, impala)"#
         );
         assert!("Discrete".parse::<HeadKind>().is_err());
     }

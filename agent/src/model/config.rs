@@ -1,6 +1,7 @@
 //! What network to build ([`ModelConfig`]) and the id that names it on the bus.
 
-use super::architecture::{EncoderKind, HeadKind, FC_SIZE};
+use super::architecture::{EncoderKind, HeadKind, FC_SIZE, IMPALA_STACKS};
+use super::impala;
 use crate::error::AgentError;
 
 /// What network to build. The id ([`ModelConfig::id`]) goes into every bus message.
@@ -59,6 +60,13 @@ impl ModelConfig {
     /// (channels, height, width) after the convolutions, or an error when the image is too small.
     pub fn conv_output(&self) -> Result<(i64, i64, i64), AgentError> {
         let (mut c, mut h, mut w) = (3, self.image_height, self.image_width);
+        if self.encoder == EncoderKind::Impala {
+            // Every stack keeps the size in its convolutions and halves it in its pooling.
+            for _ in IMPALA_STACKS {
+                (h, w) = (impala::stack_output(h), impala::stack_output(w));
+            }
+            return Ok((IMPALA_STACKS[IMPALA_STACKS.len() - 1], h, w));
+        }
         for (i, l) in self.encoder.conv_layers().iter().enumerate() {
             h = (h - l.kernel) / l.stride + 1;
             w = (w - l.kernel) / l.stride + 1;
@@ -125,6 +133,9 @@ mod tests {
         assert_eq!(ModelConfig::default().conv_output().unwrap(), (64, 7, 7));
         let mnih = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
         assert_eq!(mnih.conv_output().unwrap(), (32, 9, 9));
+        let impala = ModelConfig::new(EncoderKind::Impala, HeadKind::Discrete);
+        assert_eq!(impala.conv_output().unwrap(), (32, 11, 11));
+        assert_eq!(impala.id(), "impala/discrete");
         let tiny = ModelConfig {
             image_width: 20,
             image_height: 20,

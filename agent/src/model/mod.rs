@@ -1,8 +1,10 @@
-//! The actor-critic network: a state encoder (the paper's or Mnih et al.'s convolutions, a fully
-//! connected layer, an LSTM whose input also carries the speed and the previous action), a policy
-//! head (softmax over the 32 classes, or continuous controls) and a value head.
+//! The actor-critic network: a state encoder (the paper's or Mnih et al.'s convolutions, or the
+//! IMPALA residual stacks; then a fully connected layer and an LSTM whose input also carries the
+//! speed and the previous action), a policy head (softmax over the 32 classes, or continuous
+//! controls) and a value head.
 //!
 //! - [`architecture`]: the layer tables of the encoders and heads, and their names;
+//! - [`impala`]: the IMPALA encoder's residual stacks;
 //! - [`config`]: [`ModelConfig`], what network to build and its id on the bus;
 //! - [`policy_input`]: [`PolicyInput`], what the policy sees at one step;
 //! - [`lstm`]: [`LstmState`], the recurrent state carried across rollouts;
@@ -22,13 +24,15 @@
 pub mod architecture;
 pub mod config;
 pub mod head;
+pub mod impala;
 pub mod lstm;
 pub mod network;
 pub mod policy_input;
 pub mod sampling;
 
 pub use architecture::{
-    ConvLayer, EncoderKind, HeadKind, FC_SIZE, MNIH_CONVS, PAPER_CONVS, POLICY_INIT_SCALE,
+    ConvLayer, EncoderKind, HeadKind, FC_SIZE, IMPALA_RESIDUAL_BLOCKS, IMPALA_STACKS, MNIH_CONVS,
+    PAPER_CONVS, POLICY_INIT_SCALE,
 };
 pub use config::ModelConfig;
 pub use head::{continuous_target, LOG_STD_MAX, LOG_STD_MIN, PRE_SQUASH_BOUND};

@@ -7,8 +7,9 @@ use std::fmt;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use super::architecture::{ConvLayer, HeadKind, FC_SIZE, POLICY_INIT_SCALE};
+use super::architecture::{ConvLayer, EncoderKind, HeadKind, FC_SIZE, POLICY_INIT_SCALE};
 use super::config::ModelConfig;
+use super::impala::ImpalaConvs;
 use super::lstm::{Lstm, LstmState};
 use super::policy_input::PolicyInput;
 use crate::actions::{Action, NUM_CLASSES};
@@ -30,7 +31,10 @@ pub struct ActorCritic {
     pub(super) config: ModelConfig,
     pub(super) device: Device,
     vs: nn::VarStore,
+    /// The paper's or Mnih's convolutions (empty for the IMPALA encoder).
     pub(crate) convs: Vec<(nn::Conv2D, ConvLayer)>,
+    /// The IMPALA encoder's residual stacks (only for that encoder).
+    pub(crate) impala: Option<ImpalaConvs>,
     pub(crate) fc: nn::Linear,
     lstm: Lstm,
     policy: nn::Linear,
@@ -80,6 +84,8 @@ impl ActorCritic {
             convs.push((conv, *l));
             in_channels = l.out_channels;
         }
+        let impala =
+            (config.encoder == EncoderKind::Impala).then(|| ImpalaConvs::new(&root, in_channels));
         let (c, h, w) = config.conv_output()?;
         let fc = nn::linear(&root / "fc", c * h * w, FC_SIZE, Default::default());
         let hidden = config.lstm_size;
@@ -115,6 +121,7 @@ impl ActorCritic {
             device,
             vs,
             convs,
+            impala,
             fc,
             lstm,
             policy,
@@ -254,7 +261,10 @@ impl ActorCritic {
 
     /// The convolutions and the fully connected layer: `[N, 3, H, W]` -> `[N, FC_SIZE]`.
     pub fn encode(&self, images: &Tensor) -> Tensor {
-        let mut x = images.shallow_clone();
+        let mut x = match &self.impala {
+            Some(impala) => impala.forward(images),
+            None => images.shallow_clone(),
+        };
         for (conv, l) in &self.convs {
             x = conv.forward(&x).relu();
             if l.pool > 1 {
@@ -404,5 +414,17 @@ mod tests {
             ..Default::default()
         };
         assert!(ActorCritic::try_new(&tiny, Device::Cpu).is_err());
+    }
+
+    #[test]
+    fn impala_sizes() {
+        let cfg = ModelConfig::new(EncoderKind::Impala, HeadKind::Discrete);
+        let m = ActorCritic::new(&cfg, Device::Cpu);
+        // Convolutions: stack 1 448 + 4 * 2320, stack 2 4640 + 4 * 9248, stack 3 5 * 9248;
+        // fc 3872 * 256 + 256; lstm, policy and value as Mnih's.
+        let convs = 448 + 4 * 2320 + 4640 + 4 * 9248 + 5 * 9248;
+        assert_eq!(m.num_parameters(), convs + 991_488 + 560_128 + 8224 + 257);
+        let x = Tensor::zeros([3, 3, 84, 84], (Kind::Float, Device::Cpu));
+        assert_eq!(m.encode(&x).size(), [3, FC_SIZE]);
     }
 }

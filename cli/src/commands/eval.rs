@@ -3,13 +3,14 @@
 
 use super::printer::Printer;
 use super::shared::RespawnArg;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_agent::Sampling;
 use rally_cluster::experiment::evaluate_shown;
 use rally_cluster::policy::{load_policy, run_folder_of, trained_action_repeat};
 use rally_eval::{EvalConfig, EvalStart, SpeedLimit};
-use rally_sim::Stage;
+use rally_records::eval::TABLE_HEADER;
+use rally_sim::{Stage, TrackPart, TrackSpec};
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -18,8 +19,10 @@ pub struct Args {
     /// A checkpoint file, or a run folder (its latest checkpoint).
     #[arg(long, value_name = "PATH")]
     pub checkpoint: PathBuf,
-    /// A built-in stage name (training or held-out, see `rally track list`) or a stage file.
-    #[arg(long, default_value = "coast")]
+    /// Stages to evaluate on, one table row each: a built-in name (see `rally track list`),
+    /// `generated:SEED`, a stage file, or a comma list of them; `training`, `held-out` and
+    /// `all` name the built-in groups, and `generated:A..B` the generated stages A to B-1.
+    #[arg(long, default_value = "coast", value_name = "SPEC")]
     pub track: String,
     #[arg(long, default_value_t = 10)]
     pub runs: usize,
@@ -44,7 +47,8 @@ pub struct Args {
     /// Game frames each action is held for (default: the run's config.toml, else 4).
     #[arg(long, value_name = "FRAMES")]
     pub action_repeat: Option<u32>,
-    /// Where summary.json and runs.csv go (default: <run folder>/eval/<track>-v<version>).
+    /// Where summary.json and runs.csv go (default: <run folder>/eval/<track>-v<version>; with
+    /// several stages, one folder per stage under it).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -70,33 +74,76 @@ pub fn run(args: Args) -> Result<()> {
         },
         max_steps_per_run: args.max_steps,
     };
-    let stage = Arc::new(
-        Stage::load(&args.track).with_context(|| format!("cannot load stage {:?}", args.track))?,
-    );
     let label = if args.untrained {
         "untrained".to_string()
     } else {
         format!("v{}", policy.version)
     };
-    println!(
-        "evaluating {} ({label}, {}, action repeat {}) on {} ({:.2} km): {} runs, start {:?}, speed limit {}",
-        policy.file.display(),
-        policy.model.id(),
-        config.action_repeat,
-        stage.name(),
-        stage.length_m() / 1000.0,
-        config.runs,
-        args.respawn,
-        config.speed_limit
-    );
-    let report = evaluate_shown(&mut Printer::default(), &policy.model, stage, &config)?;
-    print!("{}", report.table());
-    let out = args.out.unwrap_or_else(|| {
-        run_folder_of(&policy.file)
-            .join("eval")
-            .join(format!("{}-{label}", report.stage))
-    });
-    report.write(&out)?;
-    println!("wrote {0}/summary.json and {0}/runs.csv", out.display());
+    let stages = eval_stages(&args.track)?;
+    let mut rows = String::new();
+    for name in &stages {
+        let stage =
+            Arc::new(Stage::load(name).with_context(|| format!("cannot load stage {name:?}"))?);
+        println!(
+            "evaluating {} ({label}, {}, action repeat {}) on {} ({:.2} km): {} runs, start {:?}, speed limit {}",
+            policy.file.display(),
+            policy.model.id(),
+            config.action_repeat,
+            stage.name(),
+            stage.length_m() / 1000.0,
+            config.runs,
+            args.respawn,
+            config.speed_limit
+        );
+        let report = evaluate_shown(&mut Printer::default(), &policy.model, stage, &config)?;
+        print!("{}", report.table());
+        rows.push_str(&report.table_row());
+        let folder = format!("{}-{label}", file_part(&report.stage));
+        let out = match (&args.out, stages.len()) {
+            (Some(out), 1) => out.clone(),
+            (Some(out), _) => out.join(folder),
+            (None, _) => run_folder_of(&policy.file).join("eval").join(folder),
+        };
+        report.write(&out)?;
+        println!("wrote {0}/summary.json and {0}/runs.csv", out.display());
+    }
+    if stages.len() > 1 {
+        println!("\nall stages ({label}):\n{TABLE_HEADER}{rows}");
+    }
     Ok(())
+}
+
+/// The stages `--track` names, in order (see its help).
+fn eval_stages(spec: &str) -> Result<Vec<String>> {
+    let mut stages = Vec::new();
+    for item in spec.split(',').map(str::trim) {
+        match item {
+            "training" => stages.extend(Stage::TRAINING.map(String::from)),
+            "held-out" => stages.extend(Stage::HELD_OUT.map(String::from)),
+            "all" => stages.extend(Stage::built_in_names().into_iter().map(String::from)),
+            _ => match TrackSpec::parse(item)?.parts() {
+                [TrackPart::GeneratedPool(pool)] if pool.end - pool.start <= MAX_EVAL_POOL => {
+                    stages.extend(pool.clone().map(|seed| format!("generated:{seed}")))
+                }
+                [TrackPart::GeneratedPool(pool)] => bail!(
+                    "--track {item}: {} generated stages; evaluate at most {MAX_EVAL_POOL} at once",
+                    pool.end - pool.start
+                ),
+                _ => stages.push(item.to_string()),
+            },
+        }
+    }
+    Ok(stages)
+}
+
+/// The most generated stages one `rally eval` drives (each is a full evaluation).
+const MAX_EVAL_POOL: u64 = 50;
+
+/// A stage name as a folder name: `generated:12` -> `generated-12`, a file path -> its stem.
+fn file_part(stage: &str) -> String {
+    std::path::Path::new(stage)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or(stage)
+        .replace(':', "-")
 }

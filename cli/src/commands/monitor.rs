@@ -131,7 +131,8 @@ fn render(s: &Status) -> String {
         r.mean_distance_m,
         r.mean_speed_kmh,
         r.hits_per_km
-    ) + &s
+    ) + &rally_cluster::local::stages_part(s)
+        + &s
         .learning
         .as_ref()
         .map(|l| format!(" | {l} | lr {:.2e}", s.learning_rate))

@@ -4,7 +4,7 @@
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use rally_actor::{GradDtype, Respawn};
-use rally_agent::{DeviceChoice, EncoderKind, HeadKind, RewardKind};
+use rally_agent::{Augment, DeviceChoice, EncoderKind, HeadKind, RewardKind};
 use rally_cluster::{Overrides, RunConfig};
 use rally_runner::RepeatOn;
 use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
@@ -31,7 +31,7 @@ pub struct CommonArgs {
     /// zenoh config file (json5), used as the base of the session's configuration.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
-    /// State encoder: paper or mnih.
+    /// State encoder: paper, mnih or impala.
     #[arg(long)]
     pub encoder: Option<EncoderKind>,
     /// Policy head: discrete or continuous.
@@ -46,14 +46,19 @@ pub struct CommonArgs {
     /// Subtracted from the reward of a decision that ends its run in a crash (0: none).
     #[arg(long, value_name = "REWARD")]
     pub crash_penalty: Option<f32>,
+    /// Image augmentation of what training workers see: none or random-shift (up to 4 px).
+    #[arg(long)]
+    pub augment: Option<Augment>,
     /// Where runs restart.
     #[arg(long, value_enum)]
     pub respawn: Option<RespawnArg>,
     /// Precision of the gradients on the bus: f32 or bf16.
     #[arg(long, value_parser = serde_name::<GradDtype>)]
     pub grad_dtype: Option<GradDtype>,
-    /// Stage (built-in name or file) the games are asked for.
-    #[arg(long)]
+    /// Stages the games drive: a built-in name or file, a comma list (games spread over
+    /// them), `training` (coast,mountain,snow), or a generated pool (`generated` is
+    /// `generated:0..100`; a fresh stage every run).
+    #[arg(long, value_name = "SPEC")]
     pub track: Option<String>,
     /// Game frames each action is held for (1: decide every frame).
     #[arg(long, value_name = "FRAMES")]
@@ -88,6 +93,7 @@ impl CommonArgs {
             .set_all(&["model.image_width", "model.image_height"], side)
             .set("actor.reward", self.reward)
             .set("actor.crash_penalty", self.crash_penalty)
+            .set("actor.augment", self.augment)
             .set("actor.respawn", self.respawn.map(RespawnArg::strategy))
             .set("actor.grad_dtype", self.grad_dtype)
             .set("actor.stage", self.track.as_ref())

@@ -4,6 +4,9 @@
 mod build;
 mod file;
 pub mod generate;
+mod set;
+
+pub use set::{TrackPart, TrackSpec, TrackSpecError, DEFAULT_GENERATED_POOL};
 
 use crate::math::{Vec2, Vec3};
 use crate::world::{Barrier, RoadSample, Scene, SideObject, Surface, Theme};
