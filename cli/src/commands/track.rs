@@ -13,7 +13,7 @@ pub struct Args {
 
 #[derive(Subcommand, Debug)]
 pub enum Action {
-    /// Lists the built-in stages with their lengths.
+    /// Lists the built-in stages with their lengths, and the family of generated ones.
     List,
     /// Writes a top-down map of a stage and prints its figures.
     Show(ShowArgs),
@@ -21,7 +21,8 @@ pub enum Action {
 
 #[derive(ClapArgs, Debug)]
 pub struct ShowArgs {
-    /// A built-in stage name (coast, mountain, snow, desert, forest) or a stage file.
+    /// A built-in stage name (coast, mountain, snow, desert, forest), a generated stage
+    /// (generated:SEED or generated:SEED:THEME) or a stage file.
     pub name: String,
     /// Where to write the map.
     #[arg(long, default_value = "map.png")]
@@ -42,11 +43,16 @@ pub fn run(args: Args) -> Result<()> {
                     "held-out"
                 };
                 println!(
-                    "{name:10} {:6.2} km  {role:9} {}",
+                    "{name:14} {:6.2} km  {role:9} {}",
                     stage.length_m() / 1000.0,
                     stage.description()
                 );
             }
+            println!(
+                "{:14} {:>6} km  {:9} any seed; theme by seed % 5 (coast, mountain, snow, desert, \
+                 forest) or generated:SEED:THEME; never a shipped layout",
+                "generated:SEED", "2-8", "generated"
+            );
             Ok(())
         }
         Action::Show(show) => run_show(show),
