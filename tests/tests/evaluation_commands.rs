@@ -357,3 +357,49 @@ fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
     ]);
     assert!(std::fs::metadata(plots.join("stages.png")).unwrap().len() > 1000);
 }
+
+#[test]
+fn a_generated_pool_gives_each_run_a_stage_of_the_pool() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "train",
+        "--track",
+        "generated:20..40",
+        "--name",
+        "pool",
+        "--runs-dir",
+        dir.path().to_str().unwrap(),
+        "--minutes",
+        "0.25",
+        "--workers",
+        "1",
+        "--envs-per-worker",
+        "2",
+        "--no-progress",
+    ];
+    args.extend(MODEL);
+    rally(&args);
+    let runs = csv_rows(&dir.path().join("pool").join("runs.csv"));
+    let seeds: std::collections::BTreeSet<u64> = runs
+        .iter()
+        .map(|r| {
+            let seed = r["stage"]
+                .strip_prefix("generated:")
+                .unwrap_or_else(|| panic!("{r:?}"));
+            seed.parse().unwrap()
+        })
+        .collect();
+    assert!(seeds.iter().all(|s| (20..40).contains(s)), "{seeds:?}");
+    // A fresh draw per run: two games and several runs cover several stages of the pool.
+    assert!(
+        runs.len() >= 4 && seeds.len() >= 3,
+        "{} runs on {seeds:?}",
+        runs.len()
+    );
+    // One family in the per-stage figures.
+    let stages = csv_rows(&dir.path().join("pool").join("stages.csv"));
+    assert!(
+        stages.iter().all(|r| r["stage"] == "generated"),
+        "{stages:?}"
+    );
+}
