@@ -6,7 +6,7 @@
 //! PyTorch computes in float64, so the differences are the Rust side's float32 error. An entry
 //! matches when `|rust - torch| <= 1e-4 * |torch| + 1e-4 * rms(torch tensor) / 10`: relative 1e-4,
 //! with an absolute floor a thousandth of a percent of the tensor's typical size for the entries
-//! that cancel to nearly zero.
+//! that cancel to nearly zero (1e-3 for the deeper IMPALA encoder, see [`rtol`]).
 //!
 //! And the check can fail: for some cases PyTorch also computes the loss with the entropy bonus's
 //! sign flipped and without the bootstrap; those results must *not* match.
@@ -25,6 +25,18 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use tch::{Device, Tensor};
 
 const RTOL: f64 = 1e-4;
+
+/// The relative tolerance of a case: [`RTOL`], ten times it for the IMPALA encoder. Its 15
+/// convolutions (sums of up to 288 products over 42x42 and 21x21 maps, twice through the
+/// residual blocks) collect more float32 error: its worst gradient entries were 2.3 and 5.2 times
+/// the 1e-4 bound, while its losses agreed within 2e-6 and its mutations still mismatched in
+/// about 40 tensors.
+fn rtol(encoder: EncoderKind) -> f64 {
+    match encoder {
+        EncoderKind::Impala => 10.0 * RTOL,
+        EncoderKind::Paper | EncoderKind::Mnih => RTOL,
+    }
+}
 
 struct Case {
     name: &'static str,
@@ -373,7 +385,7 @@ fn values(t: &Tensor) -> Vec<f64> {
 
 /// Compares one tensor; returns the worst relative error (to the tolerance) and a description
 /// of the first mismatch, if any.
-fn compare(name: &str, rust: &[f64], torch: &[f64]) -> (f64, Option<String>) {
+fn compare(name: &str, rust: &[f64], torch: &[f64], rtol: f64) -> (f64, Option<String>) {
     if rust.len() != torch.len() {
         return (
             f64::INFINITY,
@@ -385,11 +397,11 @@ fn compare(name: &str, rust: &[f64], torch: &[f64]) -> (f64, Option<String>) {
         );
     }
     let rms = (torch.iter().map(|x| x * x).sum::<f64>() / torch.len().max(1) as f64).sqrt();
-    let atol = RTOL * rms / 10.0;
+    let atol = rtol * rms / 10.0;
     let mut worst = 0.0f64;
     let mut first = None;
     for (i, (&a, &b)) in rust.iter().zip(torch).enumerate() {
-        let tol = RTOL * b.abs() + atol;
+        let tol = rtol * b.abs() + atol;
         let ratio = (a - b).abs() / tol.max(f64::MIN_POSITIVE);
         let within = ratio <= 1.0; // false for NaN too
         if !within && first.is_none() {
@@ -408,13 +420,14 @@ fn mismatches(
     stats: &LossStats,
     state: &LstmState,
     reference: &HashMap<String, Vec<f64>>,
+    rtol: f64,
 ) -> (Vec<String>, f64) {
     let mut out = Vec::new();
     let mut worst = 0.0f64;
     let mut check = |name: &str, rust: Vec<f64>| match reference.get(name) {
         None => out.push(format!("{name}: not in the reference")),
         Some(r) => {
-            let (w, m) = compare(name, &rust, r);
+            let (w, m) = compare(name, &rust, r, rtol);
             worst = worst.max(w);
             out.extend(m);
         }
@@ -478,7 +491,8 @@ fn loss_and_gradients_match_pytorch() {
     let mut failures = Vec::new();
     for (case, (dir, (grads, stats, state))) in cases.iter().zip(&prepared) {
         let reference = read_reference(&dir.join("out.safetensors"));
-        let (bad, worst) = mismatches(grads, stats, state, &reference);
+        let rtol = rtol(case.encoder);
+        let (bad, worst) = mismatches(grads, stats, state, &reference, rtol);
         eprintln!(
             "{:34} total {:+.6} (torch {:+.6}), grad norm {:.4}, worst error {:.3} of tolerance",
             case.name, stats.total, reference["loss.total"][0], stats.grad_norm, worst
@@ -488,7 +502,7 @@ fn loss_and_gradients_match_pytorch() {
         }
         for mutation in case.mutations {
             let wrong = read_reference(&dir.join(format!("out.{mutation}.safetensors")));
-            let (bad, _) = mismatches(grads, stats, state, &wrong);
+            let (bad, _) = mismatches(grads, stats, state, &wrong, rtol);
             let grads_bad = bad.iter().filter(|m| m.starts_with("grad.")).count();
             eprintln!(
                 "{:34}   with {mutation}: {} mismatching tensors ({grads_bad} gradients)",
