@@ -3,7 +3,12 @@
 //!
 //! [`evaluate`] drives [`EvalConfig::runs`] runs of one stage with one network; its
 //! [`EvalReport`] (the records crate's summary) holds every run and the figures, and writes
-//! them as CSV and JSON.
+//! them as CSV and JSON. [`evaluate_expert`] drives the same runs with the expert driver
+//! instead: the ceiling a policy's figures are read against.
+
+mod expert;
+
+pub use expert::{evaluate_expert, EXPERT_MODEL};
 
 use rally_agent::{ActorCritic, AgentError, Sampling};
 use rally_game_bridge::{LocalGame, LocalOptions, ResetTo};
@@ -153,12 +158,7 @@ pub fn evaluate(
     config: &EvalConfig,
     mut on_run: impl FnMut(&EvalRun),
 ) -> Result<EvalReport, EvalError> {
-    if config.runs == 0 {
-        return Err(EvalError::Config("runs must be at least 1".into()));
-    }
-    if config.action_repeat == 0 {
-        return Err(EvalError::Config("action_repeat must be at least 1".into()));
-    }
+    check(config)?;
     let model_cfg = model.config();
     let options = LocalOptions {
         image_width: model_cfg.image_width as u32,
@@ -186,8 +186,7 @@ pub fn evaluate(
     };
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut episode = Episode::start(game, runner, model, at)?;
-    let mut segments = StageSegments::new(stage.length_m());
-    let mut runs = Vec::with_capacity(config.runs);
+    let mut log = RunLog::new(&stage, config.runs);
     for run in 0..config.runs {
         if run > 0 {
             episode.reset(at).map_err(RunnerError::from)?;
@@ -197,22 +196,58 @@ pub fn evaluate(
                 break finished;
             }
         };
-        let record = finished.to_eval_run(run);
-        segments.add_span(record.start_m, record.end_m);
+        log.add(finished.to_eval_run(run), &mut on_run);
+    }
+    Ok(log.into_report(&stage, model.id(), config))
+}
+
+/// Checks what every evaluation needs of its configuration.
+fn check(config: &EvalConfig) -> Result<(), EvalError> {
+    if config.runs == 0 {
+        return Err(EvalError::Config("runs must be at least 1".into()));
+    }
+    if config.action_repeat == 0 {
+        return Err(EvalError::Config("action_repeat must be at least 1".into()));
+    }
+    Ok(())
+}
+
+/// An evaluation's runs as they end and the stage's 5 m segments they drove and crashed in:
+/// one bookkeeping for a policy's evaluation and the expert's, so both report alike.
+struct RunLog {
+    runs: Vec<EvalRun>,
+    segments: StageSegments,
+}
+
+impl RunLog {
+    fn new(stage: &Stage, runs: usize) -> Self {
+        RunLog {
+            runs: Vec::with_capacity(runs),
+            segments: StageSegments::new(stage.length_m()),
+        }
+    }
+
+    /// Records a run that ended; `on_run` sees it.
+    fn add(&mut self, record: EvalRun, on_run: &mut impl FnMut(&EvalRun)) {
+        self.segments.add_span(record.start_m, record.end_m);
         if record.crashed {
-            segments.add_crash(record.end_m);
+            self.segments.add_crash(record.end_m);
         }
         on_run(&record);
-        runs.push(record);
+        self.runs.push(record);
     }
-    Ok(EvalReport {
-        stage: stage.name().to_string(),
-        model: model.id(),
-        config: config.clone(),
-        figures: EvalFigures::from_runs(&runs, &segments),
-        runs,
-        segments,
-    })
+
+    /// The report of the runs of `model` (a name) on `stage` under `config`.
+    fn into_report(self, stage: &Stage, model: String, config: &EvalConfig) -> EvalReport {
+        EvalReport {
+            stage: stage.name().to_string(),
+            model,
+            config: config.clone(),
+            figures: EvalFigures::from_runs(&self.runs, &self.segments),
+            runs: self.runs,
+            segments: self.segments,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -1,11 +1,14 @@
 //! `rally experiment`: the paper's comparative evaluations as one command
 //! (`rally_cluster::experiment`): trains each variant of one factor, evaluates them the same
-//! way and writes a report; `speed-limit` sweeps speed caps over a trained policy.
+//! way and writes a report; `generalisation` compares the stages trained on, evaluated on
+//! training and held-out stages beside the untrained network and the expert driver;
+//! `speed-limit` sweeps speed caps over a trained policy.
 
 use super::printer::Printer;
 use super::shared::positive_minutes;
 use anyhow::{Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
+use rally_cluster::experiment::generalisation::{default_eval_tracks, generalisation};
 use rally_cluster::experiment::speed_limit::{speed_limit, SpeedLimitOptions};
 use rally_cluster::experiment::{compare, CompareOptions, Factor};
 use std::path::PathBuf;
@@ -28,24 +31,44 @@ pub enum Study {
     Control(CompareArgs),
     /// Trains and compares the gradients' precision on the bus: bf16 vs f32.
     GradDtype(CompareArgs),
+    /// Trains on coast, on the three training stages and on generated stages, and evaluates
+    /// each on training and held-out stages beside the untrained network and the expert.
+    Generalisation(GeneralisationArgs),
     /// Hits per km against speed caps (and design speeds) for one trained policy, per stage.
     SpeedLimit(SpeedLimitArgs),
 }
 
 #[derive(ClapArgs, Debug)]
 pub struct CompareArgs {
-    /// Training budget of each variant, minutes.
-    #[arg(long, default_value_t = 10.0, value_parser = positive_minutes, allow_negative_numbers = true)]
-    pub minutes: f64,
-    /// Or a budget in env steps (whichever comes first).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
-    pub steps: Option<u64>,
     /// Stage trained and evaluated on.
     #[arg(long, default_value = "coast")]
     pub track: String,
     /// Also evaluate on these stages (e.g. held-out ones), comma-separated.
     #[arg(long, value_delimiter = ',')]
     pub eval_tracks: Vec<String>,
+    #[command(flatten)]
+    pub study: StudyArgs,
+}
+
+#[derive(ClapArgs, Debug)]
+pub struct GeneralisationArgs {
+    /// Stages every variant and reference is evaluated on, comma-separated (default: the
+    /// training stages, then the held-out ones).
+    #[arg(long, value_delimiter = ',', default_values_t = default_eval_tracks())]
+    pub eval_tracks: Vec<String>,
+    #[command(flatten)]
+    pub study: StudyArgs,
+}
+
+/// What every training study takes: budget, seed, evaluation, variants, folder, train flags.
+#[derive(ClapArgs, Debug)]
+pub struct StudyArgs {
+    /// Training budget of each variant, minutes.
+    #[arg(long, default_value_t = 10.0, value_parser = positive_minutes, allow_negative_numbers = true)]
+    pub minutes: f64,
+    /// Or a budget in env steps (whichever comes first).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub steps: Option<u64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Evaluation runs per variant and stage.
@@ -63,6 +86,27 @@ pub struct CompareArgs {
     /// More flags for every `rally train` (after `--`), e.g. `-- --workers 3 --encoder mnih`.
     #[arg(last = true)]
     pub train_args: Vec<String>,
+}
+
+impl StudyArgs {
+    /// The study's options, training on `track` (unused by the generalisation study) and
+    /// evaluating on `eval_tracks`.
+    fn options(self, track: String, eval_tracks: Vec<String>) -> Result<CompareOptions> {
+        Ok(CompareOptions {
+            // Each variant trains in a child process of this very binary.
+            rally_binary: std::env::current_exe().context("cannot find the rally executable")?,
+            minutes: self.minutes,
+            steps: self.steps,
+            track,
+            eval_tracks,
+            seed: self.seed,
+            eval_runs: self.eval_runs,
+            eval_max_steps: self.eval_max_steps,
+            variants: self.variants,
+            out: self.out,
+            train_args: self.train_args,
+        })
+    }
 }
 
 #[derive(ClapArgs, Debug)]
@@ -94,23 +138,21 @@ pub fn run(args: Args) -> Result<()> {
         Study::Respawn(a) => (Factor::Respawn, a),
         Study::Control(a) => (Factor::Control, a),
         Study::GradDtype(a) => (Factor::GradDtype, a),
+        Study::Generalisation(a) => return run_generalisation(a),
         Study::SpeedLimit(a) => return run_speed_limit(a),
     };
-    let options = CompareOptions {
-        // Each variant trains in a child process of this very binary.
-        rally_binary: std::env::current_exe().context("cannot find the rally executable")?,
-        minutes: compare_args.minutes,
-        steps: compare_args.steps,
-        track: compare_args.track,
-        eval_tracks: compare_args.eval_tracks,
-        seed: compare_args.seed,
-        eval_runs: compare_args.eval_runs,
-        eval_max_steps: compare_args.eval_max_steps,
-        variants: compare_args.variants,
-        out: compare_args.out,
-        train_args: compare_args.train_args,
-    };
+    let options = compare_args
+        .study
+        .options(compare_args.track, compare_args.eval_tracks)?;
     let report = compare(factor, &options, &mut Printer::default())?;
+    println!("report {}", report.display());
+    Ok(())
+}
+
+fn run_generalisation(args: GeneralisationArgs) -> Result<()> {
+    // The variants are the stages trained on: there is no one training stage.
+    let options = args.study.options(String::new(), args.eval_tracks)?;
+    let report = generalisation(&options, &mut Printer::default())?;
     println!("report {}", report.display());
     Ok(())
 }
@@ -129,4 +171,77 @@ fn run_speed_limit(args: SpeedLimitArgs) -> Result<()> {
         println!("wrote {}", file.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// `rally experiment`'s arguments alone.
+    #[derive(Parser, Debug)]
+    struct Cli {
+        #[command(subcommand)]
+        study: Study,
+    }
+
+    fn parse(args: &[&str]) -> Result<Study, clap::Error> {
+        let argv = ["experiment"].iter().chain(args).copied();
+        Cli::try_parse_from(argv).map(|cli| cli.study)
+    }
+
+    #[test]
+    fn generalisation_evaluates_on_training_and_held_out_stages_by_default() {
+        let Study::Generalisation(args) = parse(&["generalisation"]).unwrap() else {
+            panic!("not the generalisation study");
+        };
+        assert_eq!(
+            args.eval_tracks,
+            ["coast", "mountain", "snow", "desert", "forest"]
+        );
+        assert_eq!((args.study.minutes, args.study.eval_runs), (10.0, 10));
+
+        let Study::Generalisation(args) = parse(&[
+            "generalisation",
+            "--minutes",
+            "0.3",
+            "--eval-runs",
+            "2",
+            "--eval-max-steps",
+            "200",
+            "--eval-tracks",
+            "forest,generated:7",
+            "--variants",
+            "coast,generated",
+            "--",
+            "--workers",
+            "1",
+        ])
+        .unwrap() else {
+            panic!("not the generalisation study");
+        };
+        assert_eq!(args.eval_tracks, ["forest", "generated:7"]);
+        assert_eq!(args.study.variants, ["coast", "generated"]);
+        assert_eq!(args.study.train_args, ["--workers", "1"]);
+        assert_eq!(
+            (
+                args.study.minutes,
+                args.study.eval_runs,
+                args.study.eval_max_steps
+            ),
+            (0.3, 2, 200)
+        );
+        // The variants are the stages trained on: no --track.
+        assert!(parse(&["generalisation", "--track", "snow"]).is_err());
+    }
+
+    #[test]
+    fn comparisons_keep_their_training_stage() {
+        let Study::Reward(args) = parse(&["reward", "--track", "snow", "--seed", "3"]).unwrap()
+        else {
+            panic!("not the reward study");
+        };
+        assert_eq!((args.track.as_str(), args.study.seed), ("snow", 3));
+        assert!(args.eval_tracks.is_empty());
+    }
 }

@@ -1,8 +1,12 @@
 //! The paper's comparative evaluations: [`compare`] trains each variant of one factor
 //! (encoder, reward, respawn, control, gradient precision) with everything else equal, as
 //! `rally train` child processes, evaluates them the same way and writes a report (markdown
-//! table and plots); [`speed_limit`] sweeps speed caps over one trained policy (Fig. 7a).
+//! table and plots); [`generalisation`] does the same for the stages trained on, with the
+//! untrained network and the expert driver as references; [`speed_limit`] sweeps speed caps
+//! over one trained policy (Fig. 7a).
 
+pub mod generalisation;
+mod generalisation_report;
 mod report;
 pub mod speed_limit;
 
@@ -28,6 +32,15 @@ pub trait Console {
     fn eval_finished(&mut self);
 }
 
+/// Who drives an evaluation's runs.
+#[derive(Clone, Copy)]
+enum Driver<'a> {
+    /// A network, trained or not.
+    Policy(&'a ActorCritic),
+    /// The expert driver (`rally_eval::evaluate_expert`).
+    Expert,
+}
+
 /// Evaluates with the console showing each run.
 pub fn evaluate_shown(
     console: &mut dyn Console,
@@ -35,10 +48,46 @@ pub fn evaluate_shown(
     stage: Arc<Stage>,
     config: &EvalConfig,
 ) -> Result<EvalReport, ClusterError> {
+    evaluate_driver(console, Driver::Policy(model), stage, config)
+}
+
+/// Evaluates `driver` with the console showing each run.
+fn evaluate_driver(
+    console: &mut dyn Console,
+    driver: Driver,
+    stage: Arc<Stage>,
+    config: &EvalConfig,
+) -> Result<EvalReport, ClusterError> {
     console.eval_started(config.runs);
-    let report = rally_eval::evaluate(model, stage, config, |run| console.eval_run(run));
+    let on_run = |run: &EvalRun| console.eval_run(run);
+    let report = match driver {
+        Driver::Policy(model) => rally_eval::evaluate(model, stage, config, on_run),
+        Driver::Expert => rally_eval::evaluate_expert(stage, config, on_run),
+    };
     console.eval_finished();
     Ok(report?)
+}
+
+/// Evaluates `driver` (called `name` in the console) on each of `tracks`, printing each
+/// table and writing each report into `out(track)`.
+fn evaluate_on_tracks(
+    console: &mut dyn Console,
+    driver: Driver,
+    name: &str,
+    tracks: &[String],
+    config: &EvalConfig,
+    out: impl Fn(&str) -> PathBuf,
+) -> Result<Vec<EvalReport>, ClusterError> {
+    let mut evals = Vec::with_capacity(tracks.len());
+    for track in tracks {
+        let stage = Arc::new(Stage::load(track).map_err(|err| ClusterError::stage(track, err))?);
+        console.line(&format!("== evaluating {name} on {track}"));
+        let report = evaluate_driver(console, driver, stage, config)?;
+        console.line(report.table().trim_end());
+        report.write(&out(track))?;
+        evals.push(report);
+    }
+    Ok(evals)
 }
 
 /// The factor a comparison varies; each variant is one `rally train` flag value.
@@ -54,6 +103,10 @@ pub enum Factor {
     Control,
     /// Gradient precision on the bus: bf16 vs f32.
     GradDtype,
+    /// The stages trained on (the generalisation study): coast only, the paper's three
+    /// training stages, a pool of generated stages. Every variant is evaluated on the same
+    /// stages, `CompareOptions::eval_tracks`.
+    Track,
 }
 
 impl Factor {
@@ -65,6 +118,7 @@ impl Factor {
             Factor::Respawn => "--respawn",
             Factor::Control => "--head",
             Factor::GradDtype => "--grad-dtype",
+            Factor::Track => "--track",
         }
     }
 
@@ -76,6 +130,7 @@ impl Factor {
             Factor::Respawn => &["start", "random-checkpoint"],
             Factor::Control => &["discrete", "continuous"],
             Factor::GradDtype => &["bf16", "f32"],
+            Factor::Track => &["coast", "training", "generated"],
         }
     }
 
@@ -86,6 +141,7 @@ impl Factor {
             Factor::Respawn => "respawn",
             Factor::Control => "control",
             Factor::GradDtype => "grad-dtype",
+            Factor::Track => "generalisation",
         }
     }
 }
@@ -98,7 +154,9 @@ pub struct CompareOptions {
     /// Training budget of each variant, minutes; or env steps, whichever comes first.
     pub minutes: f64,
     pub steps: Option<u64>,
-    /// Stage trained and evaluated on, and further stages evaluated on.
+    /// Stage trained and evaluated on, and further stages evaluated on. With
+    /// [`Factor::Track`] the variant is what is trained on, `track` is not used and every
+    /// variant is evaluated on `eval_tracks` alone.
     pub track: String,
     pub eval_tracks: Vec<String>,
     pub seed: u64,
@@ -127,77 +185,129 @@ pub fn compare(
     options: &CompareOptions,
     console: &mut dyn Console,
 ) -> Result<PathBuf, ClusterError> {
-    let variants = chosen_variants(factor, options)?;
-    let dir = options
-        .out
-        .join(format!("{}-{}", factor.name(), utc_timestamp()));
-    let runs_dir = dir.join("runs");
-    std::fs::create_dir_all(&runs_dir).map_err(ClusterError::io("cannot create", &runs_dir))?;
-    console.line(&format!(
-        "experiment {}: {} variants x {} min on {}; folder {}",
-        factor.name(),
-        variants.len(),
-        options.minutes,
-        options.track,
-        dir.display()
-    ));
-    let mut eval_tracks = vec![options.track.clone()];
-    eval_tracks.extend(options.eval_tracks.iter().cloned());
-    let eval_config = EvalConfig {
-        runs: options.eval_runs,
-        start: EvalStart::Start,
-        seed: options.seed,
-        max_steps_per_run: options.eval_max_steps,
-        ..EvalConfig::default()
-    };
+    let study = Study::start(factor, options, console)?;
+    let outcomes = study.train_and_evaluate(options, console)?;
+    report::write_report(factor, options, &study.dir, &outcomes)
+}
 
-    let mut outcomes = Vec::new();
-    for variant in &variants {
-        let name = format!("{}-{variant}", factor.name());
-        console.line(&format!("== training {name}"));
-        train_variant(factor, options, &runs_dir, &name, variant)?;
-        let run_dir = runs_dir.join(&name);
-        let mut evals = Vec::new();
-        for track in &eval_tracks {
+/// A comparison under way: its folder, the variants it trains and the stages it evaluates on.
+struct Study {
+    factor: Factor,
+    /// `<out>/<factor>-<time>`, with the run folders under `runs/`.
+    dir: PathBuf,
+    runs_dir: PathBuf,
+    variants: Vec<String>,
+    eval_tracks: Vec<String>,
+    eval_config: EvalConfig,
+}
+
+impl Study {
+    /// Checks the options, creates the study's folder and says what it will do.
+    fn start(
+        factor: Factor,
+        options: &CompareOptions,
+        console: &mut dyn Console,
+    ) -> Result<Study, ClusterError> {
+        let variants = chosen_variants(factor, options)?;
+        let mut eval_tracks = Vec::new();
+        if factor != Factor::Track {
+            eval_tracks.push(options.track.clone());
+        }
+        eval_tracks.extend(options.eval_tracks.iter().cloned());
+        if eval_tracks.is_empty() {
+            return Err(ClusterError::Config(
+                "no stage to evaluate on: give --eval-tracks".into(),
+            ));
+        }
+        let dir = options
+            .out
+            .join(format!("{}-{}", factor.name(), utc_timestamp()));
+        let runs_dir = dir.join("runs");
+        std::fs::create_dir_all(&runs_dir).map_err(ClusterError::io("cannot create", &runs_dir))?;
+        let trained_on = if factor == Factor::Track {
+            String::new()
+        } else {
+            format!(" on {}", options.track)
+        };
+        console.line(&format!(
+            "experiment {}: {} variants x {} min{trained_on}, evaluated on {}; folder {}",
+            factor.name(),
+            variants.len(),
+            options.minutes,
+            eval_tracks.join(", "),
+            dir.display()
+        ));
+        let eval_config = EvalConfig {
+            runs: options.eval_runs,
+            start: EvalStart::Start,
+            seed: options.seed,
+            max_steps_per_run: options.eval_max_steps,
+            ..EvalConfig::default()
+        };
+        Ok(Study {
+            factor,
+            dir,
+            runs_dir,
+            variants,
+            eval_tracks,
+            eval_config,
+        })
+    }
+
+    /// Trains every variant, then evaluates its final checkpoint on every stage.
+    fn train_and_evaluate(
+        &self,
+        options: &CompareOptions,
+        console: &mut dyn Console,
+    ) -> Result<Vec<Outcome>, ClusterError> {
+        let mut outcomes = Vec::new();
+        for variant in &self.variants {
+            let name = format!("{}-{variant}", self.factor.name());
+            console.line(&format!("== training {name}"));
+            train_variant(self.factor, options, &self.runs_dir, &name, variant)?;
+            let run_dir = self.runs_dir.join(&name);
             let policy = load_policy(&run_dir, false, options.seed)?;
             let eval_config = EvalConfig {
                 action_repeat: trained_action_repeat(&policy.file)?,
-                ..eval_config.clone()
+                ..self.eval_config.clone()
             };
-            let stage =
-                Arc::new(Stage::load(track).map_err(|err| ClusterError::stage(track, err))?);
-            console.line(&format!(
-                "== evaluating {name} (v{}) on {track}",
-                policy.version
-            ));
-            let report = evaluate_shown(console, &policy.model, stage, &eval_config)?;
-            console.line(report.table().trim_end());
-            report.write(
-                &run_dir
-                    .join("eval")
-                    .join(format!("{track}-v{}", policy.version)),
+            let evals = evaluate_on_tracks(
+                console,
+                Driver::Policy(&policy.model),
+                &format!("{name} (v{})", policy.version),
+                &self.eval_tracks,
+                &eval_config,
+                |track| {
+                    run_dir
+                        .join("eval")
+                        .join(format!("{track}-v{}", policy.version))
+                },
             )?;
-            evals.push(report);
+            outcomes.push(Outcome {
+                variant: variant.to_string(),
+                curve: training_curve(&run_dir)?,
+                run_dir,
+                evals,
+            });
         }
-        let curve = read_metrics(&run_dir.join(rally_records::files::METRICS))?
-            .into_iter()
-            .filter(|row| row.runs_total > 0)
-            .map(|row| {
-                (
-                    row.env_steps as f64,
-                    row.mean_speed_kmh,
-                    row.mean_distance_m,
-                )
-            })
-            .collect();
-        outcomes.push(Outcome {
-            variant: variant.to_string(),
-            curve,
-            run_dir,
-            evals,
-        });
+        Ok(outcomes)
     }
-    report::write_report(factor, options, &dir, &outcomes)
+}
+
+/// A run folder's metrics.csv rows with finished runs as (env steps, mean speed km/h, mean
+/// distance m).
+fn training_curve(run_dir: &Path) -> Result<Vec<(f64, f64, f64)>, ClusterError> {
+    Ok(read_metrics(&run_dir.join(rally_records::files::METRICS))?
+        .into_iter()
+        .filter(|row| row.runs_total > 0)
+        .map(|row| {
+            (
+                row.env_steps as f64,
+                row.mean_speed_kmh,
+                row.mean_distance_m,
+            )
+        })
+        .collect())
 }
 
 fn chosen_variants(factor: Factor, options: &CompareOptions) -> Result<Vec<String>, ClusterError> {
@@ -236,8 +346,11 @@ fn train_variant(
     variant: &str,
 ) -> Result<(), ClusterError> {
     let mut cmd = Command::new(&options.rally_binary);
-    cmd.arg("train")
-        .args(["--track", &options.track, "--name", name])
+    cmd.arg("train");
+    if factor != Factor::Track {
+        cmd.args(["--track", &options.track]);
+    }
+    cmd.args(["--name", name])
         .arg("--runs-dir")
         .arg(runs_dir)
         .args(["--minutes", &options.minutes.to_string()])
@@ -294,8 +407,18 @@ mod tests {
         assert!(err.contains("random-checkpoint"), "{err}");
         let twice = CompareOptions {
             train_args: vec!["--head=continuous".into()],
-            ..options
+            ..options.clone()
         };
         assert!(chosen_variants(Factor::Control, &twice).is_err());
+        let track = chosen_variants(Factor::Track, &options).unwrap();
+        assert_eq!(track, ["coast", "training", "generated"]);
+        let track_twice = CompareOptions {
+            train_args: vec!["--track".into(), "snow".into()],
+            ..options
+        };
+        let err = chosen_variants(Factor::Track, &track_twice)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--track is the factor"), "{err}");
     }
 }

@@ -55,8 +55,50 @@ pub(super) fn write_report(
             );
         }
     }
+    let bars: Vec<(String, f64)> = outcomes
+        .iter()
+        .filter_map(|o| {
+            let e = o.evals.first()?;
+            Some((o.variant.clone(), e.figures.mean_distance_m))
+        })
+        .collect();
+    let first_stage = outcomes
+        .iter()
+        .find_map(|o| o.evals.first())
+        .map_or(options.track.as_str(), |e| e.stage.as_str());
+    bar_chart(
+        &dir.join("eval-distance.png"),
+        &format!("{factor}: evaluation on {first_stage}"),
+        factor,
+        "mean distance per run (m)",
+        &bars,
+    )?;
+    training_curves(&mut md, dir, factor, outcomes)?;
+    let _ = writeln!(md, "![evaluation distance](eval-distance.png)\n");
+    run_folders(&mut md, outcomes);
+    let path = dir.join("report.md");
+    std::fs::write(&path, md).map_err(ClusterError::io("cannot write", &path))?;
+    Ok(path)
+}
+
+/// Draws `training-speed.png` and `training-distance.png` (every variant's training curve) into
+/// `dir` and links them from `md`; says so instead when no variant finished a training run.
+pub(super) fn training_curves(
+    md: &mut String,
+    dir: &Path,
+    study: &str,
+    outcomes: &[Outcome],
+) -> Result<(), ClusterError> {
+    // A variant too short to finish a run has no curve: say so rather than draw nothing.
+    if outcomes.iter().all(|o| o.curve.is_empty()) {
+        let _ = writeln!(
+            md,
+            "\nNo variant finished a training run: no training curves.\n"
+        );
+        return Ok(());
+    }
     let curves = |y_label: &str, pick: fn(&(f64, f64, f64)) -> f64| Chart {
-        title: format!("{factor}: {y_label} during training (last 50 runs)"),
+        title: format!("{study}: {y_label} during training (last 50 runs)"),
         x_label: "env steps".into(),
         y_label: y_label.into(),
         series: outcomes
@@ -68,47 +110,23 @@ pub(super) fn write_report(
             })
             .collect(),
     };
-    // A variant too short to finish a run has no curve: say so rather than draw nothing.
-    let with_runs = outcomes.iter().filter(|o| !o.curve.is_empty()).count();
-    if with_runs > 0 {
-        line_chart(
-            &dir.join("training-speed.png"),
-            &curves("mean speed (km/h)", |c| c.1),
-        )?;
-        line_chart(
-            &dir.join("training-distance.png"),
-            &curves("mean distance per run (m)", |c| c.2),
-        )?;
-    }
-    let bars: Vec<(String, f64)> = outcomes
-        .iter()
-        .filter_map(|o| {
-            let e = o.evals.first()?;
-            Some((o.variant.clone(), e.figures.mean_distance_m))
-        })
-        .collect();
-    bar_chart(
-        &dir.join("eval-distance.png"),
-        &format!("{factor}: evaluation on {}", options.track),
-        factor,
-        "mean distance per run (m)",
-        &bars,
+    line_chart(
+        &dir.join("training-speed.png"),
+        &curves("mean speed (km/h)", |c| c.1),
     )?;
-    if with_runs > 0 {
-        let _ = writeln!(md, "\n![training speed](training-speed.png)\n");
-        let _ = writeln!(md, "![training distance](training-distance.png)\n");
-    } else {
-        let _ = writeln!(
-            md,
-            "\nNo variant finished a training run: no training curves.\n"
-        );
-    }
-    let _ = writeln!(md, "![evaluation distance](eval-distance.png)\n");
+    line_chart(
+        &dir.join("training-distance.png"),
+        &curves("mean distance per run (m)", |c| c.2),
+    )?;
+    let _ = writeln!(md, "\n![training speed](training-speed.png)\n");
+    let _ = writeln!(md, "![training distance](training-distance.png)\n");
+    Ok(())
+}
+
+/// Lists the variants' run folders in `md`.
+pub(super) fn run_folders(md: &mut String, outcomes: &[Outcome]) {
     let _ = writeln!(md, "Run folders:");
     for o in outcomes {
         let _ = writeln!(md, "- {}: `{}`", o.variant, o.run_dir.display());
     }
-    let path = dir.join("report.md");
-    std::fs::write(&path, md).map_err(ClusterError::io("cannot write", &path))?;
-    Ok(path)
 }
