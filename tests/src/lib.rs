@@ -2,6 +2,7 @@
 //! Helpers to find the built binary and wait for things; the tests live in tests/.
 
 pub mod cluster;
+pub mod docker;
 pub mod netlab;
 pub mod status;
 pub mod tls;

@@ -69,6 +69,21 @@ pub fn applied(status: &Value, worker: &str) -> u64 {
     status["applied_by_worker"][worker].as_u64().unwrap_or(0)
 }
 
+/// Gradients applied from every worker of `actor` (the `<actor>/<worker>` keys).
+pub fn applied_by_actor(status: &Value, actor: &str) -> u64 {
+    let prefix = format!("{actor}/");
+    status["applied_by_worker"]
+        .as_object()
+        .map(|workers| {
+            workers
+                .iter()
+                .filter(|(worker, _)| worker.starts_with(&prefix))
+                .filter_map(|(_, n)| n.as_u64())
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
 /// The weights version.
 pub fn version(status: &Value) -> u64 {
     status["version"].as_u64().unwrap_or(0)

@@ -8,26 +8,14 @@
 //! `cargo nextest run --workspace --run-ignored ignored-only -E 'test(compose)'`;
 //! without an engine it says so and is skipped.
 
+use rally_tests::docker::{engine_available, output, rally_image, repo_root};
+use rally_tests::status::applied_by_actor as applied_by;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 /// Starting 12 containers on a small machine, then the first gradients of 9 workers.
 const PATIENCE: Duration = Duration::from_secs(300);
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ lives in the workspace")
-        .to_path_buf()
-}
-
-fn output(command: &mut Command) -> Output {
-    command
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run {command:?}: {e}"))
-}
 
 /// `docker compose` (v2 plugin) where there is one, else `docker-compose` (v1).
 fn compose_program() -> Option<Vec<&'static str>> {
@@ -111,24 +99,10 @@ impl Drop for Cluster {
     }
 }
 
-fn applied_by(status: &Value, actor: &str) -> u64 {
-    status["applied_by_worker"]
-        .as_object()
-        .map(|workers| {
-            workers
-                .iter()
-                .filter(|(worker, _)| worker.starts_with(&format!("{actor}/")))
-                .filter_map(|(_, n)| n.as_u64())
-                .sum()
-        })
-        .unwrap_or(0)
-}
-
 #[test]
 #[ignore = "builds the Docker image and starts 12 containers: minutes"]
 fn compose_cluster_trains_with_both_actor_machines() {
-    let engine = Command::new("docker").arg("info").output();
-    if !engine.is_ok_and(|out| out.status.success()) {
+    if !engine_available() {
         eprintln!("skipped: no Docker engine here (`docker info` fails)");
         return;
     }
@@ -138,20 +112,9 @@ fn compose_cluster_trains_with_both_actor_machines() {
     };
     let started = Instant::now();
     // The image takes the binary these tests run (RALLY_BINARY, if set, wins): no release
-    // build just for this test.
-    let binary = std::env::var_os("RALLY_BINARY")
-        .map(PathBuf::from)
-        .unwrap_or_else(rally_tests::rally_binary);
-    let build = output(
-        Command::new(repo_root().join("deploy/build-images.sh")).env("RALLY_BINARY", &binary),
-    );
-    assert!(
-        build.status.success(),
-        "deploy/build-images.sh failed:\n{}{}",
-        String::from_utf8_lossy(&build.stdout),
-        String::from_utf8_lossy(&build.stderr)
-    );
-    eprintln!("image built in {:?}", started.elapsed());
+    // build just for this test. The compose file runs RALLY_IMAGE, or rally:latest.
+    let image = rally_image();
+    eprintln!("image {image} ready after {:?}", started.elapsed());
 
     let cluster = Cluster {
         program,

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# CI's Docker Swarm check (issue 18), after scripts/ci-compose.sh: deploys deploy/stack.yml on a
+# single-node swarm (initialised by the test, and left, when the engine is in none), scales the
+# actors 1 -> 3 -> 1 and checks the learner's status after each step. It reuses the image the
+# compose step built from the same debug binary, so CI builds it once. Without a Docker engine
+# it says so and does nothing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if ! docker info >/dev/null 2>&1; then
+    echo "ci-swarm: skipped: no Docker engine here (docker info fails)"
+    exit 0
+fi
+image=${RALLY_IMAGE:-rally:latest}
+if ! docker image inspect "$image" >/dev/null 2>&1; then
+    # Run alone (not after ci-compose.sh): build it the way the compose step does.
+    echo "ci-swarm: no image $image; building it from target/debug/rally"
+    RALLY_BINARY=target/debug/rally deploy/build-images.sh "$image"
+fi
+# A test killed before its clean-up (a CI timeout) leaves its stack behind: remove those first.
+if [ "$(docker info --format '{{.Swarm.LocalNodeState}}')" = active ]; then
+    for stack in $(docker stack ls --format '{{.Name}}' 2>/dev/null | grep '^rallytest' || true); do
+        echo "ci-swarm: removing the stack $stack an earlier run left"
+        docker stack rm "$stack"
+    done
+fi
+started=$(date +%s)
+RALLY_IMAGE=$image cargo nextest run --workspace --run-ignored ignored-only -E 'binary(swarm)'
+echo "ci-swarm: took $(($(date +%s) - started)) s"
