@@ -347,6 +347,29 @@ fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
         assert_eq!(read_json(&folder.join("summary.json"))["stage"], stage);
     }
 
+    // The expert, the ceiling, evaluated the same way.
+    let expert = dir.path().join("expert");
+    let printed = rally(&[
+        "eval",
+        "--expert",
+        "--track",
+        "snow",
+        "--runs",
+        "1",
+        "--max-steps",
+        "60",
+        "--out",
+        expert.to_str().unwrap(),
+    ]);
+    assert!(
+        printed.contains("the expert driver") && printed.contains("| snow |"),
+        "{printed}"
+    );
+    assert_eq!(
+        read_json(&expert.join("summary.json"))["figures"]["runs"],
+        1
+    );
+
     // One curve per stage.
     let plots = dir.path().join("plots");
     rally(&[

@@ -1,12 +1,13 @@
-//! `rally eval`: drives a trained (or untrained) policy on any stage and prints the paper's
-//! figures; writes every run (runs.csv) and the whole report with its crash map (summary.json).
+//! `rally eval`: drives a trained (or untrained) policy, or the expert driver, on any stages and
+//! prints the paper's figures; writes every run (runs.csv) and the whole report with its crash
+//! map (summary.json).
 
 use super::printer::Printer;
 use super::shared::RespawnArg;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_agent::Sampling;
-use rally_cluster::experiment::evaluate_shown;
+use rally_cluster::experiment::{evaluate_driver, Driver};
 use rally_cluster::policy::{load_policy, run_folder_of, trained_action_repeat};
 use rally_eval::{EvalConfig, EvalStart, SpeedLimit};
 use rally_records::eval::TABLE_HEADER;
@@ -17,8 +18,12 @@ use std::sync::Arc;
 #[derive(ClapArgs, Debug)]
 pub struct Args {
     /// A checkpoint file, or a run folder (its latest checkpoint).
-    #[arg(long, value_name = "PATH")]
-    pub checkpoint: PathBuf,
+    #[arg(long, value_name = "PATH", required_unless_present = "expert")]
+    pub checkpoint: Option<PathBuf>,
+    /// Evaluate the expert driver instead of a network: the ceiling policies are measured
+    /// against (it decides every frame; --greedy and --action-repeat do not apply).
+    #[arg(long, conflicts_with_all = ["checkpoint", "untrained"])]
+    pub expert: bool,
     /// Stages to evaluate on, one table row each: a built-in name (see `rally track list`),
     /// `generated:SEED`, a stage file, or a comma list of them; `training`, `held-out` and
     /// `all` name the built-in groups, and `generated:A..B` the generated stages A to B-1.
@@ -47,18 +52,22 @@ pub struct Args {
     /// Game frames each action is held for (default: the run's config.toml, else 4).
     #[arg(long, value_name = "FRAMES")]
     pub action_repeat: Option<u32>,
-    /// Where summary.json and runs.csv go (default: <run folder>/eval/<track>-v<version>; with
-    /// several stages, one folder per stage under it).
+    /// Where summary.json and runs.csv go (default: <run folder>/eval/<track>-v<version>, for
+    /// the expert eval/<track>-expert; with several stages, one folder per stage under it).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let policy = load_policy(&args.checkpoint, args.untrained, args.seed)?;
+    let policy = match &args.checkpoint {
+        Some(path) if !args.expert => Some(load_policy(path, args.untrained, args.seed)?),
+        _ => None,
+    };
     let config = EvalConfig {
-        action_repeat: match args.action_repeat {
-            Some(frames) => frames,
-            None => trained_action_repeat(&policy.file)?,
+        action_repeat: match (args.action_repeat, &policy) {
+            (Some(frames), _) => frames,
+            (None, Some(policy)) => trained_action_repeat(&policy.file)?,
+            (None, None) => 1,
         },
         runs: args.runs,
         start: match args.respawn {
@@ -74,35 +83,48 @@ pub fn run(args: Args) -> Result<()> {
         },
         max_steps_per_run: args.max_steps,
     };
-    let label = if args.untrained {
-        "untrained".to_string()
-    } else {
-        format!("v{}", policy.version)
+    let label = match &policy {
+        None => "expert".to_string(),
+        Some(_) if args.untrained => "untrained".to_string(),
+        Some(policy) => format!("v{}", policy.version),
     };
     let stages = eval_stages(&args.track)?;
     let mut rows = String::new();
     for name in &stages {
         let stage =
             Arc::new(Stage::load(name).with_context(|| format!("cannot load stage {name:?}"))?);
+        let driver = match &policy {
+            Some(policy) => format!(
+                "{} ({label}, {}, action repeat {})",
+                policy.file.display(),
+                policy.model.id(),
+                config.action_repeat
+            ),
+            None => "the expert driver".to_string(),
+        };
         println!(
-            "evaluating {} ({label}, {}, action repeat {}) on {} ({:.2} km): {} runs, start {:?}, speed limit {}",
-            policy.file.display(),
-            policy.model.id(),
-            config.action_repeat,
+            "evaluating {driver} on {} ({:.2} km): {} runs, start {:?}, speed limit {}",
             stage.name(),
             stage.length_m() / 1000.0,
             config.runs,
             args.respawn,
             config.speed_limit
         );
-        let report = evaluate_shown(&mut Printer::default(), &policy.model, stage, &config)?;
+        let driver = match &policy {
+            Some(policy) => Driver::Policy(&policy.model),
+            None => Driver::Expert,
+        };
+        let report = evaluate_driver(&mut Printer::default(), driver, stage, &config)?;
         print!("{}", report.table());
         rows.push_str(&report.table_row());
         let folder = format!("{}-{label}", file_part(&report.stage));
         let out = match (&args.out, stages.len()) {
             (Some(out), 1) => out.clone(),
             (Some(out), _) => out.join(folder),
-            (None, _) => run_folder_of(&policy.file).join("eval").join(folder),
+            (None, _) => match &policy {
+                Some(policy) => run_folder_of(&policy.file).join("eval").join(folder),
+                None => PathBuf::from("eval").join(folder),
+            },
         };
         report.write(&out)?;
         println!("wrote {0}/summary.json and {0}/runs.csv", out.display());

@@ -34,7 +34,7 @@ pub trait Console {
 
 /// Who drives an evaluation's runs.
 #[derive(Clone, Copy)]
-enum Driver<'a> {
+pub enum Driver<'a> {
     /// A network, trained or not.
     Policy(&'a ActorCritic),
     /// The expert driver (`rally_eval::evaluate_expert`).
@@ -52,7 +52,7 @@ pub fn evaluate_shown(
 }
 
 /// Evaluates `driver` with the console showing each run.
-fn evaluate_driver(
+pub fn evaluate_driver(
     console: &mut dyn Console,
     driver: Driver,
     stage: Arc<Stage>,
