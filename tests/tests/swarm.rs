@@ -406,7 +406,7 @@ fn swarm_stack_scales_actors_while_training() {
 
     // What a removed replica says it sent against what reached the learner (applied, or
     // dropped on purpose: stale, ...). The rollouts in flight at SIGTERM were never sent.
-    // Printed, not asserted: here 4-5 of ~19 gradients per replica never reached the learner
+    // Printed, not asserted: here 4-18 gradients per removed replica never reached the learner
     // (docs/deploy.md, "Docker Swarm"), a loss on the actor's side of the bus this test
     // cannot fix; the assertion belongs here once that is fixed.
     logs.retain(|(actor, _)| *actor != staying);
