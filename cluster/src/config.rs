@@ -358,9 +358,15 @@ mod tests {
         let config = RunConfig::load(Some(&path)).unwrap();
         assert_eq!(config.model.encoder, EncoderKind::Impala);
         assert_eq!(config.actor.augment, rally_agent::Augment::RandomShift);
-        assert_eq!(RunConfig::default().actor.augment, rally_agent::Augment::None);
+        assert_eq!(
+            RunConfig::default().actor.augment,
+            rally_agent::Augment::None
+        );
         std::fs::write(&path, "[actor]\naugment = \"crop\"\n").unwrap();
         let err = RunConfig::load(Some(&path)).unwrap_err().to_string();
-        assert!(err.contains("crop") && err.contains("random-shift"), "{err}");
+        assert!(
+            err.contains("crop") && err.contains("random-shift"),
+            "{err}"
+        );
     }
 }
