@@ -9,7 +9,7 @@ use clap::Args as ClapArgs;
 use rally_agent::Sampling;
 use rally_cluster::experiment::{evaluate_driver, Driver};
 use rally_cluster::policy::{load_policy, run_folder_of, trained_action_repeat};
-use rally_eval::{EvalConfig, EvalStart, SpeedLimit};
+use rally_eval::{EvalConfig, SpeedLimit};
 use rally_records::eval::TABLE_HEADER;
 use rally_sim::{Stage, TrackPart, TrackSpec};
 use std::path::PathBuf;
@@ -70,10 +70,7 @@ pub fn run(args: Args) -> Result<()> {
             (None, None) => 1,
         },
         runs: args.runs,
-        start: match args.respawn {
-            RespawnArg::Start => EvalStart::Start,
-            RespawnArg::RandomCheckpoint => EvalStart::Random,
-        },
+        start: args.respawn.eval_start(),
         seed: args.seed,
         speed_limit: args.speed_limit.parse::<SpeedLimit>()?,
         sampling: if args.greedy {

@@ -5,7 +5,7 @@
 //! `speed-limit` sweeps speed caps over a trained policy.
 
 use super::printer::Printer;
-use super::shared::positive_minutes;
+use super::shared::{positive_minutes, RespawnArg};
 use anyhow::{Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
 use rally_cluster::experiment::generalisation::{default_eval_tracks, generalisation};
@@ -77,6 +77,10 @@ pub struct StudyArgs {
     /// Evaluation runs end after this many steps (0: the game's own limit).
     #[arg(long, default_value_t = 3000)]
     pub eval_max_steps: u32,
+    /// Where evaluation runs start: the start line (the paper's protocol) or seeded random
+    /// checkpoints (the whole stage, not only its first km; the expert's runs then differ).
+    #[arg(long, value_enum, default_value = "start")]
+    pub eval_respawn: RespawnArg,
     /// Only these variants (comma-separated), e.g. `ours,mnih`.
     #[arg(long, value_delimiter = ',')]
     pub variants: Vec<String>,
@@ -102,6 +106,7 @@ impl StudyArgs {
             seed: self.seed,
             eval_runs: self.eval_runs,
             eval_max_steps: self.eval_max_steps,
+            eval_start: self.eval_respawn.eval_start(),
             variants: self.variants,
             out: self.out,
             train_args: self.train_args,

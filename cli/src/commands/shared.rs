@@ -132,6 +132,14 @@ impl RespawnArg {
             RespawnArg::RandomCheckpoint => Respawn::RandomCheckpoint,
         }
     }
+
+    /// Where an evaluation's runs start.
+    pub fn eval_start(self) -> rally_eval::EvalStart {
+        match self {
+            RespawnArg::Start => rally_eval::EvalStart::Start,
+            RespawnArg::RandomCheckpoint => rally_eval::EvalStart::Random,
+        }
+    }
 }
 
 /// A value by its serde name (as config files spell it), for enums without a parser.

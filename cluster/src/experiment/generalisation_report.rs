@@ -140,7 +140,7 @@ pub(super) fn write_report(
          training stages {}) or `generated` (a fresh generated stage per run from a seeded pool), \
          for {} min{} with seed {} and the same settings otherwise (extra train flags: {}). \
          Every driver, the untrained network of the variants' architecture and the expert \
-         driver included, was evaluated over {} runs per stage from the start line, the \
+         driver included, was evaluated over {} runs per stage {}, the \
          networks sampling from their policy, runs capped at {} steps. Held out: {}.\n",
         Stage::TRAINING.join(", "),
         options.minutes,
@@ -154,6 +154,7 @@ pub(super) fn write_report(
             format!("`{}`", options.train_args.join(" "))
         },
         options.eval_runs,
+        super::start_text(options.eval_start),
         options.eval_max_steps,
         Stage::HELD_OUT.join(", "),
     );

@@ -162,6 +162,8 @@ pub struct CompareOptions {
     pub seed: u64,
     pub eval_runs: usize,
     pub eval_max_steps: u32,
+    /// Where evaluation runs start.
+    pub eval_start: EvalStart,
     /// Only these variants (empty: all).
     pub variants: Vec<String>,
     /// Where the experiment folder goes.
@@ -239,7 +241,7 @@ impl Study {
         ));
         let eval_config = EvalConfig {
             runs: options.eval_runs,
-            start: EvalStart::Start,
+            start: options.eval_start,
             seed: options.seed,
             max_steps_per_run: options.eval_max_steps,
             ..EvalConfig::default()
@@ -376,6 +378,14 @@ fn train_variant(
     Ok(())
 }
 
+/// How a report says where the evaluation runs started.
+fn start_text(start: EvalStart) -> &'static str {
+    match start {
+        EvalStart::Start => "from the start line",
+        EvalStart::Random => "from seeded random checkpoints",
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,6 +401,7 @@ mod tests {
             seed: 0,
             eval_runs: 1,
             eval_max_steps: 10,
+            eval_start: EvalStart::Start,
             variants: Vec::new(),
             out: PathBuf::from("x"),
             train_args: Vec::new(),

@@ -18,8 +18,8 @@ pub(super) fn write_report(
     let _ = writeln!(
         md,
         "Each variant trained for {} min{} on `{}` with seed {} and the same settings otherwise \
-         (extra train flags: `{}`); evaluated over {} runs from the start line, sampling from the \
-         policy, runs capped at {} steps.\n",
+         (extra train flags: `{}`); evaluated over {} runs {}, sampling from the policy, runs capped \
+         at {} steps.\n",
         options.minutes,
         options
             .steps
@@ -28,6 +28,7 @@ pub(super) fn write_report(
         options.seed,
         options.train_args.join(" "),
         options.eval_runs,
+        super::start_text(options.eval_start),
         options.eval_max_steps
     );
     let _ = writeln!(
