@@ -15,7 +15,7 @@ use rally_bus::{put_reliable, Keys, Session};
 use rally_game_bridge::{Backoff, GameClient, ResetTo, SessionOptions};
 use rally_runner::{decide_batch, Episode, FinishedRun, RunnerConfig};
 use rally_sim::TrackPart;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -196,16 +196,25 @@ impl Worker {
     ) -> Option<Episode<GameClient>> {
         let addr = self.game_addrs[slot].as_str();
         let envs = self.game_addrs.len() as u64;
+        // One seed per game of the actor: worker i's games are i * E .. i * E + E - 1. A pool
+        // opens a session per run: each gets a seed of its own, or every run would start at
+        // the same first draw of the respawn (the same share of each stage).
+        let game_seed = self
+            .config
+            .seed
+            .wrapping_add(u64::from(self.index) * envs + slot as u64);
+        let part = &self.tracks[slot];
+        let seed = if part.is_pool() {
+            game_seed ^ stages.random::<u64>()
+        } else {
+            game_seed
+        };
         let options = SessionOptions {
-            stage: self.tracks[slot].next_stage(stages),
+            stage: part.next_stage(stages),
             image_width: self.model_cfg.image_width as u32,
             image_height: self.model_cfg.image_height as u32,
             respawn: self.config.respawn.to_proto(),
-            // One seed per game of the actor: worker i's games are i * E .. i * E + E - 1.
-            seed: self
-                .config
-                .seed
-                .wrapping_add(u64::from(self.index) * envs + slot as u64),
+            seed,
             client_name: format!("{}/{}/{slot}", self.config.name, self.index),
         };
         let timeout = Duration::from_millis(self.config.game_timeout_ms);

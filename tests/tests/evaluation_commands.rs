@@ -393,7 +393,7 @@ fn a_generated_pool_gives_each_run_a_stage_of_the_pool() {
         "--runs-dir",
         dir.path().to_str().unwrap(),
         "--minutes",
-        "0.25",
+        "0.35",
         "--workers",
         "1",
         "--envs-per-worker",
@@ -415,10 +415,19 @@ fn a_generated_pool_gives_each_run_a_stage_of_the_pool() {
     assert!(seeds.iter().all(|s| (20..40).contains(s)), "{seeds:?}");
     // A fresh draw per run: two games and several runs cover several stages of the pool.
     assert!(
-        runs.len() >= 4 && seeds.len() >= 3,
+        runs.len() >= 10 && seeds.len() >= 3,
         "{} runs on {seeds:?}",
         runs.len()
     );
+    // Each run's session has a seed of its own: the random checkpoints it starts from spread
+    // over the stages (a shared seed would start every run at the same share of its stage).
+    let shares: Vec<f64> = runs
+        .iter()
+        .map(|r| r["start_m"].parse::<f64>().unwrap() / r["stage_length_m"].parse::<f64>().unwrap())
+        .collect();
+    let spread = shares.iter().cloned().fold(f64::MIN, f64::max)
+        - shares.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(spread > 0.4, "starts at {shares:?}");
     // One family in the per-stage figures.
     let stages = csv_rows(&dir.path().join("pool").join("stages.csv"));
     assert!(
