@@ -5,55 +5,17 @@
 mod common;
 
 use common::*;
-use rally_game_bridge::session::telemetry_to_proto;
-use rally_game_bridge::{GameClient, ResetTo, SessionOptions};
+use rally_game_bridge::{GameClient, SessionOptions};
 use rally_proto::game::{client_message::Body, ErrorCode, Hello};
-use rally_sim::{Expert, Game, GameConfig, ResetPosition, Stage};
-use std::sync::Arc;
+use rally_sim::Stage;
 
 #[test]
 fn a_hello_naming_a_generated_stage_plays_it() {
     // `test_config` leaves `allow_stage_files` off: generated names need no files.
     let server = start_server();
-    let seed = 9;
-    let options = SessionOptions {
-        stage: "generated:42".into(),
-        seed,
-        client_name: "generated-test".into(),
-        ..SessionOptions::default()
-    };
-    let (mut client, welcome) =
-        GameClient::connect(server.local_addr(), &options, TIMEOUT).unwrap();
-    let stage = Arc::new(Stage::load("generated:42").unwrap());
-    assert_eq!(welcome.stage, "generated:42");
-    assert_eq!(welcome.stage_length_m, stage.length_m());
-    assert_eq!(welcome.checkpoints_m, stage.checkpoints_m());
-
-    // The expert drives 300 frames; every observation is what the game in-process answers.
-    let mut game = Game::new(
-        Arc::clone(&stage),
-        GameConfig {
-            seed,
-            ..GameConfig::default()
-        },
-    )
-    .unwrap();
-    let expert = Expert::default();
-    let mut local = game.reset(ResetPosition::Start).unwrap();
-    let mut remote = client.reset(ResetTo::Start).unwrap();
-    for _ in 0..300 {
-        assert!(remote.image == local.image, "frame {}", local.frame);
-        assert_eq!(remote.telemetry, telemetry_to_proto(&local.telemetry));
-        let controls = expert.drive(&stage, &local.telemetry);
-        local = game.step(controls).unwrap();
-        remote = client.step(controls).unwrap();
-    }
-    assert!(
-        remote.telemetry.distance_m > 50.0,
-        "{} m",
-        remote.telemetry.distance_m
-    );
-    client.close().unwrap();
+    let distance = expert_plays_like_in_process(server.local_addr(), "generated:42", 9);
+    assert!(distance > 50.0, "{distance} m");
+    let stage = Stage::load("generated:42").unwrap();
 
     // The theme spelled out names the same stage; the Welcome gives its one spelling.
     let theme = rally_sim::stage::generate::theme_name(stage.theme());

@@ -3,13 +3,10 @@
 mod common;
 
 use common::*;
-use rally_game_bridge::session::telemetry_to_proto;
 use rally_game_bridge::{
     Backoff, ClientError, GameClient, ResetTo, ServerConfig, ServerHandle, SessionOptions,
 };
 use rally_proto::game::{ErrorCode, RespawnStrategy};
-use rally_sim::{Expert, Game, GameConfig, ResetPosition, Stage};
-use std::sync::Arc;
 use std::time::Duration;
 
 /// The expert drives 300 frames over TCP; every observation is byte for byte what the same
@@ -17,57 +14,11 @@ use std::time::Duration;
 #[test]
 fn an_episode_over_tcp_matches_the_game_in_process() {
     let server = start_server();
-    let seed = 2026;
-    let options = SessionOptions {
-        stage: "coast".into(),
-        seed,
-        client_name: "episode-test".into(),
-        ..SessionOptions::default()
-    };
-    let (mut client, welcome) =
-        GameClient::connect(server.local_addr(), &options, TIMEOUT).unwrap();
-
-    let stage = Arc::new(Stage::load("coast").unwrap());
-    assert_eq!(welcome.stage, stage.name());
-    assert_eq!(welcome.stage_length_m, stage.length_m());
-    assert_eq!(welcome.checkpoints_m, stage.checkpoints_m());
-    assert_eq!(welcome.action_classes, 32);
-    let mut game = Game::new(
-        Arc::clone(&stage),
-        GameConfig {
-            seed,
-            ..GameConfig::default()
-        },
-    )
-    .unwrap();
-    let expert = Expert::default();
-
-    let mut local = game.reset(ResetPosition::Start).unwrap();
-    let mut remote = client.reset(ResetTo::Start).unwrap();
-    let mut steps = 0;
-    loop {
-        assert_eq!(remote.frame, local.frame);
-        assert!(
-            remote.image == local.image,
-            "image differs at frame {}",
-            local.frame
-        );
-        assert_eq!(remote.telemetry, telemetry_to_proto(&local.telemetry));
-        assert_eq!(remote.done, local.end.is_some());
-        if remote.done || steps == 300 {
-            break;
-        }
-        let controls = expert.drive(&stage, &local.telemetry);
-        local = game.step(controls).unwrap();
-        remote = client.step(controls).unwrap();
-        steps += 1;
-    }
+    let distance = expert_plays_like_in_process(server.local_addr(), "coast", 2026);
     assert!(
-        remote.telemetry.distance_m > 50.0,
-        "the expert should have driven somewhere, got {} m",
-        remote.telemetry.distance_m
+        distance > 50.0,
+        "the expert should have driven somewhere, got {distance} m"
     );
-    client.close().unwrap();
 }
 
 /// Same seed, same classes: same observations; the seed matters for the random respawn.

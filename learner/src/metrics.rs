@@ -5,6 +5,7 @@ use crate::runs::{to_io, TrainingRuns};
 use crate::tensorboard::EventWriter;
 use rally_bus::Status;
 use rally_records::{MetricsCsv, MetricsRow, StageRow, StagesCsv};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Appends each status to `metrics.csv`, `stages.csv` and a TensorBoard event file under
@@ -73,7 +74,8 @@ impl MetricsWriter {
             row.set_learning(learning);
         }
         self.csv.append(&row).map_err(to_io)?;
-        let stage_rows = self.stage_rows(status, runs);
+        let exploration_by_group = runs.exploration_by_group();
+        let stage_rows = stage_rows(status, runs, &exploration_by_group);
         self.stages.append(&stage_rows).map_err(to_io)?;
         let mut scalars: Vec<(&str, f64)> = vec![
             ("learner/updates_per_s", status.updates_per_s),
@@ -123,8 +125,7 @@ impl MetricsWriter {
             }
         }
         // By family: a generated pool is one series, not hundreds.
-        let mut named: Vec<(String, f64)> = runs
-            .exploration_by_group()
+        let mut named: Vec<(String, f64)> = exploration_by_group
             .iter()
             .map(|(stage, share)| (format!("exploration/{stage}"), *share))
             .collect();
@@ -164,27 +165,28 @@ impl MetricsWriter {
     }
 }
 
-impl MetricsWriter {
-    /// One row per stage (family) that has finished runs.
-    fn stage_rows(&self, status: &Status, runs: &TrainingRuns) -> Vec<StageRow> {
-        let rolling = runs.rolling_by_group();
-        let exploration = runs.exploration_by_group();
-        status
-            .by_stage
-            .iter()
-            .map(|(stage, recent)| StageRow {
-                uptime_s: status.uptime_s,
-                version: status.version,
-                env_steps: status.env_steps,
-                ..StageRow::new(
-                    stage,
-                    recent,
-                    rolling.get(stage).copied().unwrap_or_default(),
-                    exploration.get(stage).copied(),
-                )
-            })
-            .collect()
-    }
+/// One row per stage (family) that has finished runs.
+fn stage_rows(
+    status: &Status,
+    runs: &TrainingRuns,
+    exploration: &BTreeMap<String, f64>,
+) -> Vec<StageRow> {
+    let rolling = runs.rolling_by_group();
+    status
+        .by_stage
+        .iter()
+        .map(|(stage, recent)| StageRow {
+            uptime_s: status.uptime_s,
+            version: status.version,
+            env_steps: status.env_steps,
+            ..StageRow::new(
+                stage,
+                recent,
+                rolling.get(stage).copied().unwrap_or_default(),
+                exploration.get(stage).copied(),
+            )
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -240,6 +240,28 @@ fn bench_compute_prints_a_positive_limit() {
     assert!(refused.contains("--batch"), "{refused}");
 }
 
+/// `rally train --track TRACK` for MINUTES into RUNS_DIR/NAME with one worker of two games.
+fn train_two_games(runs_dir: &Path, name: &str, track: &str, minutes: &str) {
+    let mut args = vec![
+        "train",
+        "--track",
+        track,
+        "--name",
+        name,
+        "--runs-dir",
+        runs_dir.to_str().unwrap(),
+        "--minutes",
+        minutes,
+        "--workers",
+        "1",
+        "--envs-per-worker",
+        "2",
+        "--no-progress",
+    ];
+    args.extend(MODEL);
+    rally(&args);
+}
+
 /// The rows of a CSV file as maps from column name to value.
 fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -257,24 +279,7 @@ fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
 #[test]
 fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
     let dir = tempfile::tempdir().unwrap();
-    let mut args = vec![
-        "train",
-        "--track",
-        "coast,snow",
-        "--name",
-        "two",
-        "--runs-dir",
-        dir.path().to_str().unwrap(),
-        "--minutes",
-        "0.3",
-        "--workers",
-        "1",
-        "--envs-per-worker",
-        "2",
-        "--no-progress",
-    ];
-    args.extend(MODEL);
-    rally(&args);
+    train_two_games(dir.path(), "two", "coast,snow", "0.3");
     let run = dir.path().join("two");
 
     // Game 0 drives coast, game 1 snow: every run is on one of them, and both have runs.
@@ -384,24 +389,7 @@ fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
 #[test]
 fn a_generated_pool_gives_each_run_a_stage_of_the_pool() {
     let dir = tempfile::tempdir().unwrap();
-    let mut args = vec![
-        "train",
-        "--track",
-        "generated:20..40",
-        "--name",
-        "pool",
-        "--runs-dir",
-        dir.path().to_str().unwrap(),
-        "--minutes",
-        "0.35",
-        "--workers",
-        "1",
-        "--envs-per-worker",
-        "2",
-        "--no-progress",
-    ];
-    args.extend(MODEL);
-    rally(&args);
+    train_two_games(dir.path(), "pool", "generated:20..40", "0.35");
     let runs = csv_rows(&dir.path().join("pool").join("runs.csv"));
     let seeds: std::collections::BTreeSet<u64> = runs
         .iter()

@@ -109,3 +109,51 @@ pub fn assert_still_serves(addr: SocketAddr) {
 pub fn framed(message: &impl Message) -> Vec<u8> {
     frame::encode_frame(message)
 }
+
+/// The expert drives up to 300 frames of `stage` over a session with `server` (seeded `seed`);
+/// every observation must be, byte for byte, what the same game in-process answers. Returns
+/// the distance the remote game says was driven.
+pub fn expert_plays_like_in_process(server: SocketAddr, stage: &str, seed: u64) -> f64 {
+    use rally_game_bridge::session::telemetry_to_proto;
+    use rally_sim::{Expert, Game, GameConfig, ResetPosition, Stage};
+    use std::sync::Arc;
+
+    let options = SessionOptions {
+        stage: stage.into(),
+        seed,
+        client_name: "in-process-test".into(),
+        ..SessionOptions::default()
+    };
+    let (mut client, welcome) = GameClient::connect(server, &options, TIMEOUT).unwrap();
+    let stage = Arc::new(Stage::load(stage).unwrap());
+    assert_eq!(welcome.stage, stage.name());
+    assert_eq!(welcome.stage_length_m, stage.length_m());
+    assert_eq!(welcome.checkpoints_m, stage.checkpoints_m());
+    assert_eq!(welcome.action_classes, 32);
+    let config = GameConfig {
+        seed,
+        ..GameConfig::default()
+    };
+    let mut game = Game::new(Arc::clone(&stage), config).unwrap();
+    let expert = Expert::default();
+    let mut local = game.reset(ResetPosition::Start).unwrap();
+    let mut remote = client.reset(ResetTo::Start).unwrap();
+    for _ in 0..300 {
+        assert_eq!(remote.frame, local.frame);
+        assert!(
+            remote.image == local.image,
+            "image differs at frame {}",
+            local.frame
+        );
+        assert_eq!(remote.telemetry, telemetry_to_proto(&local.telemetry));
+        assert_eq!(remote.done, local.end.is_some());
+        if remote.done {
+            break;
+        }
+        let controls = expert.drive(&stage, &local.telemetry);
+        local = game.step(controls).unwrap();
+        remote = client.step(controls).unwrap();
+    }
+    client.close().unwrap();
+    remote.telemetry.distance_m
+}
