@@ -6,7 +6,8 @@
 //! PyTorch computes in float64, so the differences are the Rust side's float32 error. An entry
 //! matches when `|rust - torch| <= 1e-4 * |torch| + 1e-4 * rms(torch tensor) / 10`: relative 1e-4,
 //! with an absolute floor a thousandth of a percent of the tensor's typical size for the entries
-//! that cancel to nearly zero (1e-3 for the deeper IMPALA encoder, see [`rtol`]).
+//! that cancel to nearly zero. The deeper IMPALA encoder is held per tensor instead, each
+//! gradient's error norm within 1e-3 of its norm (see [`tolerance`]).
 //!
 //! And the check can fail: for some cases PyTorch also computes the loss with the entropy bonus's
 //! sign flipped and without the bootstrap; those results must *not* match.
@@ -26,15 +27,25 @@ use tch::{Device, Tensor};
 
 const RTOL: f64 = 1e-4;
 
-/// The relative tolerance of a case: [`RTOL`], ten times it for the IMPALA encoder. Its 15
+/// How a case's results must agree with PyTorch's.
+#[derive(Clone, Copy)]
+enum Tolerance {
+    /// Every entry: `|rust - torch| <= rtol * |torch| + rtol * rms(torch tensor) / 10`.
+    Entrywise(f64),
+    /// Every tensor as a whole: `||rust - torch|| <= rtol * ||torch||` (L2 norms).
+    TensorNorm(f64),
+}
+
+/// The paper's and Mnih's encoders are held to [`RTOL`] entry by entry. The IMPALA encoder's 15
 /// convolutions (sums of up to 288 products over 42x42 and 21x21 maps, twice through the
-/// residual blocks) collect more float32 error: its worst gradient entries were 2.3 and 5.2 times
-/// the 1e-4 bound, while its losses agreed within 2e-6 and its mutations still mismatched in
-/// about 40 tensors.
-fn rtol(encoder: EncoderKind) -> f64 {
+/// residual blocks) collect float32 error that depends on the CPU's convolution kernels: its
+/// worst entries were 5x the 1e-4 bound on one machine and 50x on an AVX2 EPYC, entries that
+/// cancel to near zero, while its losses agreed within 1e-6. So it is held per tensor, which is
+/// what a formula error would move: the mutations still mismatch in about 40 tensors.
+fn tolerance(encoder: EncoderKind) -> Tolerance {
     match encoder {
-        EncoderKind::Impala => 10.0 * RTOL,
-        EncoderKind::Paper | EncoderKind::Mnih => RTOL,
+        EncoderKind::Impala => Tolerance::TensorNorm(10.0 * RTOL),
+        EncoderKind::Paper | EncoderKind::Mnih => Tolerance::Entrywise(RTOL),
     }
 }
 
@@ -383,9 +394,9 @@ fn values(t: &Tensor) -> Vec<f64> {
         .collect()
 }
 
-/// Compares one tensor; returns the worst relative error (to the tolerance) and a description
+/// Compares one tensor; returns the worst error (as a share of the tolerance) and a description
 /// of the first mismatch, if any.
-fn compare(name: &str, rust: &[f64], torch: &[f64], rtol: f64) -> (f64, Option<String>) {
+fn compare(name: &str, rust: &[f64], torch: &[f64], tolerance: Tolerance) -> (f64, Option<String>) {
     if rust.len() != torch.len() {
         return (
             f64::INFINITY,
@@ -396,22 +407,39 @@ fn compare(name: &str, rust: &[f64], torch: &[f64], rtol: f64) -> (f64, Option<S
             )),
         );
     }
-    let rms = (torch.iter().map(|x| x * x).sum::<f64>() / torch.len().max(1) as f64).sqrt();
-    let atol = rtol * rms / 10.0;
-    let mut worst = 0.0f64;
-    let mut first = None;
-    for (i, (&a, &b)) in rust.iter().zip(torch).enumerate() {
-        let tol = rtol * b.abs() + atol;
-        let ratio = (a - b).abs() / tol.max(f64::MIN_POSITIVE);
-        let within = ratio <= 1.0; // false for NaN too
-        if !within && first.is_none() {
-            first = Some(format!(
-                "{name}[{i}]: rust {a:e}, torch {b:e} (tolerance {tol:e})"
-            ));
+    let norm = |x: &mut dyn Iterator<Item = f64>| x.map(|v| v * v).sum::<f64>().sqrt();
+    let torch_norm = norm(&mut torch.iter().copied());
+    match tolerance {
+        Tolerance::TensorNorm(rtol) => {
+            let diff = norm(&mut rust.iter().zip(torch).map(|(a, b)| a - b));
+            let tol = rtol * torch_norm;
+            let ratio = diff / tol.max(f64::MIN_POSITIVE);
+            let within = ratio <= 1.0; // false for NaN too
+            let worst = if ratio.is_nan() { f64::INFINITY } else { ratio };
+            let message = (!within).then(|| {
+                format!("{name}: |rust - torch| {diff:e} over the tolerance {tol:e} (|torch| {torch_norm:e})")
+            });
+            (worst, message)
         }
-        worst = worst.max(if ratio.is_nan() { f64::INFINITY } else { ratio });
+        Tolerance::Entrywise(rtol) => {
+            let rms = torch_norm / (torch.len().max(1) as f64).sqrt();
+            let atol = rtol * rms / 10.0;
+            let mut worst = 0.0f64;
+            let mut first = None;
+            for (i, (&a, &b)) in rust.iter().zip(torch).enumerate() {
+                let tol = rtol * b.abs() + atol;
+                let ratio = (a - b).abs() / tol.max(f64::MIN_POSITIVE);
+                let within = ratio <= 1.0; // false for NaN too
+                if !within && first.is_none() {
+                    first = Some(format!(
+                        "{name}[{i}]: rust {a:e}, torch {b:e} (tolerance {tol:e})"
+                    ));
+                }
+                worst = worst.max(if ratio.is_nan() { f64::INFINITY } else { ratio });
+            }
+            (worst, first)
+        }
     }
-    (worst, first)
 }
 
 /// All mismatches between the Rust results and a reference output, and the worst error ratio.
@@ -420,14 +448,14 @@ fn mismatches(
     stats: &LossStats,
     state: &LstmState,
     reference: &HashMap<String, Vec<f64>>,
-    rtol: f64,
+    tolerance: Tolerance,
 ) -> (Vec<String>, f64) {
     let mut out = Vec::new();
     let mut worst = 0.0f64;
     let mut check = |name: &str, rust: Vec<f64>| match reference.get(name) {
         None => out.push(format!("{name}: not in the reference")),
         Some(r) => {
-            let (w, m) = compare(name, &rust, r, rtol);
+            let (w, m) = compare(name, &rust, r, tolerance);
             worst = worst.max(w);
             out.extend(m);
         }
@@ -491,8 +519,8 @@ fn loss_and_gradients_match_pytorch() {
     let mut failures = Vec::new();
     for (case, (dir, (grads, stats, state))) in cases.iter().zip(&prepared) {
         let reference = read_reference(&dir.join("out.safetensors"));
-        let rtol = rtol(case.encoder);
-        let (bad, worst) = mismatches(grads, stats, state, &reference, rtol);
+        let tolerance = tolerance(case.encoder);
+        let (bad, worst) = mismatches(grads, stats, state, &reference, tolerance);
         eprintln!(
             "{:34} total {:+.6} (torch {:+.6}), grad norm {:.4}, worst error {:.3} of tolerance",
             case.name, stats.total, reference["loss.total"][0], stats.grad_norm, worst
@@ -502,7 +530,7 @@ fn loss_and_gradients_match_pytorch() {
         }
         for mutation in case.mutations {
             let wrong = read_reference(&dir.join(format!("out.{mutation}.safetensors")));
-            let (bad, _) = mismatches(grads, stats, state, &wrong, rtol);
+            let (bad, _) = mismatches(grads, stats, state, &wrong, tolerance);
             let grads_bad = bad.iter().filter(|m| m.starts_with("grad.")).count();
             eprintln!(
                 "{:34}   with {mutation}: {} mismatching tensors ({grads_bad} gradients)",
