@@ -68,6 +68,9 @@ impl ModelConfig {
             return Ok((IMPALA_STACKS[IMPALA_STACKS.len() - 1], h, w));
         }
         for (i, l) in self.encoder.conv_layers().iter().enumerate() {
+            // Checked before dividing: integer division truncates toward zero, so a map one
+            // pixel narrower than the kernel would otherwise pass as one pixel wide.
+            let fits = h >= l.kernel && w >= l.kernel;
             h = (h - l.kernel) / l.stride + 1;
             w = (w - l.kernel) / l.stride + 1;
             if l.pool > 1 {
@@ -75,7 +78,7 @@ impl ModelConfig {
                 w /= l.pool;
             }
             c = l.out_channels;
-            if h < 1 || w < 1 {
+            if !fits || h < 1 || w < 1 {
                 return Err(AgentError::Input(format!(
                     "image {}x{} too small for the {} encoder (nothing left after conv{})",
                     self.image_width,
@@ -142,5 +145,17 @@ mod tests {
             ..Default::default()
         };
         assert!(tiny.validate().is_err());
+        // 16 px: conv1 leaves 3x3, one short of conv2's 4x4 kernel, which (3 - 4) / 2 + 1
+        // would have passed as 1x1 and libtorch refused at the first forward pass.
+        let sixteen = ModelConfig {
+            image_width: 16,
+            image_height: 16,
+            ..Default::default()
+        };
+        let err = sixteen.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("16x16 too small") && err.contains("conv2"),
+            "{err}"
+        );
     }
 }
