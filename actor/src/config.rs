@@ -1,6 +1,6 @@
 //! The actor's own settings (the network and the A3C loss have theirs in the agent crate).
 
-use rally_agent::{Augment, DeviceChoice, RewardKind};
+use rally_agent::{Augment, DeviceChoice, RewardSource};
 use rally_bus::Dtype;
 use rally_proto::game::RespawnStrategy;
 use rally_runner::RepeatOn;
@@ -77,7 +77,10 @@ pub struct ActorConfig {
     /// pool `generated:A..B` (a fresh draw every run); empty: the servers' default stage.
     pub stage: String,
     pub respawn: Respawn,
-    pub reward: RewardKind,
+    /// Where rewards come from: one of the paper's formulas on the telemetry (`mnih`, `ours`,
+    /// `ours-margin`, `ours-sigmoid`), or `game`, the game's own reward (`Observation.reward`;
+    /// a game that sends none stops the actor with an error naming it).
+    pub reward: RewardSource,
     /// Subtracted from the reward of a decision that ends its run in a crash (see
     /// `rally_runner::RunnerConfig::crash_penalty`); 0: the paper's rewards alone.
     pub crash_penalty: f32,
@@ -106,7 +109,7 @@ impl Default for ActorConfig {
             games: Vec::new(),
             stage: "coast".into(),
             respawn: Respawn::default(),
-            reward: RewardKind::default(),
+            reward: RewardSource::default(),
             crash_penalty: 0.0,
             augment: Augment::None,
             grad_dtype: GradDtype::default(),

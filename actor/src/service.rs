@@ -27,6 +27,9 @@ pub fn run(
     check(config)?;
     // Each worker is one intra-op thread: the workers are the parallelism (process-wide in tch).
     tch::set_num_threads(1);
+    // Stops everything of this actor: the caller's shutdown, or a worker that ended early (a
+    // setting its games cannot serve, e.g. `--reward game` on a game without rewards).
+    let shutdown = &shutdown.child_token();
 
     let latest = Arc::new(LatestWeights::default());
     let weights_receiver = receiver::spawn(
@@ -95,6 +98,11 @@ pub fn run(
         "actor started"
     );
     while !shutdown.is_cancelled() {
+        if handles.iter().any(|handle| handle.is_finished()) {
+            tracing::error!(actor = config.name, "a worker ended; stopping the actor");
+            shutdown.cancel();
+            break;
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
 

@@ -13,7 +13,7 @@ use rally_agent::{
 };
 use rally_bus::{put_reliable, Keys, Session};
 use rally_game_bridge::{Backoff, GameClient, ResetTo, SessionOptions};
-use rally_runner::{decide_batch, Episode, FinishedRun, RunnerConfig};
+use rally_runner::{decide_batch, Episode, FinishedRun, RunnerConfig, RunnerError};
 use rally_sim::TrackPart;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -70,6 +70,22 @@ impl Segment {
     }
 }
 
+/// Why a worker stopped before its shutdown.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// The network cannot be built.
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    /// A game cannot serve this run's settings (reconnecting would not help).
+    #[error(transparent)]
+    Game(RunnerError),
+}
+
+/// Whether a game's failure is one a reconnect cannot mend: a setting to change.
+fn is_fatal(err: &RunnerError) -> bool {
+    matches!(err, RunnerError::NoGameReward { .. })
+}
+
 /// Between reconnect attempts of a lost game while the worker's other games are driven.
 const RECONNECT_EVERY: Duration = Duration::from_secs(1);
 
@@ -83,8 +99,9 @@ struct Rngs<'a> {
 }
 
 impl Worker {
-    /// Drives the games until shutdown. Only a network that cannot be built ends it early.
-    pub fn run(self) -> Result<(), AgentError> {
+    /// Drives the games until shutdown. Only a network that cannot be built, or a game that
+    /// cannot serve the run's settings ([`RunnerError::NoGameReward`]), ends it early.
+    pub fn run(self) -> Result<(), WorkerError> {
         let mut model = ActorCritic::try_new(&self.model_cfg, self.device)?;
         let mut rng =
             ChaCha8Rng::seed_from_u64(self.config.seed.wrapping_add(u64::from(self.index)));
@@ -104,7 +121,8 @@ impl Worker {
                 self.pause(Duration::from_millis(100));
                 continue;
             }
-            self.reconnect(&model, &mut games, &mut missing, &mut stages);
+            self.reconnect(&model, &mut games, &mut missing, &mut stages)
+                .map_err(WorkerError::Game)?;
             if games.is_empty() {
                 continue;
             }
@@ -112,7 +130,8 @@ impl Worker {
                 policy: &mut rng,
                 stages: &mut stages,
             };
-            self.rollout(&mut model, &mut games, &mut missing, &mut loaded, &mut rngs);
+            self.rollout(&mut model, &mut games, &mut missing, &mut loaded, &mut rngs)
+                .map_err(WorkerError::Game)?;
         }
         for game in games {
             let _ = game.episode.into_env().close();
@@ -150,14 +169,15 @@ impl Worker {
     }
 
     /// Tries the missing games whose turn it is. With no game left the worker has nothing else
-    /// to do, so it waits on one with backoff; otherwise each gets one quick try.
+    /// to do, so it waits on one with backoff; otherwise each gets one quick try. Fails only
+    /// with a game that cannot serve the run ([`is_fatal`]).
     fn reconnect(
         &self,
         model: &ActorCritic,
         games: &mut Vec<Driven>,
         missing: &mut Vec<(usize, Instant)>,
         stages: &mut ChaCha8Rng,
-    ) {
+    ) -> Result<(), RunnerError> {
         let now = Instant::now();
         let mut i = 0;
         while i < missing.len() {
@@ -166,7 +186,7 @@ impl Worker {
                 i += 1;
                 continue;
             }
-            match self.connect(model, slot, games.is_empty(), stages) {
+            match self.connect(model, slot, games.is_empty(), stages)? {
                 Some(episode) => {
                     missing.swap_remove(i);
                     games.push(Driven {
@@ -184,16 +204,18 @@ impl Worker {
         if games.is_empty() {
             self.pause(RECONNECT_EVERY);
         }
+        Ok(())
     }
 
-    /// A new game session on game `slot`, on its part's next stage, reset for its first run.
+    /// A new game session on game `slot`, on its part's next stage, reset for its first run;
+    /// `None` when it failed and may be tried again later.
     fn connect(
         &self,
         model: &ActorCritic,
         slot: usize,
         patient: bool,
         stages: &mut ChaCha8Rng,
-    ) -> Option<Episode<GameClient>> {
+    ) -> Result<Option<Episode<GameClient>>, RunnerError> {
         let addr = self.game_addrs[slot].as_str();
         let envs = self.game_addrs.len() as u64;
         // One seed per game of the actor: worker i's games are i * E .. i * E + E - 1. A pool
@@ -244,17 +266,19 @@ impl Worker {
             .map_err(rally_runner::RunnerError::from)
             .and_then(|(client, _welcome)| Episode::start(client, runner, model, ResetTo::Default));
         match started {
-            Ok(episode) => Some(episode),
+            Ok(episode) => Ok(Some(episode)),
+            Err(err) if is_fatal(&err) => Err(err),
             Err(err) => {
                 tracing::warn!(worker = self.index, "cannot start a game on {addr}: {err}");
-                None
+                Ok(None)
             }
         }
     }
 
     /// Up to t_max decisions of every game, then one gradient over their rollouts. A game whose
     /// run ends resets at once and goes on in a new rollout; a game that fails is dropped (its
-    /// unfinished rollout with it) and reconnected later.
+    /// unfinished rollout with it) and reconnected later, unless it cannot serve the run at
+    /// all ([`is_fatal`]): that ends the worker.
     fn rollout(
         &self,
         model: &mut ActorCritic,
@@ -262,7 +286,7 @@ impl Worker {
         missing: &mut Vec<(usize, Instant)>,
         loaded: &mut Option<Loaded>,
         rngs: &mut Rngs,
-    ) {
+    ) -> Result<(), RunnerError> {
         self.load_newest(model, loaded);
         // The gradients name the weights the rollouts were driven with, even if newer ones come
         // meanwhile; the learner drops them if those were another incarnation's. (Rollouts start
@@ -275,7 +299,7 @@ impl Worker {
         let mut rollouts = Vec::new();
         for _ in 0..self.a3c.t_max.max(1) {
             if self.shutdown.is_cancelled() || games.is_empty() {
-                return;
+                return Ok(());
             }
             let mut episodes: Vec<Episode<GameClient>> = Vec::new();
             // decide_batch wants the episodes side by side; move them out and back.
@@ -293,7 +317,7 @@ impl Worker {
                     // A network that cannot act: drop the games, start again from fresh ones.
                     tracing::warn!(worker = self.index, "policy failed: {err}");
                     missing.extend(slots.iter().map(|&slot| (slot, Instant::now())));
-                    return;
+                    return Ok(());
                 }
             };
             for (((episode, slot), mut segment), decision) in
@@ -301,6 +325,7 @@ impl Worker {
             {
                 let decision = match decision {
                     Ok(decision) => decision,
+                    Err(err) if is_fatal(&err) => return Err(err),
                     Err(err) => {
                         self.lost(slot, "", &err, missing);
                         continue;
@@ -314,7 +339,8 @@ impl Worker {
                 let mut episode = episode;
                 if let Some(run) = decision.finished {
                     self.publish_run(&run, &episode, loaded.map(|l| l.version));
-                    // A crash or the finish is terminal (return 0 after it); a clock is not.
+                    // A crash, the finish or a game's own end (game over) is terminal (return 0
+                    // after it); a clock is not.
                     let bootstrap = (self.a3c.bootstrap_at_time_limit && run.end.is_truncation())
                         .then(|| episode.observation());
                     rollouts.push(Rollout {
@@ -325,7 +351,7 @@ impl Worker {
                     if self.tracks[slot].is_pool() {
                         // A fresh stage for every run: a new session on the next draw.
                         let _ = episode.into_env().close();
-                        match self.connect(model, slot, false, rngs.stages) {
+                        match self.connect(model, slot, false, rngs.stages)? {
                             Some(next) => episode = next,
                             None => {
                                 missing.push((slot, Instant::now() + RECONNECT_EVERY));
@@ -333,6 +359,9 @@ impl Worker {
                             }
                         }
                     } else if let Err(err) = episode.reset(ResetTo::Default) {
+                        if is_fatal(&err) {
+                            return Err(err);
+                        }
                         self.lost(slot, " at reset", &err, missing);
                         continue;
                     }
@@ -358,6 +387,7 @@ impl Worker {
         if !rollouts.is_empty() {
             self.learn(model, &rollouts, base);
         }
+        Ok(())
     }
 
     /// Game `slot` failed (`when`, e.g. " at reset"): counted, and reconnected from now on.

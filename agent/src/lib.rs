@@ -3,6 +3,7 @@
 //!
 //! - [`actions`]: the paper's 32 control classes (from `rally-sim`) and [`Action`].
 //! - [`reward`]: the paper's four rewards, with their units and scaling.
+//! - [`reward_source`]: [`RewardSource`], one of those or the game's own reward.
 //! - [`model`]: the state encoders (the paper's, Mnih et al.'s, IMPALA's), the discrete and
 //!   continuous policy heads, the value head, [`ActorCritic::act`] for stepping a game.
 //! - [`a3c`]: the A3C loss over one rollout and its clipped gradients.
@@ -28,6 +29,7 @@ pub mod input;
 pub mod model;
 pub mod optim;
 pub mod reward;
+pub mod reward_source;
 pub mod saliency;
 
 pub use a3c::{
@@ -45,6 +47,7 @@ pub use model::{
 };
 pub use optim::{RmsProp, RmsPropConfig};
 pub use reward::RewardKind;
+pub use reward_source::RewardSource;
 
 /// The bus dtype (re-exported so that users need not name `rally_proto`).
 pub use rally_proto::bus::Dtype;

@@ -150,7 +150,16 @@ fn merge(lower: &mut toml::Table, upper: toml::Table) {
 impl RunConfig {
     /// The defaults, then `file` (if any), then `overrides`.
     pub fn resolve(file: Option<&Path>, overrides: &Overrides) -> Result<RunConfig, ClusterError> {
-        let mut table = match toml::Value::try_from(RunConfig::default()) {
+        RunConfig::resolve_over(RunConfig::default(), file, overrides)
+    }
+
+    /// `base` (in place of the defaults), then `file` (if any), then `overrides`.
+    pub fn resolve_over(
+        base: RunConfig,
+        file: Option<&Path>,
+        overrides: &Overrides,
+    ) -> Result<RunConfig, ClusterError> {
+        let mut table = match toml::Value::try_from(base) {
             Ok(toml::Value::Table(table)) => table,
             other => {
                 let err = other.err().map(|e| e.to_string()).unwrap_or_default();

@@ -1,5 +1,7 @@
 //! The embedded local cluster of `rally train`: one process runs a learner, an actor with N
-//! workers and N game servers, over loopback TCP and zenoh, and writes a run folder.
+//! workers and N game servers, over loopback TCP and zenoh, and writes a run folder. Given
+//! game servers ([`TrainRequest::games`], `--game HOST:PORT`), it starts none and the actor
+//! drives those: any game that speaks rally.game.v1, whose stages rally need not know.
 //!
 //! [`prepare_run`] checks everything it can before it creates the folder, and a fresh folder
 //! is removed again when the run fails before its services start, so `--resume` never picks
@@ -34,6 +36,38 @@ pub struct TrainRequest {
     pub steps: Option<u64>,
     pub minutes: Option<f64>,
     pub workers: Option<usize>,
+    /// Game servers to train on (`host:port`, `--game`); empty: start rally game servers here.
+    /// With some, the default track is empty (each server's default stage), and the stages
+    /// are not loaded here: each server checks the Hello's.
+    pub games: Vec<String>,
+}
+
+impl TrainRequest {
+    /// The configuration the file and the flags are laid over: `rally train`'s defaults, with
+    /// an empty track (the servers' default stage) when training on given game servers,
+    /// which need not know rally's `coast`.
+    fn base_config(&self) -> RunConfig {
+        let mut base = RunConfig::default();
+        if !self.games.is_empty() {
+            base.actor.stage = String::new();
+        }
+        base
+    }
+}
+
+/// Checks that every `--game` is `HOST:PORT` (resolving waits for the actor's connect).
+fn check_game_addresses(games: &[String]) -> Result<(), ClusterError> {
+    for game in games {
+        let port = game
+            .rsplit_once(':')
+            .map(|(host, port)| (host, port.parse::<u16>()));
+        if !matches!(port, Some((host, Ok(port))) if !host.is_empty() && port > 0) {
+            return Err(ClusterError::Config(format!(
+                "--game {game:?}: expected HOST:PORT, e.g. 127.0.0.1:7000"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// A checked configuration and its run folder, created with its config.toml. Dropped before
@@ -62,12 +96,21 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
         };
         let saved = request.runs_dir.join(&name).join("config.toml");
         let file = request.config_file.clone().unwrap_or(saved);
-        let config = RunConfig::resolve(Some(&file), &request.overrides)
-            .map_err(|err| ClusterError::Config(format!("cannot resume {name}: {err}")))?;
+        let config =
+            RunConfig::resolve_over(request.base_config(), Some(&file), &request.overrides)
+                .map_err(|err| ClusterError::Config(format!("cannot resume {name}: {err}")))?;
         (name, config)
     } else {
-        let config = RunConfig::resolve(request.config_file.as_deref(), &request.overrides)?;
-        let track = Some(track_spec(&config)?.short_name())
+        let config = RunConfig::resolve_over(
+            request.base_config(),
+            request.config_file.as_deref(),
+            &request.overrides,
+        )?;
+        let track = match config.actor.track() {
+            Ok(None) if !request.games.is_empty() => "game".to_string(),
+            _ => track_spec(&config)?.short_name(),
+        };
+        let track = Some(track)
             .filter(|s| rally_bus::is_key_chunk(s))
             .unwrap_or_else(|| "run".into());
         let name = request
@@ -102,14 +145,19 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
     // steps of --steps, and over the minutes of --minutes, whichever ends first.
     config.optimizer.anneal_env_steps = config.train.steps.unwrap_or(0);
     config.learner.anneal_minutes = config.train.minutes.unwrap_or(0.0);
-    // The game servers are this process's; addresses from an earlier session mean nothing.
-    config.actor.games.clear();
+    // The game servers are the ones given, or this process's; addresses from an earlier
+    // session mean nothing.
+    check_game_addresses(&request.games)?;
+    config.actor.games = request.games.clone();
     config.validate()?;
     config.keys()?;
-    // Every stage the games will ask for loads (a pool: its first stage stands for the rest).
-    for part in track_spec(&config)?.parts() {
-        let stage = part.example_stage();
-        Stage::load(&stage).map_err(|err| ClusterError::stage(&stage, err))?;
+    if config.actor.games.is_empty() {
+        // Every stage the games will ask for loads (a pool: its first stage stands for the
+        // rest). Given game servers check their own stages, which rally may not know.
+        for part in track_spec(&config)?.parts() {
+            let stage = part.example_stage();
+            Stage::load(&stage).map_err(|err| ClusterError::stage(&stage, err))?;
+        }
     }
 
     let fresh = !run_dir.exists();
@@ -307,12 +355,19 @@ pub fn train(
         config.train.steps,
         config.train.minutes
     ));
-    let games = start_local_games(
-        config.actor.workers,
-        config.actor.envs_per_worker,
-        &config.actor.stage,
-    )?;
-    config.actor.games = games.iter().map(|g| g.local_addr().to_string()).collect();
+    let games = if config.actor.games.is_empty() {
+        let games = start_local_games(
+            config.actor.workers,
+            config.actor.envs_per_worker,
+            &config.actor.stage,
+        )?;
+        config.actor.games = games.iter().map(|g| g.local_addr().to_string()).collect();
+        games
+    } else {
+        // Given game servers (`--game`): nothing to start here.
+        log.line(&format!("games: {}", config.actor.games.join(", ")));
+        Vec::new()
+    };
 
     // The learner listens on a loopback port (plus any --listen, so remote actors can join);
     // the embedded actor connects to it: the same path over TCP as across machines.
@@ -524,5 +579,44 @@ mod tests {
             ..request(dir.path())
         };
         assert!(prepare_run(&resume).is_err(), "nothing to resume");
+    }
+
+    #[test]
+    fn given_game_servers_take_any_stage_name_and_default_to_theirs() {
+        let dir = tempfile::tempdir().unwrap();
+        let games = TrainRequest {
+            name: None,
+            games: vec!["127.0.0.1:7001".into(), "localhost:7002".into()],
+            ..request(dir.path())
+        };
+        let prepared = prepare_run(&games).unwrap();
+        assert_eq!(
+            prepared.config.actor.stage, "",
+            "the servers' default stage"
+        );
+        assert_eq!(prepared.config.actor.games, games.games);
+        let name = prepared.run_dir.file_name().unwrap().to_str().unwrap();
+        assert!(name.starts_with("game-"), "{name}");
+        drop(prepared);
+
+        // A stage rally does not know is the server's business.
+        let mut foreign = TrainRequest {
+            games: vec!["127.0.0.1:7001".into()],
+            ..request(dir.path())
+        };
+        foreign.overrides.set("actor.stage", Some("CarRacing-v3"));
+        let prepared = prepare_run(&foreign).unwrap();
+        assert_eq!(prepared.config.actor.stage, "CarRacing-v3");
+        drop(prepared);
+
+        for bad in ["7001", "host:", ":7001", "host:port", "host:0"] {
+            let bad_game = TrainRequest {
+                games: vec![bad.into()],
+                ..request(dir.path())
+            };
+            let err = prepare_run(&bad_game).err().unwrap().to_string();
+            assert!(err.contains("HOST:PORT") && err.contains(bad), "{err}");
+        }
+        assert!(!dir.path().join("r").exists());
     }
 }

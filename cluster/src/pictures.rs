@@ -30,7 +30,7 @@ pub fn plot_run(run: &Path, out: &Path) -> Result<Drawn, ClusterError> {
 fn config_stage(run: &Path) -> Option<String> {
     let text = std::fs::read_to_string(run.join("config.toml")).ok()?;
     let value: toml::Value = toml::from_str(&text).ok()?;
-    Some(value.get("actor")?.get("stage")?.as_str()?.to_string())
+    Some(value.get("actor")?.get("stage")?.as_str()?.to_string()).filter(|stage| !stage.is_empty())
 }
 
 /// The four rewards per frame against the lateral offset, at 60 km/h along the road on a road

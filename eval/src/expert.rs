@@ -35,7 +35,7 @@ pub fn evaluate_expert(
         EvalStart::Random => ResetPosition::RandomCheckpoint,
     };
     let cap = config.max_steps_per_run;
-    let mut log = RunLog::new(&stage, config.runs);
+    let mut log = RunLog::new(stage.length_m(), config.runs);
     for run in 0..config.runs {
         let mut frame = game.reset(at)?;
         // Summed by the runner's code, frame by frame, as a policy's runs are.
@@ -56,7 +56,7 @@ pub fn evaluate_expert(
         let finished = figures.finish(&last, end, FRAME_RATE_HZ);
         log.add(finished.to_eval_run(run), &mut on_run);
     }
-    Ok(log.into_report(&stage, EXPERT_MODEL.to_string(), config))
+    Ok(log.into_report(stage.name(), EXPERT_MODEL.to_string(), config))
 }
 
 #[cfg(test)]

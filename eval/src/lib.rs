@@ -4,14 +4,17 @@
 //! [`evaluate`] drives [`EvalConfig::runs`] runs of one stage with one network; its
 //! [`EvalReport`] (the records crate's summary) holds every run and the figures, and writes
 //! them as CSV and JSON. [`evaluate_expert`] drives the same runs with the expert driver
-//! instead: the ceiling a policy's figures are read against.
+//! instead: the ceiling a policy's figures are read against. [`evaluate_on_game`] drives the
+//! runs on a game server instead (`rally eval --game`), any game of the protocol.
 
 mod expert;
+mod remote;
 
 pub use expert::{evaluate_expert, EXPERT_MODEL};
+pub use remote::{evaluate_on_game, GameEval};
 
 use rally_agent::{ActorCritic, AgentError, Sampling};
-use rally_game_bridge::{LocalGame, LocalOptions, ResetTo};
+use rally_game_bridge::{Environment, LocalGame, LocalOptions, ResetTo};
 use rally_records::{EvalFigures, EvalRun, EvalSummary, StageSegments};
 use rally_runner::{Episode, RunnerConfig, RunnerError};
 use rally_sim::controls::Controls;
@@ -34,6 +37,13 @@ pub enum EvalError {
     Runner(#[from] RunnerError),
     #[error("evaluation config: {0}")]
     Config(String),
+    /// A game server that could not be reached or driven.
+    #[error("game server {addr}: {source}")]
+    GameServer {
+        addr: String,
+        #[source]
+        source: RunnerError,
+    },
 }
 
 /// A cap on the car's speed, applied to the policy's controls (the paper's Fig. 7a study).
@@ -184,21 +194,10 @@ pub fn evaluate(
         EvalStart::Start => ResetTo::Start,
         EvalStart::Random => ResetTo::RandomCheckpoint,
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut episode = Episode::start(game, runner, model, at)?;
-    let mut log = RunLog::new(&stage, config.runs);
-    for run in 0..config.runs {
-        if run > 0 {
-            episode.reset(at).map_err(RunnerError::from)?;
-        }
-        let finished = loop {
-            if let Some(finished) = episode.decide(model, config.sampling, &mut rng)?.finished {
-                break finished;
-            }
-        };
-        log.add(finished.to_eval_run(run), &mut on_run);
-    }
-    Ok(log.into_report(&stage, model.id(), config))
+    let mut log = RunLog::new(stage.length_m(), config.runs);
+    log.drive(&mut episode, model, config, at, false, &mut on_run)?;
+    Ok(log.into_report(stage.name(), model.id(), config))
 }
 
 /// Checks what every evaluation needs of its configuration.
@@ -220,11 +219,43 @@ struct RunLog {
 }
 
 impl RunLog {
-    fn new(stage: &Stage, runs: usize) -> Self {
+    /// The log of `runs` runs on a stage `length_m` long (0 where it is not known).
+    fn new(length_m: f64, runs: usize) -> Self {
         RunLog {
             runs: Vec::with_capacity(runs),
-            segments: StageSegments::new(stage.length_m()),
+            segments: StageSegments::new(length_m),
         }
+    }
+
+    /// Drives `config.runs` runs of `episode` (started; each later run reset to `at`) with
+    /// `model` and records each as it ends, with its return when `returns`: the evaluation's
+    /// one loop, whatever the game.
+    fn drive<E: Environment>(
+        &mut self,
+        episode: &mut Episode<E>,
+        model: &ActorCritic,
+        config: &EvalConfig,
+        at: ResetTo,
+        returns: bool,
+        on_run: &mut impl FnMut(&EvalRun),
+    ) -> Result<(), RunnerError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        for run in 0..config.runs {
+            if run > 0 {
+                episode.reset(at)?;
+            }
+            let finished = loop {
+                if let Some(finished) = episode.decide(model, config.sampling, &mut rng)?.finished {
+                    break finished;
+                }
+            };
+            let mut record = finished.to_eval_run(run);
+            if returns {
+                record.total_reward = Some(finished.total_reward);
+            }
+            self.add(record, on_run);
+        }
+        Ok(())
     }
 
     /// Records a run that ended; `on_run` sees it.
@@ -238,9 +269,9 @@ impl RunLog {
     }
 
     /// The report of the runs of `model` (a name) on `stage` under `config`.
-    fn into_report(self, stage: &Stage, model: String, config: &EvalConfig) -> EvalReport {
+    fn into_report(self, stage: &str, model: String, config: &EvalConfig) -> EvalReport {
         EvalReport {
-            stage: stage.name().to_string(),
+            stage: stage.to_string(),
             model,
             config: config.clone(),
             figures: EvalFigures::from_runs(&self.runs, &self.segments),

@@ -48,3 +48,67 @@ fn report_figures_add_up_over_real_runs() {
     assert_eq!(report.runs_csv().unwrap().lines().count(), 5);
     assert!(report.table().contains("coast"));
 }
+
+/// A game server of rally's on a free loopback port.
+fn rally_server() -> rally_game_bridge::ServerHandle {
+    rally_game_bridge::ServerHandle::spawn(rally_game_bridge::ServerConfig {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        ..rally_game_bridge::ServerConfig::default()
+    })
+    .unwrap()
+}
+
+#[test]
+fn a_game_server_is_evaluated_like_a_local_game_with_returns_when_asked() {
+    use rally_agent::{RewardKind, RewardSource};
+    use rally_eval::{evaluate_on_game, EvalError, GameEval};
+    tch::manual_seed(3);
+    let model = ActorCritic::new(
+        &ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
+        tch::Device::Cpu,
+    );
+    let server = rally_server();
+    let config = EvalConfig {
+        runs: 2,
+        max_steps_per_run: 60,
+        ..EvalConfig::default()
+    };
+    let game = GameEval {
+        addr: server.local_addr().to_string(),
+        stage: "coast".into(),
+        reward: Some(RewardSource::Telemetry(RewardKind::Ours)),
+        timeout: std::time::Duration::from_secs(10),
+    };
+    let report = evaluate_on_game(&model, &game, &config, |_| {}).unwrap();
+    assert_eq!((report.stage.as_str(), report.runs.len()), ("coast", 2));
+    assert!(report.runs.iter().all(|r| r.total_reward.is_some()));
+    let mean = report.figures.mean_return.expect("a reward was asked for");
+    assert!(mean.is_finite());
+    assert!(
+        report.figures.exploration > 0.0,
+        "the Welcome gives the length"
+    );
+
+    // Rally's game sends no reward of its own: the game's reward is a clear error naming it.
+    let err = evaluate_on_game(
+        &model,
+        &GameEval {
+            reward: Some(RewardSource::Game),
+            ..game.clone()
+        },
+        &config,
+        |_| {},
+    )
+    .unwrap_err();
+    assert!(matches!(err, EvalError::GameServer { .. }), "{err}");
+    let text = err.to_string();
+    assert!(
+        text.contains(&game.addr) && text.contains("--reward ours"),
+        "{text}"
+    );
+    let limited = EvalConfig {
+        speed_limit: SpeedLimit::Kmh(40.0),
+        ..config
+    };
+    assert!(evaluate_on_game(&model, &game, &limited, |_| {}).is_err());
+}

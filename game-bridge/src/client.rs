@@ -85,7 +85,12 @@ pub struct GameFrame {
     pub telemetry: Telemetry,
     /// The run has ended; the next request must be a Reset.
     pub done: bool,
+    /// Why the run ended ([`EndReason::None`] while it goes on). An end reason this client does
+    /// not know (a newer server's) reads as [`EndReason::GameOver`] when the run has ended.
     pub end_reason: EndReason,
+    /// The game's own reward for the frames the Step ran, summed (0 in a Reset's answer);
+    /// `None` when the game defines none (rally's own game: rewards come from the telemetry).
+    pub reward: Option<f32>,
 }
 
 impl GameFrame {
@@ -93,16 +98,28 @@ impl GameFrame {
     /// a Reset's answer). The caller has checked the image size; a missing telemetry reads as
     /// the default.
     pub(crate) fn from_observation(observation: game::Observation) -> (Self, Vec<Telemetry>) {
-        let end_reason = EndReason::try_from(observation.end_reason).unwrap_or(EndReason::None);
+        let end_reason = end_reason_of(observation.done, observation.end_reason);
         let frame = GameFrame {
             frame: observation.frame,
             image: observation.image,
             telemetry: observation.telemetry.unwrap_or_default(),
             done: observation.done,
             end_reason,
+            reward: observation.reward,
         };
         (frame, observation.frames)
     }
+}
+
+/// The end reason of an observation: `done` decides whether the run ended. A reason this
+/// client does not know (added by a newer version-1 server) is read as the game's own terminal
+/// state, [`EndReason::GameOver`]: the run ended, the car did not crash and no clock stopped
+/// it. While the run goes on the reason is [`EndReason::None`] whatever the server wrote.
+pub fn end_reason_of(done: bool, wire: i32) -> EndReason {
+    if !done {
+        return EndReason::None;
+    }
+    EndReason::try_from(wire).unwrap_or(EndReason::GameOver)
 }
 
 impl Stepped {
@@ -163,6 +180,8 @@ pub struct GameClient {
     step_in_flight: Option<u32>,
     /// Set by any error: the stream may hold half a message, so it is never used again.
     broken: bool,
+    /// The server's address, for messages about this game.
+    peer: Option<SocketAddr>,
 }
 
 impl GameClient {
@@ -182,7 +201,9 @@ impl GameClient {
             .set_write_timeout(Some(timeout))
             .map_err(ClientError::Io)?;
         let writer = BufWriter::new(stream.try_clone().map_err(ClientError::Io)?);
+        let peer = stream.peer_addr().ok();
         let mut client = Self {
+            peer,
             reader: BufReader::with_capacity(64 * 1024, stream),
             writer,
             timeout,
@@ -216,6 +237,11 @@ impl GameClient {
     /// The session's facts, as the server's Welcome gave them.
     pub fn welcome(&self) -> &Welcome {
         &self.welcome
+    }
+
+    /// The game server's address.
+    pub fn peer_addr(&self) -> Option<SocketAddr> {
+        self.peer
     }
 
     /// [`connect`](Self::connect), retried with exponential backoff while the failure is

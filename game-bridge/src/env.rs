@@ -21,6 +21,12 @@ pub trait Environment {
     /// Welcome).
     fn welcome(&self) -> &Welcome;
 
+    /// Where the game runs, for messages about it: the server's address over TCP, `None` for
+    /// a game in this process.
+    fn address(&self) -> Option<std::net::SocketAddr> {
+        None
+    }
+
     /// Starts a run; returns its first frame.
     fn reset(&mut self, to: ResetTo) -> Result<GameFrame, EnvError>;
 
@@ -126,6 +132,10 @@ fn check_step(action: StepAction, repeat: u32) -> Result<Controls, EnvError> {
 impl Environment for GameClient {
     fn welcome(&self) -> &Welcome {
         GameClient::welcome(self)
+    }
+
+    fn address(&self) -> Option<std::net::SocketAddr> {
+        self.peer_addr()
     }
 
     fn reset(&mut self, to: ResetTo) -> Result<GameFrame, EnvError> {

@@ -99,6 +99,8 @@ fn observation(
         done: frame.end.is_some(),
         end_reason: frame.end.map_or(game::EndReason::None, end_reason_to_proto) as i32,
         frames,
+        // Rally's game defines no reward of its own: actors compute theirs from the telemetry.
+        reward: None,
     }
 }
 

@@ -41,12 +41,10 @@ impl MetricsWriter {
         let r = &status.recent;
         let rolling = runs.rolling();
         let exploration = runs.exploration();
-        // Several stages: their mean (each is in TensorBoard on its own).
-        let mean_exploration = if exploration.is_empty() {
-            0.0
-        } else {
-            exploration.values().sum::<f64>() / exploration.len() as f64
-        };
+        // Several stages: their mean (each is in TensorBoard on its own). None without a stage
+        // of known length (a foreign game's stages have no geometry): the column stays empty.
+        let mean_exploration = (!exploration.is_empty())
+            .then(|| exploration.values().sum::<f64>() / exploration.len() as f64);
         let mut row = MetricsRow {
             uptime_s: status.uptime_s,
             version: status.version,
@@ -64,7 +62,7 @@ impl MetricsWriter {
             mean_reward: r.mean_reward,
             gradients_received: status.gradients_received,
             updates_applied: status.updates_applied,
-            exploration: Some(mean_exploration),
+            exploration: mean_exploration,
             learning_rate: Some(status.learning_rate),
             max_staleness: Some(status.max_staleness),
             ..Default::default()

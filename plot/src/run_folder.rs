@@ -2,6 +2,9 @@
 //! (`losses.png`) from `metrics.csv`, crash maps
 //! and exploration of the training runs from `runs.csv`, and the crash map of each evaluation
 //! under `eval/`. The records are read with `rally_records`; stages are loaded with `rally_sim`.
+//! A stage rally does not know (a foreign game's, e.g. `CarRacing-v3`, trained with
+//! `rally train --game`) has no geometry: its crash maps and exploration curve are left out
+//! with a note, the curves of `metrics.csv` are drawn as for any run.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -78,7 +81,9 @@ pub fn draw_run_folder(
             .written
             .extend(training_runs(&runs, config_stage, out, &mut drawn.notes)?);
     }
-    drawn.written.extend(evaluations(run, out)?);
+    drawn
+        .written
+        .extend(evaluations(run, out, &mut drawn.notes)?);
     Ok(drawn)
 }
 
@@ -331,7 +336,13 @@ fn training_runs(
         ));
     }
     for (name, length_in_csv) in named {
-        let stage = load_stage(&name, config_stage)?;
+        let stage = match load_stage(&name, config_stage) {
+            Ok(stage) => stage,
+            Err(err) => {
+                notes.push(unknown_stage_note("runs.csv", &name, &err));
+                continue;
+            }
+        };
         let length = stage.length_m();
         if (length - length_in_csv).abs() > 1.0 {
             notes.push(format!(
@@ -370,7 +381,15 @@ fn training_runs(
     Ok(written)
 }
 
-fn evaluations(run: &Path, out: &Path) -> Result<Vec<PathBuf>, PlotError> {
+/// Why a stage's geometry pictures are left out: rally cannot load it (a foreign game's).
+fn unknown_stage_note(records: &str, name: &str, err: &PlotError) -> String {
+    format!(
+        "{records}: no crash map or exploration of stage {name:?}, not a stage rally can \
+         load (a game of its own?): {err}"
+    )
+}
+
+fn evaluations(run: &Path, out: &Path, notes: &mut Vec<String>) -> Result<Vec<PathBuf>, PlotError> {
     let Ok(entries) = std::fs::read_dir(run.join("eval")) else {
         return Ok(Vec::new());
     };
@@ -382,10 +401,18 @@ fn evaluations(run: &Path, out: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let mut written = Vec::new();
     for dir in dirs {
         let summary: EvalSummary = EvalSummary::read(&dir.join(files::EVAL_SUMMARY))?;
-        let stage = Stage::load(&summary.stage).map_err(|err| PlotError::Stage {
-            name: summary.stage.clone(),
-            message: format!("{} names it: {err}", dir.display()),
-        })?;
+        let stage = match Stage::load(&summary.stage) {
+            Ok(stage) => stage,
+            Err(err) => {
+                let err = PlotError::Stage {
+                    name: summary.stage.clone(),
+                    message: err.to_string(),
+                };
+                let records = dir.join(files::EVAL_SUMMARY).display().to_string();
+                notes.push(unknown_stage_note(&records, &summary.stage, &err));
+                continue;
+            }
+        };
         let label = dir
             .file_name()
             .map(|n| n.to_string_lossy().to_string())
@@ -497,5 +524,54 @@ mod tests {
         let note = "metrics.csv: no learning diagnostics (written before they existed), \
                     no losses.png";
         assert!(drawn.notes.iter().any(|n| n == note), "{:?}", drawn.notes);
+    }
+
+    #[test]
+    fn a_stage_rally_does_not_know_gets_curves_and_notes_but_no_crash_map() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut csv = MetricsCsv::open(dir.path()).unwrap();
+        for i in 0..5u64 {
+            csv.append(&row(100 * i)).unwrap();
+        }
+        let mut runs = rally_records::training::RunsCsv::open(dir.path()).unwrap();
+        for i in 0..4u64 {
+            runs.append(&TrainingRun {
+                env_steps: 100 * i,
+                stage: "tiny".into(),
+                end_reason: "game_over".into(),
+                total_reward: 1.5,
+                ..Default::default()
+            })
+            .unwrap();
+        }
+        runs.flush().unwrap();
+        let eval = dir.path().join("eval").join("CarRacing-v3-v7");
+        let summary = EvalSummary {
+            stage: "CarRacing-v3".into(),
+            model: "mnih/discrete".into(),
+            config: (),
+            figures: Default::default(),
+            runs: Vec::new(),
+            segments: StageSegments::new(0.0),
+        };
+        summary.write(&eval).unwrap();
+        let out = dir.path().join("plots");
+        let drawn = draw_run_folder(dir.path(), &out, Some("")).unwrap();
+        assert!(out.join("distance.png").is_file(), "{:?}", drawn.written);
+        assert!(
+            !drawn.written.iter().any(|p| {
+                let name = p.to_string_lossy();
+                name.contains("crashes") || name.contains("exploration")
+            }),
+            "{:?}",
+            drawn.written
+        );
+        for stage in ["\"tiny\"", "\"CarRacing-v3\""] {
+            assert!(
+                drawn.notes.iter().any(|n| n.contains(stage)),
+                "{stage}: {:?}",
+                drawn.notes
+            );
+        }
     }
 }

@@ -53,6 +53,7 @@ mod tests {
                     speed_mps: 20.5,
                     ..Default::default()
                 }],
+                reward: Some(-1.5),
             })),
         };
         let bytes = obs.encode_to_vec();
@@ -160,6 +161,42 @@ mod tests {
             ObservationBeforeFrames::decode(new_observation.encode_to_vec().as_slice()).unwrap();
         assert_eq!(old_reader.frame, 12);
         assert!(old_reader.done);
+    }
+
+    #[test]
+    fn a_game_reward_is_optional_and_old_readers_skip_it() {
+        // Presence is on the wire: a reward of 0 (a Reset's answer) is not "no reward".
+        for reward in [None, Some(0.0), Some(2.25)] {
+            let observation = game::Observation {
+                frame: 3,
+                done: true,
+                end_reason: game::EndReason::GameOver as i32,
+                reward,
+                ..Default::default()
+            };
+            let back = game::Observation::decode(observation.encode_to_vec().as_slice()).unwrap();
+            assert_eq!(back.reward, reward);
+            assert_eq!(back.end_reason(), game::EndReason::GameOver);
+        }
+        #[derive(Clone, PartialEq, prost::Message)]
+        struct ObservationBeforeReward {
+            #[prost(uint64, tag = "1")]
+            frame: u64,
+            #[prost(int32, tag = "5")]
+            end_reason: i32,
+        }
+        let new_observation = game::Observation {
+            frame: 9,
+            end_reason: game::EndReason::GameOver as i32,
+            reward: Some(1.0),
+            ..Default::default()
+        };
+        let old_reader =
+            ObservationBeforeReward::decode(new_observation.encode_to_vec().as_slice()).unwrap();
+        assert_eq!((old_reader.frame, old_reader.end_reason), (9, 6));
+        // What an older server sends reads as no reward.
+        let from_old = game::Observation::decode(old_reader.encode_to_vec().as_slice()).unwrap();
+        assert_eq!(from_old.reward, None);
     }
 
     #[test]

@@ -17,6 +17,9 @@ pub enum RunEnd {
     TimeLimit,
     /// An evaluation's step cap (`rally eval --max-steps`).
     StepLimit,
+    /// A game's own terminal state (`END_REASON_GAME_OVER`, a foreign game's `terminated`):
+    /// terminal (no bootstrap), but no crash (no crash penalty, not counted as one).
+    GameOver,
 }
 
 impl RunEnd {
@@ -54,5 +57,11 @@ mod tests {
         assert_eq!(crashes, ["stuck", "wrong_way", "off_road"]);
         assert!(is_crash("off_road") && !is_crash("time_limit") && !is_crash("step_limit"));
         assert!(!is_crash("none") && !is_crash(""));
+        assert!(!is_crash("game_over"));
+        let over: RunEnd = "game_over".parse().unwrap();
+        assert!(
+            !over.is_crash() && !over.is_truncation(),
+            "terminal, not a crash"
+        );
     }
 }

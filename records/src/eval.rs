@@ -30,6 +30,10 @@ pub struct EvalRun {
     pub crashed: bool,
     pub end_x_m: f64,
     pub end_y_m: f64,
+    /// The run's return: the sum of its rewards (the game's own with `--reward game`); empty
+    /// where the evaluation computes no reward (the default).
+    #[serde(default)]
+    pub total_reward: Option<f64>,
 }
 
 impl EvalRun {
@@ -45,6 +49,7 @@ impl EvalRun {
             max_speed_kmh: r(self.max_speed_kmh),
             end_x_m: r(self.end_x_m),
             end_y_m: r(self.end_y_m),
+            total_reward: self.total_reward.map(|x| (x * 10_000.0).round() / 10_000.0),
             ..self.clone()
         }
     }
@@ -79,8 +84,13 @@ pub struct EvalFigures {
     pub hits_per_km: Option<f64>,
     pub crashes: u64,
     pub finished: usize,
-    /// Share of the stage driven by at least one run, 0 to 1.
+    /// Share of the stage driven by at least one run, 0 to 1 (0 for a stage of no known
+    /// length: a foreign game's).
     pub exploration: f64,
+    /// The mean return per run (sum of the rewards of a run, the game's own with
+    /// `--reward game`); `None` where the runs computed no reward.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_return: Option<f64>,
 }
 
 impl EvalFigures {
@@ -109,7 +119,21 @@ impl EvalFigures {
                 .iter()
                 .filter(|r| r.end_reason == crate::RunEnd::Finished.to_string())
                 .count(),
-            exploration: segments.exploration(),
+            exploration: if segments.stage_length_m > 0.0 {
+                segments.exploration()
+            } else {
+                0.0
+            },
+            mean_return: mean_return(runs),
+        }
+    }
+
+    /// Exploration as the tables print it (`n/a` for a stage of no known length).
+    pub fn exploration_text(&self, segments: &StageSegments) -> String {
+        if segments.stage_length_m > 0.0 {
+            format!("{:.1}%", self.exploration * 100.0)
+        } else {
+            "n/a".to_string()
         }
     }
 
@@ -118,6 +142,14 @@ impl EvalFigures {
         self.hits_per_km
             .map_or_else(|| "n/a".to_string(), |h| format!("{h:.decimals$}"))
     }
+}
+
+/// The mean of the runs' returns, when every run has one.
+fn mean_return(runs: &[EvalRun]) -> Option<f64> {
+    let returns: Option<Vec<f64>> = runs.iter().map(|r| r.total_reward).collect();
+    returns
+        .filter(|r| !r.is_empty())
+        .map(|r| r.iter().sum::<f64>() / r.len() as f64)
 }
 
 /// Everything an evaluation found: `summary.json`. `C` is the evaluation's configuration
@@ -146,7 +178,7 @@ impl<C> EvalSummary<C> {
     pub fn table_row(&self) -> String {
         let f = &self.figures;
         format!(
-            "| {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.1}% |\n",
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {} |\n",
             self.stage,
             f.runs,
             f.mean_distance_m,
@@ -155,7 +187,7 @@ impl<C> EvalSummary<C> {
             f.hits_per_km_text(2),
             f.crashes,
             f.finished,
-            f.exploration * 100.0
+            f.exploration_text(&self.segments)
         )
     }
 
@@ -181,7 +213,7 @@ impl<C> EvalSummary<C> {
 }
 
 /// The columns of an evaluation's `runs.csv` (the fields of [`EvalRun`]).
-const EVAL_RUNS_HEADER: [&str; 13] = [
+const EVAL_RUNS_HEADER: [&str; 14] = [
     "run",
     "start_m",
     "end_m",
@@ -195,6 +227,7 @@ const EVAL_RUNS_HEADER: [&str; 13] = [
     "crashed",
     "end_x_m",
     "end_y_m",
+    "total_reward",
 ];
 
 impl<C: Serialize> EvalSummary<C> {
@@ -261,6 +294,7 @@ mod tests {
             crashed,
             end_x_m: 0.0,
             end_y_m: 0.0,
+            total_reward: None,
         }
     }
 
@@ -281,6 +315,40 @@ mod tests {
             EvalFigures::from_runs(&[record(0.0, 10, 0.0, 1, true)], &StageSegments::new(10.0));
         assert_eq!(nothing.hits_per_km, None);
         assert_eq!(nothing.hits_per_km_text(2), "n/a");
+        assert_eq!(f.mean_return, None, "no reward computed");
+    }
+
+    #[test]
+    fn returns_are_averaged_and_a_stage_of_no_length_has_no_exploration() {
+        let mut runs = [
+            record(10.0, 100, 60.0, 0, false),
+            record(0.0, 300, 20.0, 0, false),
+        ];
+        runs[0].total_reward = Some(3.0);
+        runs[1].total_reward = Some(-1.0);
+        let mut segments = StageSegments::new(0.0);
+        segments.add_span(0.0, 10.0);
+        let summary = EvalSummary {
+            stage: "CarRacing-v3".into(),
+            model: "mnih/discrete".into(),
+            config: (),
+            figures: EvalFigures::from_runs(&runs, &segments),
+            runs: runs.to_vec(),
+            segments,
+        };
+        assert_eq!(summary.figures.mean_return, Some(1.0));
+        assert_eq!(summary.figures.exploration, 0.0);
+        assert!(
+            summary.table_row().ends_with("| n/a |\n"),
+            "{}",
+            summary.table()
+        );
+        let csv = summary.runs_csv().unwrap();
+        assert!(csv.lines().nth(1).unwrap().ends_with(",3.0"), "{csv}");
+        let dir = tempfile::tempdir().unwrap();
+        summary.write(dir.path()).unwrap();
+        let back = read_eval_runs(&dir.path().join("runs.csv")).unwrap();
+        assert_eq!(back[1].total_reward, Some(-1.0));
     }
 
     #[test]
@@ -308,7 +376,7 @@ mod tests {
         assert_eq!(lines[0], EVAL_RUNS_HEADER.join(","));
         assert_eq!(
             lines[1],
-            "0,0.0,12.35,12.35,10,0.33,30.0,30.0,0,stuck,true,0.0,0.0"
+            "0,0.0,12.35,12.35,10,0.33,30.0,30.0,0,stuck,true,0.0,0.0,"
         );
         assert_eq!(
             read_eval_runs(&dir.path().join("runs.csv")).unwrap().len(),

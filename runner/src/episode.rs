@@ -4,7 +4,7 @@
 use crate::figures::{end_of, FinishedRun, RunFigures};
 use rally_agent::augment::Shift;
 use rally_agent::{
-    Action, ActorCritic, AgentError, Augment, LstmState, PolicyInput, RewardKind, Sampling,
+    Action, ActorCritic, AgentError, Augment, LstmState, PolicyInput, RewardSource, Sampling,
 };
 use rally_game_bridge::{EnvError, Environment, GameFrame, ResetTo, StepAction, Stepped};
 use rally_records::RunEnd;
@@ -20,6 +20,29 @@ pub enum RunnerError {
     Env(#[from] EnvError),
     #[error("runner: {0}")]
     Config(String),
+    /// `--reward game` on a game that defines no reward of its own: a setting to change, not a
+    /// connection to retry.
+    #[error(
+        "the game at {game} sends no reward of its own (Observation.reward), but the reward is \
+         the game's (--reward game, actor.reward = \"game\"): use a reward computed from the \
+         telemetry (--reward ours, mnih, ours-margin or ours-sigmoid), or a game server that \
+         sends its rewards"
+    )]
+    NoGameReward {
+        /// The game server's address (`in-process` for a local game).
+        game: String,
+    },
+}
+
+impl RunnerError {
+    /// Whether a new connection to the game may succeed where this failed (the game's own
+    /// failures may pass; a policy error or a setting the game does not support do not).
+    pub fn is_retryable(&self) -> bool {
+        match self {
+            RunnerError::Env(err) => err.is_retryable(),
+            _ => false,
+        }
+    }
 }
 
 /// How episodes are driven.
@@ -28,8 +51,9 @@ pub struct RunnerConfig {
     /// Game frames each decision is held for (Mnih et al.'s action repeat); the game runs them
     /// and renders only the last.
     pub action_repeat: u32,
-    /// The reward each frame earns; `None` computes none (evaluation).
-    pub reward: Option<RewardKind>,
+    /// Where each decision's reward comes from: a formula on every frame's telemetry, or the
+    /// game's own reward; `None` computes none (evaluation without `--reward`).
+    pub reward: Option<RewardSource>,
     /// A run stops (`step_limit`, not a crash) after this many frames; 0: only the game's limits.
     pub max_frames_per_run: u32,
     /// Who holds the action for the repeated frames.
@@ -133,6 +157,7 @@ impl<E: Environment> Episode<E> {
             ));
         }
         let frame = env.reset(to)?;
+        check_game_reward(&env, &config, &frame)?;
         let mut augment_rng = StdRng::seed_from_u64(config.augment_seed);
         let shift = config.augment.draw(&mut augment_rng);
         Ok(Self {
@@ -149,8 +174,9 @@ impl<E: Environment> Episode<E> {
     }
 
     /// Starts the next run (after one ended, or to abandon the current one).
-    pub fn reset(&mut self, to: ResetTo) -> Result<(), EnvError> {
+    pub fn reset(&mut self, to: ResetTo) -> Result<(), RunnerError> {
         self.frame = self.env.reset(to)?;
+        check_game_reward(&self.env, &self.config, &self.frame)?;
         self.figures = RunFigures::new(&self.frame.telemetry);
         self.state = LstmState {
             h: self.state.h.zeros_like(),
@@ -203,7 +229,7 @@ impl<E: Environment> Episode<E> {
         rng: &mut R,
     ) -> Result<Decision, RunnerError> {
         let mut one = decide_batch(model, std::slice::from_mut(self), sampling, rng)?;
-        Ok(one.remove(0)?)
+        one.remove(0)
     }
 
     /// `image` (the current frame's) as the policy sees it: shifted when augmenting.
@@ -223,11 +249,19 @@ impl<E: Environment> Episode<E> {
         self.config.action_repeat.min(left)
     }
 
-    /// Takes in what the game answered to `action`; `next` is the LSTM state after it.
-    fn apply(&mut self, stepped: Stepped, action: Action, next: LstmState) -> (f32, u32) {
+    /// Takes in what the game answered to `action`; `next` is the LSTM state after it. Returns
+    /// the decision's reward and the frames it ran.
+    fn apply(
+        &mut self,
+        stepped: Stepped,
+        action: Action,
+        next: LstmState,
+    ) -> Result<(f32, u32), RunnerError> {
+        check_game_reward(&self.env, &self.config, &stepped.frame)?;
+        let formula = self.config.reward.and_then(RewardSource::formula);
         let mut reward = 0.0;
         for t in &stepped.frames {
-            let frame_reward = self.config.reward.map_or(0.0, |kind| {
+            let frame_reward = formula.map_or(0.0, |kind| {
                 kind.reward(
                     t.speed_mps,
                     t.heading_error_rad,
@@ -238,11 +272,22 @@ impl<E: Environment> Episode<E> {
             self.figures.add_frame(t, frame_reward);
             reward += frame_reward;
         }
+        if self.config.reward == Some(RewardSource::Game) {
+            // Checked above: the game's reward for all the frames the step ran, summed.
+            let game_reward = stepped.frame.reward.unwrap_or(0.0);
+            // A NaN or infinite reward never reaches the returns (as the formulas' inputs).
+            reward = if game_reward.is_finite() {
+                game_reward
+            } else {
+                0.0
+            };
+            self.figures.add_reward(reward);
+        }
         self.frame = stepped.frame;
         self.shift = self.config.augment.draw(&mut self.augment_rng);
         self.state = next;
         self.prev_action = Some(action);
-        (reward, stepped.frames.len() as u32)
+        Ok((reward, stepped.frames.len() as u32))
     }
 
     /// With [`RepeatOn::Client`], the rest of the decision's frames one Step at a time after
@@ -260,7 +305,15 @@ impl<E: Environment> Episode<E> {
         while stepped.frames.len() < repeat && !stepped.frame.done {
             let next = self.env.step(step_action(action), 1)?;
             stepped.frames.extend(next.frames);
+            // The game's rewards of the single-frame steps, summed as one Step would have; a
+            // step without one leaves the sum without one.
+            let reward = stepped
+                .frame
+                .reward
+                .zip(next.frame.reward)
+                .map(|(a, b)| a + b);
             stepped.frame = next.frame;
+            stepped.frame.reward = reward;
         }
         Ok(stepped)
     }
@@ -276,15 +329,31 @@ impl<E: Environment> Episode<E> {
     }
 }
 
+/// With the game's reward chosen, `frame` must carry one.
+fn check_game_reward<E: Environment>(
+    env: &E,
+    config: &RunnerConfig,
+    frame: &GameFrame,
+) -> Result<(), RunnerError> {
+    if config.reward == Some(RewardSource::Game) && frame.reward.is_none() {
+        let game = env
+            .address()
+            .map_or_else(|| "in-process".to_string(), |addr| addr.to_string());
+        return Err(RunnerError::NoGameReward { game });
+    }
+    Ok(())
+}
+
 /// One decision for every episode: one forward pass over all their current observations, then
 /// every game's step started before any is waited for. A failed game fails only its own entry
-/// (reconnect it and start a new episode); a policy error fails the whole call.
+/// (reconnect it and start a new episode, unless [`RunnerError::NoGameReward`] says the
+/// game cannot serve this run); a policy error fails the whole call.
 pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
     model: &ActorCritic,
     episodes: &mut [Episode<E>],
     sampling: Sampling,
     rng: &mut R,
-) -> Result<Vec<Result<Decision, EnvError>>, AgentError> {
+) -> Result<Vec<Result<Decision, RunnerError>>, AgentError> {
     if let Some(i) = episodes.iter().position(|e| e.ended) {
         return Err(AgentError::Input(format!(
             "episode {i} has ended: reset it before deciding"
@@ -329,9 +398,10 @@ pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
     {
         let stepped = started
             .and_then(|()| episode.env.finish_step())
-            .and_then(|first| episode.repeat_on_the_client(first, actions[i]));
-        decisions.push(stepped.map(|stepped| {
-            let (mut reward, frames) = episode.apply(stepped, actions[i], next.row(i));
+            .and_then(|first| episode.repeat_on_the_client(first, actions[i]))
+            .map_err(RunnerError::from)
+            .and_then(|stepped| episode.apply(stepped, actions[i], next.row(i)));
+        decisions.push(stepped.map(|(mut reward, frames)| {
             let finished = episode.end().map(|end| {
                 if end.is_crash() && episode.config.reward.is_some() {
                     reward -= episode.config.crash_penalty;
@@ -366,7 +436,7 @@ fn step_action(action: Action) -> StepAction {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rally_agent::{EncoderKind, HeadKind, ModelConfig};
+    use rally_agent::{EncoderKind, HeadKind, ModelConfig, RewardKind};
     use rally_game_bridge::{LocalGame, LocalOptions};
     use rand::SeedableRng;
     use std::sync::Arc;
@@ -422,7 +492,7 @@ mod tests {
     fn repeating_on_the_client_gives_what_the_game_gives() {
         let on = |repeat_on| RunnerConfig {
             action_repeat: 4,
-            reward: Some(RewardKind::default()),
+            reward: Some(RewardKind::default().into()),
             repeat_on,
             ..RunnerConfig::default()
         };
@@ -527,7 +597,7 @@ mod tests {
         // some at the cap (a clock, not a crash). (reward, how the run ended) per decision.
         let drive = |crash_penalty| {
             let config = RunnerConfig {
-                reward: Some(RewardKind::default()),
+                reward: Some(RewardKind::default().into()),
                 max_frames_per_run: 400,
                 crash_penalty,
                 ..RunnerConfig::default()

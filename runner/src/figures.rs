@@ -13,6 +13,7 @@ pub fn end_of(reason: EndReason) -> Option<RunEnd> {
         EndReason::WrongWay => Some(RunEnd::WrongWay),
         EndReason::OffRoad => Some(RunEnd::OffRoad),
         EndReason::TimeLimit => Some(RunEnd::TimeLimit),
+        EndReason::GameOver => Some(RunEnd::GameOver),
     }
 }
 
@@ -42,6 +43,11 @@ impl RunFigures {
         self.frames += 1;
         self.speed_sum_mps += speed;
         self.max_speed_mps = self.max_speed_mps.max(speed);
+        self.total_reward += f64::from(reward);
+    }
+
+    /// A reward earned over frames already added (the game's own, one per step).
+    pub fn add_reward(&mut self, reward: f32) {
         self.total_reward += f64::from(reward);
     }
 
@@ -92,7 +98,8 @@ pub struct FinishedRun {
     pub end: RunEnd,
     pub end_x_m: f64,
     pub end_y_m: f64,
-    /// Sum of the frames' rewards (0 where the runner computes no reward).
+    /// Sum of the rewards of the run's decisions (the frames' rewards, or the game's own with
+    /// `--reward game`; 0 where the runner computes no reward). No crash penalty in it.
     pub total_reward: f64,
 }
 
@@ -113,6 +120,8 @@ impl FinishedRun {
             crashed: self.end.is_crash(),
             end_x_m: self.end_x_m,
             end_y_m: self.end_y_m,
+            // The caller knows whether a reward was computed (`rally eval --reward`).
+            total_reward: None,
         }
     }
 }
@@ -147,5 +156,6 @@ mod tests {
         assert!(record.crashed && record.end_reason == "off_road" && record.hits == 2);
         assert!(end_of(EndReason::None).is_none());
         assert_eq!(end_of(EndReason::TimeLimit), Some(RunEnd::TimeLimit));
+        assert_eq!(end_of(EndReason::GameOver), Some(RunEnd::GameOver));
     }
 }

@@ -4,6 +4,7 @@
 pub mod cluster;
 pub mod docker;
 pub mod netlab;
+pub mod python;
 pub mod status;
 pub mod tls;
 
@@ -28,6 +29,35 @@ pub fn rally_binary() -> PathBuf {
         binary.display()
     );
     binary
+}
+
+/// Runs `rally <args>` to completion (logs at warn): whether it succeeded, and what it printed.
+pub fn run_rally(args: &[&str]) -> (bool, String) {
+    let output = Command::new(rally_binary())
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("rally runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    (output.status.success(), text)
+}
+
+/// Runs `rally <args>`; panics with its output unless it succeeds, else returns what it printed.
+pub fn rally(args: &[&str]) -> String {
+    let (ok, text) = run_rally(args);
+    assert!(ok, "rally {args:?} failed:\n{text}");
+    text
+}
+
+/// Runs `rally <args>`; panics unless it fails, else returns what it printed.
+pub fn rally_fails(args: &[&str]) -> String {
+    let (ok, text) = run_rally(args);
+    assert!(!ok, "rally {args:?} succeeded:\n{text}");
+    text
 }
 
 /// A loopback port that was free a moment ago (bind port 0, read it, release it).
@@ -66,6 +96,20 @@ impl Service {
     pub fn start(name: &str, log_dir: &Path, args: &[&str]) -> Service {
         let mut command = Command::new(rally_binary());
         command.args(args);
+        Service::spawn(command, name, log_dir)
+    }
+
+    /// Starts `program <args>` (not rally: e.g. a Python game server) with its stdout and
+    /// stderr in `<log_dir>/<name>.log`, in the directory `cwd`.
+    pub fn start_program(
+        program: &Path,
+        cwd: &Path,
+        name: &str,
+        log_dir: &Path,
+        args: &[&str],
+    ) -> Service {
+        let mut command = Command::new(program);
+        command.args(args).current_dir(cwd);
         Service::spawn(command, name, log_dir)
     }
 

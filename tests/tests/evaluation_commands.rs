@@ -1,42 +1,13 @@
 //! `rally eval`, `rally experiment ...` and `rally bench compute` on tiny budgets, as a user
 //! runs them: real processes, their files checked for sane values.
 
-use rally_tests::rally_binary;
+use rally_tests::{rally, rally_binary, rally_fails};
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
 
 /// Small images and the small encoder keep the networks fast.
 const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
-
-/// Runs `rally <args>` to completion: whether it succeeded, and what it printed.
-fn run_rally(args: &[&str]) -> (bool, String) {
-    let output = Command::new(rally_binary())
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("rally runs");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
-    (output.status.success(), text)
-}
-
-/// Runs `rally <args>`; panics with its output unless it succeeds.
-fn rally(args: &[&str]) -> String {
-    let (ok, text) = run_rally(args);
-    assert!(ok, "rally {args:?} failed:\n{text}");
-    text
-}
-
-/// Runs `rally <args>`; panics unless it fails, else returns what it printed.
-fn rally_fails(args: &[&str]) -> String {
-    let (ok, text) = run_rally(args);
-    assert!(!ok, "rally {args:?} succeeded:\n{text}");
-    text
-}
 
 fn read_json(path: &Path) -> Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));

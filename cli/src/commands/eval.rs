@@ -1,15 +1,16 @@
 //! `rally eval`: drives a trained (or untrained) policy, or the expert driver, on any stages and
 //! prints the paper's figures; writes every run (runs.csv) and the whole report with its crash
-//! map (summary.json).
+//! map (summary.json). With `--game HOST:PORT` the runs are driven on that game server (any
+//! game of the protocol), and with `--reward` each run's return and their mean are reported.
 
 use super::printer::Printer;
 use super::shared::RespawnArg;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
-use rally_agent::Sampling;
-use rally_cluster::experiment::{evaluate_driver, Driver};
+use rally_agent::{RewardSource, Sampling};
+use rally_cluster::experiment::{evaluate_driver, Console, Driver};
 use rally_cluster::policy::{load_policy, run_folder_of, trained_action_repeat};
-use rally_eval::{EvalConfig, SpeedLimit};
+use rally_eval::{EvalConfig, EvalReport, GameEval, SpeedLimit};
 use rally_records::eval::TABLE_HEADER;
 use rally_sim::{Stage, TrackPart, TrackSpec};
 use std::path::PathBuf;
@@ -27,8 +28,19 @@ pub struct Args {
     /// Stages to evaluate on, one table row each: a built-in name (see `rally track list`),
     /// `generated:SEED`, a stage file, or a comma list of them; `training`, `held-out` and
     /// `all` name the built-in groups, and `generated:A..B` the generated stages A to B-1.
-    #[arg(long, default_value = "coast", value_name = "SPEC")]
-    pub track: String,
+    /// Default: coast; with --game, the server's default stage (a comma list of the names the
+    /// server knows, otherwise).
+    #[arg(long, value_name = "SPEC")]
+    pub track: Option<String>,
+    /// Evaluate on this game server instead of rally's game in this process (repeatable: one
+    /// evaluation each): any server of the rally.game.v1 protocol, e.g. `python -m
+    /// rally_gym.serve`. --speed-limit and --expert need rally's own game.
+    #[arg(long = "game", value_name = "HOST:PORT", conflicts_with = "expert")]
+    pub games: Vec<String>,
+    /// With --game: sum each run's rewards into its return and report their mean: game (the
+    /// game's own reward) or one of the paper's formulas (mnih, ours, ours-margin, ours-sigmoid).
+    #[arg(long, value_name = "NAME", requires = "games")]
+    pub reward: Option<RewardSource>,
     #[arg(long, default_value_t = 10)]
     pub runs: usize,
     /// Where each run starts.
@@ -85,7 +97,13 @@ pub fn run(args: Args) -> Result<()> {
         Some(_) if args.untrained => "untrained".to_string(),
         Some(policy) => format!("v{}", policy.version),
     };
-    let stages = eval_stages(&args.track)?;
+    if !args.games.is_empty() {
+        let Some(policy) = &policy else {
+            bail!("--game evaluates a network: give --checkpoint");
+        };
+        return on_game_servers(&args, policy, &label, &config);
+    }
+    let stages = eval_stages(args.track.as_deref().unwrap_or("coast"))?;
     let mut rows = String::new();
     for name in &stages {
         let stage =
@@ -130,6 +148,83 @@ pub fn run(args: Args) -> Result<()> {
         println!("\nall stages ({label}):\n{TABLE_HEADER}{rows}");
     }
     Ok(())
+}
+
+/// `rally eval --game`: each server, on each stage the track names (or its default one).
+fn on_game_servers(
+    args: &Args,
+    policy: &rally_cluster::policy::Policy,
+    label: &str,
+    config: &EvalConfig,
+) -> Result<()> {
+    let stages: Vec<String> = match args.track.as_deref() {
+        None | Some("") => vec![String::new()],
+        Some(spec) => spec.split(',').map(|s| s.trim().to_string()).collect(),
+    };
+    let mut rows = String::new();
+    let mut count = 0;
+    for addr in &args.games {
+        for stage in &stages {
+            let shown = if stage.is_empty() {
+                "its default stage"
+            } else {
+                stage
+            };
+            println!(
+                "evaluating {} ({label}, {}, action repeat {}) on the game server {addr}, {shown}: {} runs, start {:?}",
+                policy.file.display(),
+                policy.model.id(),
+                config.action_repeat,
+                config.runs,
+                args.respawn,
+            );
+            let game = GameEval {
+                addr: addr.clone(),
+                stage: stage.clone(),
+                reward: args.reward,
+                timeout: std::time::Duration::from_secs(30),
+            };
+            let mut printer = Printer::default();
+            printer.eval_started(config.runs);
+            let report = rally_eval::evaluate_on_game(&policy.model, &game, config, |run| {
+                printer.eval_run(run)
+            });
+            printer.eval_finished();
+            let report = report?;
+            print!("{}", report.table());
+            print_return(&report, args.reward);
+            rows.push_str(&report.table_row());
+            let folder = format!("{}-{label}", file_part(&report.stage));
+            let out = match &args.out {
+                Some(out) if args.games.len() * stages.len() == 1 => out.clone(),
+                Some(out) => out.join(folder),
+                None => run_folder_of(&policy.file).join("eval").join(folder),
+            };
+            report.write(&out)?;
+            println!("wrote {0}/summary.json and {0}/runs.csv", out.display());
+            count += 1;
+        }
+    }
+    if count > 1 {
+        println!("\nall evaluations ({label}):\n{TABLE_HEADER}{rows}");
+    }
+    Ok(())
+}
+
+/// The mean return per run, when a reward was summed.
+fn print_return(report: &EvalReport, reward: Option<RewardSource>) {
+    if let (Some(reward), Some(mean)) = (reward, report.figures.mean_return) {
+        let returns: Vec<f64> = report.runs.iter().filter_map(|r| r.total_reward).collect();
+        let (low, high) = returns
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &r| {
+                (lo.min(r), hi.max(r))
+            });
+        println!(
+            "mean return per run: {mean:.3} (reward {reward}, {} runs, from {low:.3} to {high:.3})",
+            returns.len()
+        );
+    }
 }
 
 /// The stages `--track` names, in order (see its help).

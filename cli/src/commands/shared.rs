@@ -4,7 +4,7 @@
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use rally_actor::{GradDtype, Respawn};
-use rally_agent::{Augment, DeviceChoice, EncoderKind, HeadKind, RewardKind};
+use rally_agent::{Augment, DeviceChoice, EncoderKind, HeadKind, RewardSource};
 use rally_cluster::{Overrides, RunConfig};
 use rally_runner::RepeatOn;
 use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
@@ -40,9 +40,11 @@ pub struct CommonArgs {
     /// Square camera image side in pixels (the network's input).
     #[arg(long, value_name = "PIXELS")]
     pub image_size: Option<u32>,
-    /// Reward: mnih, ours, ours-margin, ours-sigmoid.
-    #[arg(long)]
-    pub reward: Option<RewardKind>,
+    /// Reward: mnih, ours, ours-margin, ours-sigmoid (the paper's formulas of the telemetry),
+    /// or game (the game's own reward, Observation.reward: for games that send one, e.g. a
+    /// Gymnasium env served by rally_gym.serve).
+    #[arg(long, value_name = "NAME")]
+    pub reward: Option<RewardSource>,
     /// Subtracted from the reward of a decision that ends its run in a crash (0: none).
     #[arg(long, value_name = "REWARD")]
     pub crash_penalty: Option<f32>,

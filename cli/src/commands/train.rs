@@ -1,5 +1,6 @@
 //! `rally train`: the embedded local cluster (`rally_cluster::local`): a learner, an actor with
-//! N workers and N game servers in one process, writing a run folder; this prints its progress.
+//! N workers and N game servers in one process (or the game servers `--game` names), writing a
+//! run folder; this prints its progress.
 
 use super::shared::{positive_minutes, CommonArgs};
 use anyhow::{Context, Result};
@@ -33,6 +34,12 @@ pub struct Args {
     /// Workers (and local game servers).
     #[arg(long)]
     pub workers: Option<usize>,
+    /// Train on this game server instead of starting rally's (repeatable; the games spread
+    /// over them): any server of the rally.game.v1 protocol, e.g. `python -m rally_gym.serve`.
+    /// --track then defaults to empty (each server's default stage) and is not checked here;
+    /// use --reward game for a game's own reward.
+    #[arg(long = "game", value_name = "HOST:PORT")]
+    pub games: Vec<String>,
     /// No progress bar; a status line every 10 s instead.
     #[arg(long)]
     pub no_progress: bool,
@@ -48,6 +55,7 @@ pub fn run(args: Args) -> Result<()> {
         steps: args.steps,
         minutes: args.minutes,
         workers: args.workers,
+        games: args.games.clone(),
     };
     let prepared = local::prepare_run(&request)?;
     let log_path = prepared.run_dir.join("train.log");
