@@ -15,10 +15,14 @@ train: build
 	./target/release/rally train $(ARGS)
 
 # The whole test suite. The end-to-end tests run the debug `rally` binary, so build every target
-# first (all targets: the same feature set as the tests, so nothing is compiled twice).
+# first (all targets: the same feature set as the tests, so nothing is compiled twice). The Python
+# package (python/) goes into .venv before the Rust tests, since one of them serves a Python game;
+# its own tests (pytest) run last. RALLY_PYTHON_TESTS=0 skips both Python steps.
 test: setup
 	$(CARGO) build --workspace --all-targets
+	./scripts/python-tests.sh install
 	$(CARGO) nextest run --workspace --no-fail-fast
+	./scripts/python-tests.sh
 
 lint:
 	$(CARGO) fmt --all -- --check
