@@ -52,7 +52,8 @@ MAX_STEP_REPEAT = 64
 DEFAULT_IMAGE_SIDE = 84
 MIN_IMAGE_SIDE = 16
 MAX_IMAGE_SIDE = 1024
-NOMINAL_STAGE_LENGTH_M = 1000.0
+# A Gymnasium env has no road: length 0 says "unknown", so rally reports no exploration.
+UNKNOWN_STAGE_LENGTH_M = 0.0
 DEFAULT_FRAME_RATE_HZ = 30.0
 DEFAULT_MAX_CONNECTIONS = 16  # as `rally game`
 DEFAULT_IDLE_TIMEOUT_S = 60.0
@@ -282,7 +283,7 @@ class ServedGame:
     accept_any_stage: bool = False
     max_image_side: int = MAX_IMAGE_SIDE
     frame_rate_hz: float = DEFAULT_FRAME_RATE_HZ
-    stage_length_m: float = NOMINAL_STAGE_LENGTH_M
+    stage_length_m: float = UNKNOWN_STAGE_LENGTH_M
 
     @classmethod
     def from_id(cls, env_id: str, env_kwargs: dict[str, Any] | None = None, **options: Any) -> "ServedGame":
