@@ -60,6 +60,20 @@ pub fn rally_fails(args: &[&str]) -> String {
     text
 }
 
+/// The rows of a CSV file as maps from column name to value (no quoted fields).
+pub fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    lines
+        .filter(|l| !l.trim().is_empty())
+        .map(|line| {
+            let values = line.split(',').map(str::to_string);
+            header.iter().map(|h| h.to_string()).zip(values).collect()
+        })
+        .collect()
+}
+
 /// A loopback port that was free a moment ago (bind port 0, read it, release it).
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

@@ -1,7 +1,7 @@
 //! `rally eval`, `rally experiment ...` and `rally bench compute` on tiny budgets, as a user
 //! runs them: real processes, their files checked for sane values.
 
-use rally_tests::{rally, rally_binary, rally_fails};
+use rally_tests::{csv_rows, rally, rally_binary, rally_fails};
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
@@ -231,20 +231,6 @@ fn train_two_games(runs_dir: &Path, name: &str, track: &str, minutes: &str) {
     ];
     args.extend(MODEL);
     rally(&args);
-}
-
-/// The rows of a CSV file as maps from column name to value.
-fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    lines
-        .filter(|l| !l.trim().is_empty())
-        .map(|line| {
-            let values = line.split(',').map(str::to_string);
-            header.iter().map(|h| h.to_string()).zip(values).collect()
-        })
-        .collect()
 }
 
 #[test]

@@ -7,27 +7,11 @@
 //! with an error naming the game and the fix.
 
 use rally_tests::docker::repo_root;
-use rally_tests::{free_port, python, rally, run_rally, wait_for, Service};
-use std::collections::BTreeMap;
-use std::path::Path;
+use rally_tests::{csv_rows, free_port, python, rally, run_rally, wait_for, Service};
 use std::time::Duration;
 
 /// Small images and the small encoder keep the network fast.
 const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
-
-/// The rows of a CSV file as maps from column name to value (no quoted fields).
-fn csv_rows(path: &Path) -> Vec<BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    lines
-        .filter(|l| !l.trim().is_empty())
-        .map(|line| {
-            let values = line.split(',').map(str::to_string);
-            header.iter().map(|h| h.to_string()).zip(values).collect()
-        })
-        .collect()
-}
 
 /// The number before `what` in `text` (e.g. "12 applied").
 fn number_before(text: &str, what: &str) -> Option<u64> {
