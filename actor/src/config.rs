@@ -96,6 +96,12 @@ pub struct ActorConfig {
     /// 30 / action_repeat Hz and its rewards are summed over the frames. One env step is one
     /// decision.
     pub action_repeat: u32,
+    /// On shutdown, how long the actor waits (seconds) before it leaves the bus until the
+    /// learner's status counts the last gradients it sent (`sequences_by_worker`): what is
+    /// still queued on the way arrives instead of being dropped with the session. It gives up
+    /// sooner when no status comes for 3 s (the learner is gone). 0 leaves at once (an
+    /// embedded actor whose learner stops with it).
+    pub drain_s: f64,
 }
 
 impl Default for ActorConfig {
@@ -116,6 +122,7 @@ impl Default for ActorConfig {
             seed: 0,
             game_timeout_ms: 10_000,
             action_repeat: 4,
+            drain_s: 10.0,
         }
     }
 }

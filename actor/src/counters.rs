@@ -1,5 +1,6 @@
 //! What the actor has done so far, shared with whoever started it, and its totals at the end.
 
+use crate::drain::Drained;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
@@ -21,6 +22,15 @@ pub struct ActorCounters {
     pub learner_incarnations: AtomicU64,
     /// Weights messages refused, by reason (`wrong_model`, `mismatch`, `non_finite`, ...).
     pub weights_refused: Mutex<BTreeMap<String, u64>>,
+    /// Each worker's gradients sequence (`Gradients.sequence`): the last number given out, and
+    /// the last one the bus took.
+    sequences: Mutex<BTreeMap<u32, Sequence>>,
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+struct Sequence {
+    numbered: u64,
+    put: u64,
 }
 
 impl ActorCounters {
@@ -42,6 +52,33 @@ impl ActorCounters {
             .then(|| self.weights_latency_us_sum.load(Ordering::Relaxed) as f64 / n as f64 / 1000.0)
     }
 
+    /// The sequence number of `worker`'s next gradients message (1 for its first). A number
+    /// whose put fails is not given again: the learner sees the gap.
+    pub(crate) fn next_sequence(&self, worker: u32) -> u64 {
+        let mut sequences = self.sequences.lock().unwrap_or_else(|p| p.into_inner());
+        let entry = sequences.entry(worker).or_default();
+        entry.numbered += 1;
+        entry.numbered
+    }
+
+    /// `worker`'s message `sequence` was put on the bus.
+    pub(crate) fn sent(&self, worker: u32, sequence: u64) {
+        self.gradients_sent.fetch_add(1, Ordering::Relaxed);
+        let mut sequences = self.sequences.lock().unwrap_or_else(|p| p.into_inner());
+        let entry = sequences.entry(worker).or_default();
+        entry.put = entry.put.max(sequence);
+    }
+
+    /// The last sequence number each worker put on the bus (workers that sent nothing absent).
+    pub fn last_sent(&self) -> BTreeMap<u32, u64> {
+        let sequences = self.sequences.lock().unwrap_or_else(|p| p.into_inner());
+        sequences
+            .iter()
+            .filter(|(_, s)| s.put > 0)
+            .map(|(&worker, s)| (worker, s.put))
+            .collect()
+    }
+
     /// Weights refused so far, by reason.
     pub fn weights_refused(&self) -> BTreeMap<String, u64> {
         self.weights_refused
@@ -50,8 +87,9 @@ impl ActorCounters {
             .unwrap_or_default()
     }
 
-    pub(crate) fn report(&self) -> ActorReport {
+    pub(crate) fn report(&self, drained: Drained) -> ActorReport {
         ActorReport {
+            drained,
             env_steps: self.env_steps.load(Ordering::Relaxed),
             gradients_sent: self.gradients_sent.load(Ordering::Relaxed),
             runs: self.runs.load(Ordering::Relaxed),
@@ -70,4 +108,6 @@ pub struct ActorReport {
     pub game_reconnects: u64,
     /// Weights messages refused, by reason.
     pub weights_refused: BTreeMap<String, u64>,
+    /// Whether the learner counted the last gradients before the actor left the bus.
+    pub drained: Drained,
 }

@@ -4,11 +4,13 @@
 //!
 //! [`run`] starts the weights receiver (subscription, queries, and the guard that refuses
 //! forged, broken or stale-learner weights), declares the actor's liveliness token, runs the
-//! workers on OS threads and joins them on shutdown. Modules depend one way:
-//! `service` -> `worker`, `receiver` -> `guard`, `weights`, `counters`, `config`.
+//! workers on OS threads and joins them on shutdown, then waits (bounded) until the learner
+//! counts the last gradients sent. Modules depend one way: `service` -> `worker`, `drain`,
+//! `receiver` -> `guard`, `weights`, `counters`, `config`.
 
 mod config;
 mod counters;
+mod drain;
 mod guard;
 mod receiver;
 mod run_stats;
@@ -21,6 +23,7 @@ pub use config::{
     MAX_ENVS_PER_WORKER,
 };
 pub use counters::{ActorCounters, ActorReport};
+pub use drain::Drained;
 pub use guard::WeightsRefusal;
 pub use run_stats::run_stats;
 pub use service::run;

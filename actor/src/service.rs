@@ -3,6 +3,7 @@
 
 use crate::config::{ActorConfig, MAX_ENVS_PER_WORKER};
 use crate::counters::{ActorCounters, ActorReport};
+use crate::drain::{self, Drained};
 use crate::weights::LatestWeights;
 use crate::worker::Worker;
 use crate::{receiver, ActorError};
@@ -119,6 +120,24 @@ pub fn run(
             reason: outcome,
         });
     }
+    // The gradients put last may still be queued on the way: leaving now would drop them.
+    let drained = drain::wait_until_counted(
+        session,
+        keys,
+        &config.name,
+        &counters.last_sent(),
+        Duration::from_secs_f64(config.drain_s),
+    )
+    .unwrap_or_else(|err| {
+        tracing::warn!("cannot wait for the learner to count the last gradients: {err}");
+        Drained::TimedOut {
+            behind: counters.last_sent().values().sum(),
+            heard_learner: false,
+        }
+    });
+    if drained != Drained::Skipped {
+        tracing::info!(actor = config.name, "last gradients: {drained}");
+    }
     match weights_receiver.join() {
         Ok(Ok(())) => {}
         Ok(Err(err)) => {
@@ -131,7 +150,7 @@ pub fn run(
     if let Some(err) = first_error {
         return Err(err);
     }
-    Ok(counters.report())
+    Ok(counters.report(drained))
 }
 
 fn check(config: &ActorConfig) -> Result<(), ActorError> {
@@ -157,6 +176,12 @@ fn check(config: &ActorConfig) -> Result<(), ActorError> {
             "action_repeat must be at most {} (the game's cap), got {}",
             rally_game_bridge::MAX_STEP_REPEAT,
             config.action_repeat
+        )));
+    }
+    if !(config.drain_s.is_finite() && config.drain_s >= 0.0) {
+        return Err(ActorError::Config(format!(
+            "drain_s must be 0 or more seconds, got {}",
+            config.drain_s
         )));
     }
     if !(config.crash_penalty.is_finite() && config.crash_penalty >= 0.0) {

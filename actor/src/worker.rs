@@ -433,16 +433,19 @@ impl Worker {
         };
         let mut message = codec::encode_gradients(&grads, self.config.grad_dtype.to_proto(), &meta);
         message.incarnation = base.incarnation;
+        let sequence = self.counters.next_sequence(self.index);
+        message.sequence = sequence;
         let bytes = message.encode_to_vec();
         let key = self.keys.grads(&self.config.name, self.index);
         self.counters
             .env_steps
             .fetch_add(u64::from(steps), Ordering::Relaxed);
         match put_reliable(&self.session, &key, bytes) {
-            Ok(()) => {
-                self.counters.gradients_sent.fetch_add(1, Ordering::Relaxed);
-            }
-            Err(err) => tracing::warn!(worker = self.index, "cannot publish gradients: {err}"),
+            Ok(()) => self.counters.sent(self.index, sequence),
+            Err(err) => tracing::warn!(
+                worker = self.index,
+                "cannot publish gradients {sequence}: {err}"
+            ),
         }
     }
 

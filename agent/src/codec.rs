@@ -301,8 +301,10 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
             advantage_sum: meta.stats.advantage_sum,
             advantage_sq_sum: meta.stats.advantage_sq_sum,
         }),
-        // Stamped by the actor from the weights it computed them on.
+        // Stamped by the actor: the incarnation of the weights it computed them on, and its
+        // worker's count of messages.
         incarnation: 0,
+        sequence: 0,
     }
 }
 

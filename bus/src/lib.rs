@@ -19,7 +19,7 @@ pub use keys::{is_key_chunk, Keys};
 pub use publish::{put_lossy, put_reliable, query_latest_weights};
 /// Averages over a window of finished runs: one definition, in the records crate.
 pub use rally_records::{DrivingFigures, LearningFigures, LearningSums};
-pub use status::{Status, WorkerLearning};
+pub use status::{Status, WorkerLearning, WorkerSequence};
 
 pub use rally_proto::bus::{Dtype, Gradients, LearningStats, RunStats, Tensor, Weights};
 pub use zenoh;

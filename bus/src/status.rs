@@ -55,6 +55,27 @@ pub struct Status {
     /// The last interval by `<actor>/<worker>`, where workers differ (a slow host's staleness,
     /// one worker's entropy).
     pub learning_by_worker: BTreeMap<String, WorkerLearning>,
+    /// The gradients messages of each `<actor>/<worker>` this learner process received
+    /// (applied or dropped), by their sequence numbers: a stopping actor reads here that its
+    /// last one arrived, and the gaps are messages lost on the way.
+    pub sequences_by_worker: BTreeMap<String, WorkerSequence>,
+    /// Gradients messages lost between the actors and this learner process: the gaps in the
+    /// workers' sequences.
+    pub gradients_missing: u64,
+}
+
+/// The sequence numbers (`Gradients.sequence`) of one worker's messages as one learner process
+/// received them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct WorkerSequence {
+    /// The first number this learner got from the worker (above 1: the earlier ones went to an
+    /// earlier learner, or were lost before this one subscribed), or from its restart.
+    pub first: u64,
+    /// The highest number received.
+    pub last: u64,
+    /// Numbers between `first` and `last` that never came.
+    pub missing: u64,
 }
 
 /// One worker's share of the last status interval.

@@ -301,14 +301,16 @@ impl TrainReport {
 pub fn status_line(status: &Status) -> String {
     let r = &status.recent;
     format!(
-        "{:.0} steps/s | v{} ({:.1} upd/s) | last {} runs: {:.0} m/run {:.1} km/h {:.1} hits/km",
+        "{:.0} steps/s | v{} ({:.1} upd/s) | last {} runs: {:.0} m/run {:.1} km/h {:.1} hits/km return {:.1}",
         status.env_steps_per_s,
         status.version,
         status.updates_per_s,
         r.runs,
         r.mean_distance_m,
         r.mean_speed_kmh,
-        r.hits_per_km
+        r.hits_per_km,
+        // The one figure a foreign game (`--game`, `--reward game`) has: its telemetry is 0.
+        r.mean_reward
     ) + &stages_part(status)
         + &status
             .learning
@@ -420,6 +422,8 @@ pub fn train(
     // From here on the folder holds the learner's records: it stays, whatever happens.
     prepared.fresh = false;
     let counters = Arc::new(ActorCounters::default());
+    // The learner stops with the actor here: no status would count its last gradients.
+    config.actor.drain_s = 0.0;
     let actor_thread = {
         let (keys, config, shutdown) = (keys.clone(), config.clone(), shutdown.clone());
         let (session, counters) = (actor_session.clone(), counters.clone());

@@ -12,6 +12,8 @@ use rally_bus::{Gradients, Incarnation};
 pub struct Dropped {
     pub reason: DropReason,
     pub detail: String,
+    /// The message's `Gradients.sequence` (0 when it did not decode).
+    pub sequence: u64,
 }
 
 impl Dropped {
@@ -19,6 +21,7 @@ impl Dropped {
         Dropped {
             reason,
             detail: detail.into(),
+            sequence: 0,
         }
     }
 }
@@ -39,8 +42,21 @@ pub fn check_and_apply(
     bytes: &[u8],
     max_staleness: u64,
 ) -> Result<Applied, Dropped> {
-    let mut grads = Gradients::decode(bytes)
+    let grads = Gradients::decode(bytes)
         .map_err(|err| Dropped::new(DropReason::Malformed, err.to_string()))?;
+    let sequence = grads.sequence;
+    check_decoded(trainer, incarnation, grads, max_staleness).map_err(|dropped| Dropped {
+        sequence,
+        ..dropped
+    })
+}
+
+fn check_decoded(
+    trainer: &mut Trainer,
+    incarnation: Incarnation,
+    mut grads: Gradients,
+    max_staleness: u64,
+) -> Result<Applied, Dropped> {
     if grads.model != trainer.model_id() {
         return Err(Dropped::new(
             DropReason::WrongModel,

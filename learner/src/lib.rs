@@ -11,6 +11,7 @@ mod metrics;
 mod progress;
 mod publisher;
 pub mod runs;
+mod sequences;
 mod service;
 pub mod tensorboard;
 pub mod trainer;

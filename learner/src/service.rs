@@ -11,6 +11,7 @@ use crate::metrics::MetricsWriter;
 use crate::progress::{Totals, Window};
 use crate::publisher::WeightsPublisher;
 use crate::runs::TrainingRuns;
+use crate::sequences::Sequences;
 use crate::trainer::Trainer;
 use crate::validate::DropReason;
 use crate::{LearnerConfig, LearnerError};
@@ -76,6 +77,7 @@ struct Learner<'a> {
     weights: WeightsPublisher,
     records: Records,
     drops: DropLog<DropReason>,
+    sequences: Sequences,
     totals: Totals,
     window: Window,
     started: Instant,
@@ -117,6 +119,7 @@ impl<'a> Learner<'a> {
             weights,
             records,
             drops: DropLog::new("gradients", Duration::from_secs(5)),
+            sequences: Sequences::default(),
             totals: Totals::default(),
             started: Instant::now(),
             last_status: Instant::now(),
@@ -158,15 +161,26 @@ impl<'a> Learner<'a> {
         let bytes = sample.payload().to_bytes();
         self.window.bytes += bytes.len() as u64;
         let source = sample.key_expr().as_str();
-        match gradients::check_and_apply(
+        let worker = self.keys.worker_of_grads_key(source).unwrap_or(source);
+        let result = gradients::check_and_apply(
             &mut self.trainer,
             self.incarnation,
             bytes.as_ref(),
             self.config.max_staleness,
-        ) {
+        );
+        let sequence = match &result {
+            Ok(applied) => applied.message.sequence,
+            Err(dropped) => dropped.sequence,
+        };
+        let missing = self.sequences.record(worker, sequence);
+        if missing > 0 {
+            tracing::warn!(
+                "{missing} gradients messages of {worker} never came (before its message {sequence})"
+            );
+        }
+        match result {
             Ok(applied) => {
                 self.totals.updates_applied += 1;
-                let worker = self.keys.worker_of_grads_key(source).unwrap_or(source);
                 *self
                     .totals
                     .applied_by_worker
@@ -223,6 +237,8 @@ impl<'a> Learner<'a> {
             learning_rate: self.trainer.learning_rate(),
             max_staleness: rates.max_staleness,
             learning_by_worker: self.window.by_worker(self.trainer.action_classes()),
+            sequences_by_worker: self.sequences.by_worker().clone(),
+            gradients_missing: self.sequences.missing(),
         }
     }
 

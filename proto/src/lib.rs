@@ -84,6 +84,7 @@ mod tests {
             value_loss: 1.5,
             entropy: 3.4,
             incarnation: 0x0123_4567_89ab_cdef,
+            sequence: 7,
             learning: Some(bus::LearningStats {
                 steps: 5,
                 grad_norm: 12.5,

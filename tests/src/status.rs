@@ -112,3 +112,45 @@ pub fn alive(status: &Value, actor: &str) -> bool {
         .as_array()
         .is_some_and(|actors| actors.iter().any(|a| a == actor))
 }
+
+/// What the learner's `sequences_by_worker` says of the workers of `actor`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ActorSequences {
+    /// Workers heard from.
+    pub workers: usize,
+    /// The lowest first number of them (1: the learner heard from each its very first).
+    pub first: u64,
+    /// The sum of their last numbers (every worker numbers from 1: the messages received, when
+    /// nothing is missing and `first` is 1).
+    pub last_sum: u64,
+    pub missing: u64,
+}
+
+pub fn sequences_of_actor(status: &Value, actor: &str) -> ActorSequences {
+    let prefix = format!("{actor}/");
+    let mut seen = ActorSequences {
+        workers: 0,
+        first: u64::MAX,
+        last_sum: 0,
+        missing: 0,
+    };
+    if let Some(workers) = status["sequences_by_worker"].as_object() {
+        for (_, sequence) in workers.iter().filter(|(w, _)| w.starts_with(&prefix)) {
+            seen.workers += 1;
+            seen.first = seen.first.min(sequence["first"].as_u64().unwrap_or(0));
+            seen.last_sum += sequence["last"].as_u64().unwrap_or(0);
+            seen.missing += sequence["missing"].as_u64().unwrap_or(0);
+        }
+    }
+    seen
+}
+
+/// The gradients an actor says it sent in its last words (`rally actor` prints "actor
+/// stopped: ... N gradients sent (...)"), if its log has them.
+pub fn gradients_sent(log: &str) -> Option<u64> {
+    log.lines()
+        .find_map(|line| line.split("actor stopped:").nth(1))
+        .and_then(|rest| rest.split(" gradients sent").next())
+        .and_then(|before| before.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+}

@@ -11,6 +11,7 @@
 
 use rally_tests::docker::{docker, engine_available, output, rally_image, repo_root};
 use rally_tests::status::applied_by_actor as applied_by;
+use rally_tests::status::{gradients_sent, sequences_of_actor};
 use serde_json::Value;
 use std::fs::File;
 use std::path::PathBuf;
@@ -276,13 +277,8 @@ impl ActorLog {
             std::thread::sleep(Duration::from_millis(200));
         }
         let log = std::fs::read_to_string(&self.path).unwrap_or_default();
-        let sent = log
-            .lines()
-            .find_map(|line| line.split("actor stopped:").nth(1))
-            .and_then(|rest| rest.split(" gradients sent").next())
-            .and_then(|before| before.rsplit(' ').next())
-            .and_then(|n| n.parse().ok());
-        sent.unwrap_or_else(|| panic!("no \"actor stopped\" line in its log:\n{log}"))
+        gradients_sent(&log)
+            .unwrap_or_else(|| panic!("no \"actor stopped\" line in its log:\n{log}"))
     }
 }
 
@@ -405,20 +401,28 @@ fn swarm_stack_scales_actors_while_training() {
     });
 
     // What a removed replica says it sent against what reached the learner (applied, or
-    // dropped on purpose: stale, ...). The rollouts in flight at SIGTERM were never sent.
-    // Printed, not asserted: here 4-18 gradients per removed replica never reached the learner
-    // (docs/deploy.md, "Docker Swarm"), a loss on the actor's side of the bus this test
-    // cannot fix; the assertion belongs here once that is fixed.
+    // dropped on purpose: stale, ...), by the sequence numbers its workers stamp: the first
+    // and last the learner heard, and the gaps between. The rollouts in flight at SIGTERM were
+    // never sent. Printed, not asserted: zenoh closes a link whose queue stays full for 5 s
+    // under this load, losing what it queued (docs/deploy.md, "Docker Swarm"), which the
+    // actors cannot prevent; the assertions belong here once that is solved.
     logs.retain(|(actor, _)| *actor != staying);
     for (actor, log) in logs {
         let sent = log.gradients_sent();
         let status = stack.latest(LOSS_WINDOW);
         let applied = applied_by(&status, &actor);
+        let received = sequences_of_actor(&status, &actor);
         eprintln!(
-            "{actor}: {sent} gradients sent, {applied} applied, {} dropped in all, {} lost at most",
+            "{actor}: {sent} gradients sent, {applied} applied, {} dropped in all, sequences {received:?}",
             dropped(&status),
-            sent.saturating_sub(applied + dropped(&status))
+        );
+        eprintln!(
+            "{actor}: {} missing on the way, {} after the last one the learner heard",
+            received.missing,
+            sent.saturating_sub(received.last_sum)
         );
     }
+    let status = stack.latest(LOSS_WINDOW);
+    eprintln!("gradients missing in all: {}", status["gradients_missing"]);
     eprintln!("whole test {:?}", started.elapsed());
 }

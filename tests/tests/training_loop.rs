@@ -4,6 +4,7 @@
 
 use prost::Message;
 use rally_proto::bus::{Dtype, Gradients, RunStats, Tensor, Weights};
+use rally_tests::status::{gradients_sent, sequences_of_actor};
 use rally_tests::{free_port, wait_for, zenoh_session, Service};
 use serde_json::Value;
 use std::path::Path;
@@ -234,7 +235,26 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     );
 
     // Stop the actor first so that nothing changes the weights after the learner's last word.
+    // It leaves once the learner's status counts its last gradients: none lost on the way.
     actor.stop(Duration::from_secs(20));
+    let said = actor.output();
+    let sent = gradients_sent(&said).unwrap_or_else(|| panic!("no totals from the actor:\n{said}"));
+    assert!(said.contains("(all counted by the learner)"), "{said}");
+    let counted = wait_for("the actor's last gradients counted", PATIENCE, || {
+        next_status(&status).filter(|s| sequences_of_actor(s, "e2e").last_sum >= sent)
+    });
+    let received = sequences_of_actor(&counted, "e2e");
+    assert_eq!(
+        (
+            received.workers,
+            received.first,
+            received.last_sum,
+            received.missing
+        ),
+        (2, 1, sent, 0),
+        "{counted}"
+    );
+    assert_eq!(counted["gradients_missing"], 0, "{counted}");
     let weights = subscribe(&session, "rally/loop/weights");
     // Let the subscription reach the learner before it publishes its last weights.
     std::thread::sleep(Duration::from_millis(500));

@@ -80,8 +80,12 @@ pub fn run(args: Args) -> Result<()> {
         tracing::warn!("closing the zenoh session: {err}");
     }
     println!(
-        "actor stopped: {} env steps, {} gradients sent, {} runs, {} game reconnects",
-        report.env_steps, report.gradients_sent, report.runs, report.game_reconnects
+        "actor stopped: {} env steps, {} gradients sent ({}), {} runs, {} game reconnects",
+        report.env_steps,
+        report.gradients_sent,
+        report.drained,
+        report.runs,
+        report.game_reconnects
     );
     Ok(())
 }
