@@ -8,8 +8,8 @@ eval/untrained and eval/final (scripts/bench-learning.sh). Per run and per varia
 worst over its seeds): the final evaluation (distance per run, speed, hits per km, the ratio to
 the untrained network's distance), the training rate, the collapse figure (after the first
 quarter of MINUTES, the lowest training distance, the mean of the learner's last 50 runs, as a
-share of its best so far; issue 12's rule: never below 0.5) and the share of the training runs
-of the last quarter that ended stuck. Writes OUT_DIR/summary.md and prints it.
+share of its best so far; issue 12's rule: never below 0.5, with the longest stretch it stayed
+below half) and the share of the training runs of the last quarter that ended stuck. Writes OUT_DIR/summary.md and prints it.
 """
 import csv
 import json
@@ -19,16 +19,24 @@ from collections import defaultdict
 
 
 def worst_share(rows, minutes):
-    """After the first quarter of the budget, min over rows of distance / best distance so far."""
-    best, worst = 0.0, None
+    """After the first quarter of the budget: the min over rows of distance / best distance so
+    far, and the longest stretch (s) the distance stayed below half the best, which tells a
+    dip of a few seconds (the 50-run window spans only seconds once runs are short and many)
+    from a collapse that lasts."""
+    best, worst, longest, since = 0.0, None, 0.0, None
     for r in rows:
         if int(r["runs_total"]) == 0:
             continue
-        d = float(r["mean_distance_m"])
+        t, d = float(r["uptime_s"]), float(r["mean_distance_m"])
         best = max(best, d)
-        if float(r["uptime_s"]) >= minutes * 60 / 4 and best > 0:
+        if t >= minutes * 60 / 4 and best > 0:
             worst = d / best if worst is None else min(worst, d / best)
-    return worst
+            if d < best / 2:
+                since = t if since is None else since
+                longest = max(longest, t - since + 1)
+            else:
+                since = None
+    return worst, (longest if worst is not None else None)
 
 
 def stuck_share(folder, minutes):
@@ -53,17 +61,20 @@ def main():
             ratio=f["mean_distance_m"] / max(u["mean_distance_m"], 1e-9),
             steps=int(rows[-1]["env_steps"]),
             rate=sum(float(r["env_steps_per_s"]) for r in half) / max(len(half), 1),
-            share=worst_share(rows, minutes), stuck=stuck_share(folder, minutes)))
+            share=worst_share(rows, minutes)[0], below=worst_share(rows, minutes)[1],
+            stuck=stuck_share(folder, minutes)))
 
     opt = lambda x, fmt: "n/a" if x is None else format(x, fmt)
     lines = ["| variant | seed | final distance/run (m) | speed (km/h) | hits/km | x untrained | "
-             "lowest/best training distance after 1/4 | stuck, last 1/4 | env steps | env steps/s |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "lowest/best training distance after 1/4 | longest below half (s) | stuck, last 1/4 | "
+             "env steps | env steps/s |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for v, rs in by_variant.items():
         for r in sorted(rs, key=lambda r: r["seed"]):
             lines.append(
                 f"| {v} | {r['seed']} | {r['distance']:.1f} | {r['speed']:.1f} | {r['hits']:.2f} | "
-                f"{r['ratio']:.2f} | {opt(r['share'], '.2f')} | {opt(r['stuck'], '.0%')} | "
+                f"{r['ratio']:.2f} | {opt(r['share'], '.2f')} | {opt(r['below'], '.0f')} | "
+                f"{opt(r['stuck'], '.0%')} | "
                 f"{r['steps']} | {r['rate']:.0f} |")
     lines += ["", "| variant | seeds | distance/run: mean (worst) | x untrained: mean (worst) | "
               "speed: mean (worst) | lowest/best: worst | env steps/s: mean |",

@@ -5,7 +5,8 @@
 //!
 //! ```text
 //! R_T = 0 if the last step ended the episode, else V(s_T) (the bootstrap observation, no grad)
-//! R_t = c * r_t + gamma * R_{t+1}                    (n-step returns, t = T-1 .. 0; c = reward_scale)
+//! R_t = c * r_t + gamma * ((1 - lambda) * V_{t+1} + lambda * R_{t+1})
+//!                                   (t = T-1 .. 0; c = reward_scale; V_T = R_T; values detached)
 //! A_t = R_t - V_t                                    (advantage, detached)
 //! A'_t = (A_t - mean A) / (std A + 1e-8) if normalize_advantages (over the batch), else A_t
 //! policy_loss = sum_t -log pi(a_t | s_t) * A'_t
@@ -16,6 +17,11 @@
 //!
 //! A batch of rollouts (a worker's E games, see [`compute_batch_gradients`]) sums `total` over
 //! its rollouts, each with its own returns and bootstrap: one gradient, clipped once.
+//!
+//! With `gae_lambda` = 1 (the default) R_t are the n-step returns `c r_t + gamma R_{t+1}` of
+//! Mnih et al.; below 1 they are lambda-returns, and A_t is then the generalised advantage
+//! estimate of Schulman et al. 2016 (`sum_k (gamma lambda)^k delta_{t+k}`, `delta_t = c r_t +
+//! gamma V_{t+1} - V_t`): less variance from the rewards far ahead, more bias from the critic.
 //!
 //! Sums over steps, not means (as in Mnih et al.'s accumulated gradients): every env step weighs
 //! the same whatever the rollout's length. The gradient of `total` is then clipped to a global
@@ -49,6 +55,9 @@ pub struct A3cConfig {
     /// The policy term uses the batch's advantages standardised (mean 0, std 1): the policy
     /// gradient's scale no longer follows the returns', so `entropy_beta` keeps its weight.
     pub normalize_advantages: bool,
+    /// GAE's lambda, 0 to 1: 1 gives the n-step returns (the paper's A3C); lower values weigh
+    /// the critic's estimate of the next states more (see the module comment).
+    pub gae_lambda: f64,
 }
 
 impl Default for A3cConfig {
@@ -62,6 +71,7 @@ impl Default for A3cConfig {
             bootstrap_at_time_limit: false,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
         }
     }
 }
@@ -274,13 +284,17 @@ pub fn compute_batch_gradients(
     let outs = model.unroll_many(&sequence_refs, &initial)?;
     let bootstraps = bootstrap_values(model, rollouts, &outs)?;
 
-    // n-step returns of each rollout, computed backwards in f64.
+    // The (lambda-)returns of each rollout, computed backwards in f64.
+    let (gamma, lambda) = (config.gamma, config.gae_lambda);
     let mut returns = Vec::with_capacity(actions.len());
-    for (rollout, bootstrap) in rollouts.iter().zip(bootstraps) {
+    for ((rollout, out), bootstrap) in rollouts.iter().zip(&outs).zip(bootstraps) {
+        let values = Vec::<f32>::try_from(out.values.detach().to_device(tch::Device::Cpu))?;
         let mut rollout_returns = vec![0f32; rollout.steps.len()];
         let mut r = bootstrap;
         for t in (0..rollout.steps.len()).rev() {
-            r = rollout.steps[t].reward as f64 * config.reward_scale + config.gamma * r;
+            let next_value = values.get(t + 1).map_or(bootstrap, |&v| f64::from(v));
+            let ahead = (1.0 - lambda) * next_value + lambda * r;
+            r = rollout.steps[t].reward as f64 * config.reward_scale + gamma * ahead;
             rollout_returns[t] = r as f32;
         }
         returns.extend(rollout_returns);

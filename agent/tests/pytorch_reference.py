@@ -181,10 +181,21 @@ def run_case(folder, mutation):
         with torch.no_grad():
             _, boot_values, _ = net.unroll(images[steps:], extras[steps:], final)
         R = boot_values[0]
+    scale, gamma, lam = case.get("reward_scale", 1.0), case["gamma"], case.get("gae_lambda", 1.0)
     returns = []
-    for t in reversed(range(steps)):
-        R = case.get("reward_scale", 1.0) * rewards[t] + case["gamma"] * R
-        returns.append(R)
+    if lam == 1.0:
+        for t in reversed(range(steps)):
+            R = scale * rewards[t] + gamma * R
+            returns.append(R)
+    else:
+        # Schulman et al.'s GAE, written with the TD errors (rally writes lambda-returns).
+        v = values.detach()
+        gae = torch.zeros((), dtype=torch.float64)
+        for t in reversed(range(steps)):
+            v_next = v[t + 1] if t + 1 < steps else R
+            delta = scale * rewards[t] + gamma * v_next - v[t]
+            gae = delta + gamma * lam * gae
+            returns.append(gae + v[t])
     returns = torch.stack(returns[::-1])
 
     log_prob, entropy = distribution_terms(net, policy_out, actions)

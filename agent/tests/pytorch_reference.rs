@@ -57,9 +57,10 @@ struct Case {
     terminal: bool,
     first_prev_none: bool,
     max_grad_norm: f64,
-    /// `A3cConfig::reward_scale` and `normalize_advantages`.
+    /// `A3cConfig::reward_scale`, `normalize_advantages` and `gae_lambda`.
     reward_scale: f64,
     normalize_advantages: bool,
+    gae_lambda: f64,
     mutations: &'static [&'static str],
 }
 
@@ -78,6 +79,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 1e6,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: both,
         },
         Case {
@@ -90,6 +92,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 0.5,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: &["flip-entropy"],
         },
         Case {
@@ -102,6 +105,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 1e6,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: both,
         },
         Case {
@@ -114,6 +118,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 0.5,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: &["no-bootstrap"],
         },
         Case {
@@ -126,6 +131,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 1e6,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: both,
         },
         Case {
@@ -138,10 +144,11 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 40.0,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: &[],
         },
         Case {
-            name: "mnih-discrete-scaled-normalised",
+            name: "mnih-discrete-scaled-normalised-gae",
             encoder: Mnih,
             head: Discrete,
             steps: 5,
@@ -150,6 +157,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 1e6,
             reward_scale: 0.1,
             normalize_advantages: true,
+            gae_lambda: 0.9,
             mutations: both,
         },
         Case {
@@ -162,6 +170,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 1e6,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: both,
         },
         Case {
@@ -174,6 +183,7 @@ fn cases() -> Vec<Case> {
             max_grad_norm: 0.5,
             reward_scale: 1.0,
             normalize_advantages: false,
+            gae_lambda: 1.0,
             mutations: &["flip-entropy"],
         },
     ]
@@ -244,6 +254,7 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
         max_grad_norm: case.max_grad_norm,
         reward_scale: case.reward_scale,
         normalize_advantages: case.normalize_advantages,
+        gae_lambda: case.gae_lambda,
         ..Default::default()
     };
 
@@ -360,6 +371,7 @@ fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, p
         "value_loss_coef": a3c.value_loss_coef, "max_grad_norm": a3c.max_grad_norm,
         "terminal": case.terminal, "mutations": case.mutations,
         "reward_scale": a3c.reward_scale, "normalize_advantages": a3c.normalize_advantages,
+        "gae_lambda": a3c.gae_lambda,
     });
     let views: Vec<(String, TensorView)> = t
         .iter()

@@ -47,7 +47,15 @@ impl Default for RunConfig {
                 bootstrap_at_time_limit: true,
                 ..A3cConfig::default()
             },
-            optimizer: RmsPropConfig::default(),
+            // RMSProp's eps 1e-5 instead of Mnih et al.'s 0.1 (inside the square root): with 0.1
+            // every clipped gradient's mean square stayed far below eps, so each update was SGD
+            // with the same step length whatever its signal, and the policy learned to stop
+            // (issue 12; 3.9x the distance at 430 k env steps, docs/training.md). `eps = 0.1`
+            // is the paper's plain A3C.
+            optimizer: RmsPropConfig {
+                eps: 1e-5,
+                ..RmsPropConfig::default()
+            },
             learner: LearnerConfig::default(),
             actor: ActorConfig::default(),
             train: TrainLimits::default(),
@@ -225,6 +233,12 @@ impl RunConfig {
                 "a3c.reward_scale must be a positive number, got {scale}"
             )));
         }
+        let lambda = self.a3c.gae_lambda;
+        if !(0.0..=1.0).contains(&lambda) {
+            return Err(ClusterError::Config(format!(
+                "a3c.gae_lambda must be 0 to 1 (1: the paper's n-step returns), got {lambda}"
+            )));
+        }
         let penalty = self.actor.crash_penalty;
         if !(penalty.is_finite() && penalty >= 0.0) {
             return Err(ClusterError::Config(format!(
@@ -352,6 +366,10 @@ mod tests {
         config.a3c.reward_scale = 0.0;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("a3c.reward_scale"), "{err}");
+        let mut config = RunConfig::default();
+        config.a3c.gae_lambda = 1.5;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("a3c.gae_lambda"), "{err}");
         let mut config = RunConfig::default();
         config.actor.crash_penalty = -1.0;
         let err = config.validate().unwrap_err().to_string();
