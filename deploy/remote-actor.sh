@@ -10,7 +10,7 @@ usage() {
 Usage: deploy/remote-actor.sh --learner HOST[:PORT] [options] [-- more rally actor flags]
 
   --learner HOST[:PORT]  the learner's zenoh endpoint: HOST:PORT (tcp/, port 7447 by default)
-                         or a full zenoh endpoint such as tls/learner.example.org:7447
+                         or a full zenoh endpoint such as quic/learner.example.org:7447
   --workers N            game servers and workers on this host (default: the number of CPUs)
   --name NAME            this actor's name on the bus (default: the host name)
   --run RUN              run name (default: the config file's, else "default")

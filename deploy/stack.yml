@@ -1,8 +1,9 @@
 # A rally cluster as a Docker Swarm stack: one learner on the node labelled rally.learner=true
 # (its run volume with it), actors as a replicated service that `docker service scale` grows
 # and shrinks while training goes on, each replica with its own game servers in its own
-# process (`rally actor --local-games`). The bus is TLS with one user/password per role and
-# zenoh's access control (deploy/zenoh-acl.json5). docs/deploy.md, "Docker Swarm", says it all:
+# process (`rally actor --local-games`). The bus is QUIC (TLS 1.3, UDP) with one user/password
+# per role and zenoh's access control (deploy/zenoh-acl.json5). docs/deploy.md, "Docker
+# Swarm", says it all:
 #
 #   deploy/swarm-secrets.sh /root/rally-secrets                 # CA, certificate, passwords
 #   docker node update --label-add rally.learner=true NODE
@@ -41,7 +42,7 @@ services:
     command:
       - learner
       - --config=/etc/rally/run.toml
-      - --listen=tls/0.0.0.0:7447
+      - --listen=quic/0.0.0.0:7447
       - --zenoh-config=/run/secrets/zenoh-learner.json5
       - --run-dir=/var/lib/rally/run
     volumes:
@@ -57,13 +58,13 @@ services:
     ports:
       - target: 7447
         published: ${RALLY_BUS_PORT:-7447}
-        protocol: tcp
+        protocol: udp
         mode: host
     # Healthy once the learner publishes its status on the bus (read with its own
-    # credentials, over TLS to itself: the certificate holds localhost).
+    # credentials, over QUIC to itself: the certificate holds localhost).
     healthcheck:
       test: ["CMD", "rally", "monitor", "--config=/etc/rally/run.toml",
-             "--connect=tls/localhost:7447", "--zenoh-config=/run/secrets/zenoh-learner.json5",
+             "--connect=quic/localhost:7447", "--zenoh-config=/run/secrets/zenoh-learner.json5",
              "--once", "--timeout-s=10"]
       interval: 15s
       timeout: 45s
@@ -102,7 +103,7 @@ services:
     command:
       - >-
         exec rally actor --config=/etc/rally/run.toml
-        --connect=tls/learner:7447 --zenoh-config=/run/secrets/zenoh-actor.json5
+        --connect=quic/learner:7447 --zenoh-config=/run/secrets/zenoh-actor.json5
         --name=actor-$$RALLY_ACTOR_SLOT --seed=$$((RALLY_ACTOR_SLOT * 1000))
         --workers=${RALLY_ACTOR_WORKERS:-4} --envs-per-worker=1 --local-games
     secrets:
@@ -113,7 +114,7 @@ services:
       test:
         - CMD-SHELL
         - >-
-          rally monitor --config=/etc/rally/run.toml --connect=tls/learner:7447
+          rally monitor --config=/etc/rally/run.toml --connect=quic/learner:7447
           --zenoh-config=/run/secrets/zenoh-actor.json5 --json --once --timeout-s=10
           | grep -q "\"actors_alive\":\[[^]]*\"actor-$$RALLY_ACTOR_SLOT\""
       interval: 30s
@@ -149,7 +150,7 @@ services:
     command:
       - monitor
       - --config=/etc/rally/run.toml
-      - --connect=tls/learner:7447
+      - --connect=quic/learner:7447
       - --zenoh-config=/run/secrets/zenoh-monitor.json5
     secrets:
       - {<<: *secret, source: ca.pem}

@@ -102,6 +102,11 @@ pub struct ActorConfig {
     /// sooner when no status comes for 3 s (the learner is gone). 0 leaves at once (an
     /// embedded actor whose learner stops with it).
     pub drain_s: f64,
+    /// Gradients messages each worker may have on their way without the learner's receipt
+    /// (`GradientsAck`) before it waits for one: a slow learner then holds the workers back in
+    /// their own loop, not in a zenoh queue that closes its link when full for 5 s. 0: no
+    /// limit (the learner's bounded queue and zenoh's Block are the only brakes).
+    pub gradients_in_flight: u64,
 }
 
 impl Default for ActorConfig {
@@ -123,6 +128,7 @@ impl Default for ActorConfig {
             game_timeout_ms: 10_000,
             action_repeat: 4,
             drain_s: 10.0,
+            gradients_in_flight: 2,
         }
     }
 }

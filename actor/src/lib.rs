@@ -5,11 +5,13 @@
 //! [`run`] starts the weights receiver (subscription, queries, and the guard that refuses
 //! forged, broken or stale-learner weights), declares the actor's liveliness token, runs the
 //! workers on OS threads and joins them on shutdown, then waits (bounded) until the learner
-//! counts the last gradients sent. Modules depend one way: `service` -> `worker`, `drain`,
-//! `receiver` -> `guard`, `weights`, `counters`, `config`.
+//! counts the last gradients sent. Each worker keeps at most `gradients_in_flight` messages
+//! without the learner's receipt (`credit`). Modules depend one way: `service` -> `worker`,
+//! `drain`, `receiver` -> `credit`, `guard`, `weights`, `counters`, `config`.
 
 mod config;
 mod counters;
+mod credit;
 mod drain;
 mod guard;
 mod receiver;

@@ -1,8 +1,10 @@
 //! The actor's weights receiver: one thread that takes weights from the subscription (and
-//! queries for them when none came yet or a learner appeared), passes them through the guard
-//! and stores the accepted ones for the workers. One writer, so the decisions never race.
+//! queries for them when none came yet, a learner appeared, or the pushes stopped while the
+//! learner's receipts say it moved on), passes them through the guard and stores the accepted
+//! ones for the workers. One writer, so the decisions never race.
 
 use crate::counters::ActorCounters;
+use crate::credit::Receipts;
 use crate::guard::{Held, Source, Verdict, WeightsGuard, WeightsRefusal};
 use crate::weights::LatestWeights;
 use crate::ActorError;
@@ -26,6 +28,7 @@ pub fn spawn(
     model_cfg: &ModelConfig,
     latest: Arc<LatestWeights>,
     counters: Arc<ActorCounters>,
+    receipts: Arc<Receipts>,
     shutdown: &CancellationToken,
 ) -> Result<JoinHandle<Result<(), ActorError>>, ActorError> {
     let weights_key = keys.weights();
@@ -55,6 +58,7 @@ pub fn spawn(
         model_cfg: model_cfg.clone(),
         latest,
         counters,
+        receipts,
         shutdown: shutdown.clone(),
         subscriber,
         _learner_watch: learner_watch,
@@ -66,12 +70,17 @@ pub fn spawn(
         .map_err(|err| ActorError::Config(format!("cannot start a thread: {err}")))
 }
 
+/// Pushes are dropped, not queued, for a reader that falls behind (`put_lossy`): after
+/// this long without one while the learner's version moved past ours, ask for the newest.
+const MISSED_PUSHES: Duration = Duration::from_secs(1);
+
 struct Receiver {
     session: Session,
     keys: Keys,
     model_cfg: ModelConfig,
     latest: Arc<LatestWeights>,
     counters: Arc<ActorCounters>,
+    receipts: Arc<Receipts>,
     shutdown: CancellationToken,
     subscriber: Subscriber<RingChannelHandler<Sample>>,
     _learner_watch: Subscriber<()>,
@@ -87,10 +96,19 @@ impl Receiver {
         let mut drops = DropLog::new("weights", Duration::from_secs(5));
         let mut held: Option<Held> = None;
         let mut last_query: Option<Instant> = None;
+        let mut last_push = Instant::now();
+        let mut missed = 0u64;
         while !self.shutdown.is_cancelled() {
             let waiting =
                 held.is_none() && last_query.is_none_or(|at| at.elapsed() > Duration::from_secs(2));
-            if waiting || self.learner_appeared.swap(false, Ordering::Relaxed) {
+            let behind = held.is_some_and(|h| {
+                self.receipts
+                    .learner_version(h.incarnation.id)
+                    .is_some_and(|version| version > h.version)
+            }) && last_push.elapsed() > MISSED_PUSHES
+                && last_query.is_none_or(|at| at.elapsed() > MISSED_PUSHES);
+            missed += u64::from(behind);
+            if waiting || behind || self.learner_appeared.swap(false, Ordering::Relaxed) {
                 last_query = Some(Instant::now());
                 match query_latest_weights(&self.session, &self.keys, Duration::from_secs(1)) {
                     Ok(Some(bytes)) => {
@@ -105,6 +123,7 @@ impl Receiver {
             }
             match self.subscriber.recv_timeout(Duration::from_millis(100)) {
                 Ok(Some(sample)) => {
+                    last_push = Instant::now();
                     let bytes = sample.payload().to_bytes();
                     self.take(
                         &bytes,
@@ -117,6 +136,13 @@ impl Receiver {
                 Ok(None) => {}
                 Err(_) => break,
             }
+        }
+        if missed > 0 {
+            tracing::info!(
+                "asked for the weights {missed} times after no push came for {} s while the \
+                 learner moved on (pushes to a reader that falls behind are dropped)",
+                MISSED_PUSHES.as_secs()
+            );
         }
         let refused = drops.counts();
         if !refused.is_empty() {

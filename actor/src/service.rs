@@ -3,6 +3,7 @@
 
 use crate::config::{ActorConfig, MAX_ENVS_PER_WORKER};
 use crate::counters::{ActorCounters, ActorReport};
+use crate::credit::{self, Receipts};
 use crate::drain::{self, Drained};
 use crate::weights::LatestWeights;
 use crate::worker::Worker;
@@ -32,6 +33,9 @@ pub fn run(
     // setting its games cannot serve, e.g. `--reward game` on a game without rewards).
     let shutdown = &shutdown.child_token();
 
+    // Declared before any worker sends, so that no receipt is missed.
+    let receipts = Arc::new(Receipts::default());
+    let _receipts_subscriber = credit::subscribe(session, keys, &config.name, receipts.clone())?;
     let latest = Arc::new(LatestWeights::default());
     let weights_receiver = receiver::spawn(
         session,
@@ -39,6 +43,7 @@ pub fn run(
         model_cfg,
         latest.clone(),
         counters.clone(),
+        receipts.clone(),
         shutdown,
     )?;
     let alive_key = keys.alive_actor(&config.name);
@@ -79,6 +84,8 @@ pub fn run(
             config: config.clone(),
             latest: latest.clone(),
             counters: counters.clone(),
+            receipts: receipts.clone(),
+            window: std::cell::Cell::new(None),
             shutdown: shutdown.clone(),
         };
         let handle = std::thread::Builder::new()
@@ -137,6 +144,16 @@ pub fn run(
     });
     if drained != Drained::Skipped {
         tracing::info!(actor = config.name, "last gradients: {drained}");
+    }
+    let malformed = receipts
+        .malformed
+        .load(std::sync::atomic::Ordering::Relaxed);
+    if malformed > 0 {
+        tracing::warn!(
+            actor = config.name,
+            "{malformed} receipts on {} were not GradientsAck messages; ignored",
+            keys.acks_of_actor(&config.name)
+        );
     }
     match weights_receiver.join() {
         Ok(Ok(())) => {}

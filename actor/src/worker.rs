@@ -3,6 +3,7 @@
 
 use crate::config::ActorConfig;
 use crate::counters::ActorCounters;
+use crate::credit::{Credit, Receipts, Window};
 use crate::run_stats::run_stats;
 use crate::weights::LatestWeights;
 use prost::Message;
@@ -37,6 +38,10 @@ pub struct Worker {
     pub device: tch::Device,
     pub latest: Arc<LatestWeights>,
     pub counters: Arc<ActorCounters>,
+    /// The learner's receipts for this actor's gradients (the workers' credit to send).
+    pub receipts: Arc<Receipts>,
+    /// Where this worker's window of unacknowledged messages begins (set by `learn`).
+    pub window: std::cell::Cell<Option<Window>>,
     pub shutdown: CancellationToken,
 }
 
@@ -88,6 +93,11 @@ fn is_fatal(err: &RunnerError) -> bool {
 
 /// Between reconnect attempts of a lost game while the worker's other games are driven.
 const RECONNECT_EVERY: Duration = Duration::from_secs(1);
+
+/// How long a worker waits for a receipt before it sends on: a learner this silent is gone or
+/// cut off (one under load answers within a few seconds: it has at most workers x
+/// `gradients_in_flight` messages to take).
+const RECEIPT_PATIENCE: Duration = Duration::from_secs(10);
 
 /// Mixed into the worker's seed for its stage draws.
 const STAGE_STREAM: u64 = 0x5354_4147_4553; // "STAGES"
@@ -440,6 +450,23 @@ impl Worker {
         self.counters
             .env_steps
             .fetch_add(u64::from(steps), Ordering::Relaxed);
+        let window = Window::next(self.window.get(), base.incarnation, sequence);
+        self.window.set(Some(window));
+        let credit = self.receipts.wait_for_credit(
+            self.index,
+            window,
+            sequence,
+            self.config.gradients_in_flight,
+            RECEIPT_PATIENCE,
+            &self.shutdown,
+        );
+        if credit == Credit::GaveUp {
+            tracing::warn!(
+                worker = self.index,
+                "no receipt from the learner for {} s; sending gradients {sequence} anyway",
+                RECEIPT_PATIENCE.as_secs()
+            );
+        }
         match put_reliable(&self.session, &key, bytes) {
             Ok(()) => self.counters.sent(self.index, sequence),
             Err(err) => tracing::warn!(

@@ -44,6 +44,34 @@ impl Keys {
         format!("{}/grads/**", self.prefix)
     }
 
+    /// Protobuf [`GradientsAck`](crate::GradientsAck) for one worker, put by the learner after
+    /// each of that worker's gradients messages it took (the worker's credit to send more).
+    pub fn ack(&self, actor: &str, worker: u32) -> String {
+        format!("{}/acks/{actor}/{worker}", self.prefix)
+    }
+
+    /// The receipt key answering the gradients key `grads_key` (same actor and worker), if
+    /// that is one of this run's.
+    pub fn ack_for_grads_key(&self, grads_key: &str) -> Option<String> {
+        let worker = self.worker_of_grads_key(grads_key)?;
+        Some(format!("{}/acks/{worker}", self.prefix))
+    }
+
+    /// The receipts for every worker of one actor process (its subscription).
+    pub fn acks_of_actor(&self, actor: &str) -> String {
+        format!("{}/acks/{actor}/*", self.prefix)
+    }
+
+    /// The worker number in an `acks/<actor>/<worker>` key of this run and actor.
+    pub fn worker_of_ack_key(&self, actor: &str, key: &str) -> Option<u32> {
+        key.strip_prefix(&self.prefix)?
+            .strip_prefix("/acks/")?
+            .strip_prefix(actor)?
+            .strip_prefix('/')?
+            .parse()
+            .ok()
+    }
+
     /// Protobuf [`RunStats`](crate::RunStats) of one worker, one message per finished run.
     pub fn stats(&self, actor: &str, worker: u32) -> String {
         format!("{}/stats/{actor}/{worker}", self.prefix)
@@ -101,6 +129,25 @@ mod tests {
         assert_eq!(keys.weights(), "rally/coast-1/weights");
         assert_eq!(keys.grads("host-a", 3), "rally/coast-1/grads/host-a/3");
         assert_eq!(keys.stats("host-a", 0), "rally/coast-1/stats/host-a/0");
+        assert_eq!(keys.ack("host-a", 3), "rally/coast-1/acks/host-a/3");
+        assert_eq!(
+            keys.ack_for_grads_key(&keys.grads("host-a", 3)),
+            Some(keys.ack("host-a", 3))
+        );
+        assert_eq!(keys.ack_for_grads_key("rally/other/grads/host-a/3"), None);
+        assert_eq!(
+            keys.worker_of_ack_key("host-a", "rally/coast-1/acks/host-a/3"),
+            Some(3)
+        );
+        // Another actor's receipts, whose name starts with ours, are not ours.
+        assert_eq!(
+            keys.worker_of_ack_key("host-a", "rally/coast-1/acks/host-ab/3"),
+            None
+        );
+        assert_eq!(
+            keys.worker_of_ack_key("host-a", "rally/coast-1/acks/host-a/x"),
+            None
+        );
         assert_eq!(keys.status(), "rally/coast-1/status");
         assert_eq!(keys.alive_actor("a"), "rally/coast-1/alive/actor/a");
         assert_eq!(

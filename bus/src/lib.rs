@@ -16,11 +16,13 @@ pub use drops::{DropLog, DropReason};
 pub use error::{one_line, zenoh_error, BusError};
 pub use incarnation::{unix_ns, Incarnation};
 pub use keys::{is_key_chunk, Keys};
-pub use publish::{put_lossy, put_reliable, query_latest_weights};
+pub use publish::{put_lossy, put_reliable, put_urgent, query_latest_weights};
 /// Averages over a window of finished runs: one definition, in the records crate.
 pub use rally_records::{DrivingFigures, LearningFigures, LearningSums};
 pub use status::{Status, WorkerLearning, WorkerSequence};
 
-pub use rally_proto::bus::{Dtype, Gradients, LearningStats, RunStats, Tensor, Weights};
+pub use rally_proto::bus::{
+    Dtype, Gradients, GradientsAck, LearningStats, RunStats, Tensor, Weights,
+};
 pub use zenoh;
 pub use zenoh::Session;

@@ -5,22 +5,58 @@ use std::time::Duration;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
 
-/// Puts a big message (weights, gradients) so it is never dropped: congestion control Block
-/// waits for room in the transmission queue instead of discarding, as zenoh's default Drop would.
+/// Puts a message that must arrive (gradients, run stats) so it is never dropped: congestion
+/// control Block waits for room in the transmission queue instead of discarding, as zenoh's
+/// default Drop would. (zenoh still closes a link whose queue stays full for 5 s: the workers'
+/// receipts keep the learner's end from getting there, docs/bus.md.)
 pub fn put_reliable(session: &Session, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+    put(
+        session,
+        key,
+        payload,
+        CongestionControl::Block,
+        Priority::Data,
+    )
+}
+
+/// Puts a message that the next one supersedes (weights, status): congestion control Drop, so
+/// a slow reader costs the sender at most zenoh's `max_wait_before_drop_fragments` (50 ms)
+/// and that reader one message, instead of blocking the sender until zenoh closes the link.
+/// An actor that misses weights asks for the newest (actor/src/receiver.rs).
+pub fn put_lossy(session: &Session, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+    put(
+        session,
+        key,
+        payload,
+        CongestionControl::Drop,
+        Priority::Data,
+    )
+}
+
+/// Puts a small message that must not wait behind big ones nor block its sender (the
+/// learner's receipts): congestion control Drop, the highest data priority, sent at once
+/// (express). A dropped one is made good by the next, which supersedes it.
+pub fn put_urgent(session: &Session, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
     session
         .put(key, payload)
-        .congestion_control(CongestionControl::Block)
-        .priority(Priority::Data)
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::InteractiveHigh)
+        .express(true)
         .wait()
         .map_err(|err| zenoh_error("put", key, err))
 }
 
-/// Puts a small message that may be dropped under congestion (status): the next one follows.
-pub fn put_lossy(session: &Session, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+fn put(
+    session: &Session,
+    key: &str,
+    payload: Vec<u8>,
+    congestion: CongestionControl,
+    priority: Priority,
+) -> Result<(), BusError> {
     session
         .put(key, payload)
-        .congestion_control(CongestionControl::Drop)
+        .congestion_control(congestion)
+        .priority(priority)
         .wait()
         .map_err(|err| zenoh_error("put", key, err))
 }

@@ -41,7 +41,9 @@ pub struct LearnerConfig {
     pub checkpoint_minutes: f64,
     /// How many checkpoints to keep in the run folder.
     pub keep_checkpoints: usize,
-    /// Gradient messages waiting for the model thread before zenoh pushes back.
+    /// Gradient messages waiting for the model thread before zenoh stops reading the network.
+    /// Keep it at least the actors' workers x `gradients_in_flight` (their receipts bound what
+    /// is on its way): a link zenoh does not read for long is closed, its messages lost.
     pub gradient_queue: usize,
     /// Finished runs over which the status's driving figures are averaged.
     pub stats_window: usize,
@@ -62,7 +64,7 @@ impl Default for LearnerConfig {
             status_interval_ms: 1000,
             checkpoint_minutes: 1.0,
             keep_checkpoints: 3,
-            gradient_queue: 8,
+            gradient_queue: 32,
             stats_window: 50,
             anneal_minutes: 0.0,
             seed: 0,

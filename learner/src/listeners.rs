@@ -20,8 +20,9 @@ use std::sync::{Arc, Mutex};
 pub struct Listeners {
     /// Declared last: when actors see the learner alive, it already answers and listens.
     _token: LivelinessToken,
-    /// Gradient messages, bounded: when the model thread falls behind, zenoh stops reading
-    /// from the network, and Block congestion control makes the actors wait rather than drop.
+    /// Gradient messages, bounded. The actors' receipts (`GradientsAck`) keep what is on its
+    /// way below the bound; past it zenoh stops reading from the network and Block congestion
+    /// control makes the senders wait (a link that waits 5 s is closed).
     pub grads: Subscriber<FifoChannelHandler<Sample>>,
     pub actors_alive: Arc<Mutex<BTreeSet<String>>>,
     pub recent_runs: Arc<Mutex<RecentRuns>>,

@@ -5,7 +5,7 @@
 use crate::trainer::Trainer;
 use crate::LearnerError;
 use prost::Message;
-use rally_bus::{put_reliable, unix_ns, Incarnation, Keys, Session};
+use rally_bus::{put_lossy, unix_ns, Incarnation, Keys, Session};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -73,7 +73,7 @@ impl WeightsPublisher {
     /// Puts the weights now.
     pub fn publish(&mut self, session: &Session, trainer: &Trainer) -> Result<(), LearnerError> {
         let bytes = self.encode(trainer);
-        put_reliable(session, &self.key, bytes)?;
+        put_lossy(session, &self.key, bytes)?;
         self.published_version = Some(trainer.version());
         self.last_put = Some(Instant::now());
         self.wanted = false;

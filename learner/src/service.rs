@@ -15,9 +15,12 @@ use crate::sequences::Sequences;
 use crate::trainer::Trainer;
 use crate::validate::DropReason;
 use crate::{LearnerConfig, LearnerError};
+use prost::Message;
 use rally_agent::{ModelConfig, RmsPropConfig};
 use rally_bus::zenoh::sample::Sample;
-use rally_bus::{put_lossy, zenoh_error, DropLog, Incarnation, Keys, Session, Status};
+use rally_bus::{
+    put_lossy, put_urgent, zenoh_error, DropLog, GradientsAck, Incarnation, Keys, Session, Status,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -178,6 +181,7 @@ impl<'a> Learner<'a> {
                 "{missing} gradients messages of {worker} never came (before its message {sequence})"
             );
         }
+        self.acknowledge(source, sequence);
         match result {
             Ok(applied) => {
                 self.totals.updates_applied += 1;
@@ -195,6 +199,26 @@ impl<'a> Learner<'a> {
                 }
                 self.drops.record(dropped.reason, source, &dropped.detail);
             }
+        }
+    }
+
+    /// The receipt for message `sequence` on `grads_key`: the sender's credit to send another
+    /// (actor/src/credit.rs). Messages without a sequence, or from keys not of this run, get
+    /// none.
+    fn acknowledge(&self, grads_key: &str, sequence: u64) {
+        let Some(key) = self.keys.ack_for_grads_key(grads_key) else {
+            return;
+        };
+        if sequence == 0 {
+            return;
+        }
+        let ack = GradientsAck {
+            sequence,
+            incarnation: self.incarnation.id,
+            version: self.trainer.version(),
+        };
+        if let Err(err) = put_urgent(self.session, &key, ack.encode_to_vec()) {
+            tracing::warn!("cannot put the receipt on {key}: {err}");
         }
     }
 

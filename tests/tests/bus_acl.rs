@@ -118,7 +118,7 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
 
     // A real learner and actor, each with its role's file: training as usual.
     let mut run = LoopbackRun::new(dir, RUN, 1);
-    run.endpoint = format!("tls/127.0.0.1:{}", free_port());
+    run.endpoint = format!("quic/127.0.0.1:{}", free_port());
     let _games = run.start_games();
     let learner_config = role_config(dir, "learner");
     let actor_config = role_config(dir, "actor");
@@ -171,7 +171,7 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
 
     // A subscriber to everything of the run (as an actor is to the weights), protected by its
     // own copy of the file; peers with each role's credentials connect to it.
-    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let endpoint = format!("quic/127.0.0.1:{}", free_port());
     let listener = peer(dir, "actor", Some(&endpoint), None);
     let everything = listener
         .declare_subscriber(format!("rally/{RUN}/**"))
@@ -188,6 +188,8 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
     let key = |suffix: &str| format!("rally/{RUN}/{suffix}");
     put_when_matched(&as_actor, &key("weights"), "forged by an actor");
     put_when_matched(&as_actor, &key("status"), "status by an actor");
+    // A receipt forged for another actor would let it send past its credit.
+    put_when_matched(&as_actor, &key("acks/e2e/0"), "receipt by an actor");
     put_when_matched(&as_monitor, &key("weights"), "forged by a monitor");
     put_when_matched(
         &as_monitor,
@@ -198,14 +200,17 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
     // What each role may publish, sent after the refused puts on the same links.
     put_when_matched(&as_actor, &key("grads/e2e/0"), "gradients by an actor");
     put_when_matched(&as_learner, &key("weights"), "weights by the learner");
+    put_when_matched(&as_learner, &key("acks/e2e/0"), "receipt by the learner");
     let got = received(&everything, Duration::from_secs(3));
     eprintln!("the subscriber received {got:?}");
     let payloads: Vec<&str> = got.iter().map(|(_, payload)| payload.as_str()).collect();
     assert!(payloads.contains(&"gradients by an actor"), "{got:?}");
     assert!(payloads.contains(&"weights by the learner"), "{got:?}");
+    assert!(payloads.contains(&"receipt by the learner"), "{got:?}");
     for refused in [
         "forged by an actor",
         "status by an actor",
+        "receipt by an actor",
         "forged by a monitor",
         "gradients by a monitor",
         "stats by a monitor",

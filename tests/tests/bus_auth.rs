@@ -1,5 +1,5 @@
 //! A protected bus: a `rally learner` whose zenoh config (deploy/zenoh-secure.json5's keys)
-//! accepts TLS links only and requires a user/password from its dictionary. A peer with the
+//! accepts QUIC links only (TLS 1.3 inside) and requires a user/password from its dictionary. A peer with the
 //! right credentials sees the status and its gradients reach the learner; peers with no or
 //! wrong credentials get no session, and what they publish is never received.
 
@@ -14,7 +14,7 @@ use zenoh::Wait;
 const RUN: &str = "auth";
 const PATIENCE: Duration = Duration::from_secs(60);
 
-/// The `transport` section of a protected peer: TLS only, and `credentials` (user, password)
+/// The `transport` section of a protected peer: QUIC only, and `credentials` (user, password)
 /// if any; the learner's also names its certificate and the dictionary it accepts.
 fn transport(dir: &Path, credentials: Option<(&str, &str)>, learner: bool) -> String {
     let file = |name: &str| format!("{:?}", dir.join(name).to_str().unwrap());
@@ -32,7 +32,7 @@ fn transport(dir: &Path, credentials: Option<(&str, &str)>, learner: bool) -> St
         usrpwd += &format!(", dictionary_file: {}", file("users.txt"));
     }
     format!(
-        "{{ link: {{ protocols: [\"tls\"], tls: {{ {tls} }} }}, auth: {{ usrpwd: {{ {} }} }} }}",
+        "{{ link: {{ protocols: [\"quic\"], tls: {{ {tls} }} }}, auth: {{ usrpwd: {{ {} }} }} }}",
         usrpwd.trim_start_matches(", ")
     )
 }
@@ -95,7 +95,7 @@ fn only_peers_with_credentials_reach_a_protected_learner() {
         ),
     )
     .unwrap();
-    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let endpoint = format!("quic/127.0.0.1:{}", free_port());
     let _learner = Service::start(
         "learner",
         dir,

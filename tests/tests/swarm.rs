@@ -1,8 +1,9 @@
 //! deploy/stack.yml for real on a single-node Docker Swarm: deploys the stack (TLS bus with
 //! per-role credentials as secrets, the run as a config) with one actor replica, scales the
 //! actors to 3 and back to 1 while training goes on, and after each step reads the learner's
-//! status: which actors are alive, and gradients applied from each replica. Then removes the
-//! stack and leaves the swarm, if it joined one.
+//! status: which actors are alive, and gradients applied from each replica; for each removed
+//! replica, that every gradients message it sent reached the learner (by their sequence
+//! numbers). Then removes the stack and leaves the swarm, if it joined one.
 //!
 //! Ignored by default (minutes). Run it where a Docker engine is available with
 //! `cargo nextest run --workspace --run-ignored ignored-only -E 'binary(swarm)'`;
@@ -191,7 +192,7 @@ impl Stack {
             "rally",
             "monitor",
             "--config=/etc/rally/run.toml",
-            "--connect=tls/localhost:7447",
+            "--connect=quic/localhost:7447",
             "--zenoh-config=/run/secrets/zenoh-learner.json5",
             "--json",
             "--once",
@@ -401,11 +402,9 @@ fn swarm_stack_scales_actors_while_training() {
     });
 
     // What a removed replica says it sent against what reached the learner (applied, or
-    // dropped on purpose: stale, ...), by the sequence numbers its workers stamp: the first
-    // and last the learner heard, and the gaps between. The rollouts in flight at SIGTERM were
-    // never sent. Printed, not asserted: zenoh closes a link whose queue stays full for 5 s
-    // under this load, losing what it queued (docs/deploy.md, "Docker Swarm"), which the
-    // actors cannot prevent; the assertions belong here once that is solved.
+    // dropped on purpose: stale, ...), by the sequence numbers its workers stamp: none missing
+    // between the first and the last, and nothing sent after the last the learner heard (the
+    // replica drains before it exits; the rollouts in flight at SIGTERM are never sent).
     logs.retain(|(actor, _)| *actor != staying);
     for (actor, log) in logs {
         let sent = log.gradients_sent();
@@ -416,13 +415,15 @@ fn swarm_stack_scales_actors_while_training() {
             "{actor}: {sent} gradients sent, {applied} applied, {} dropped in all, sequences {received:?}",
             dropped(&status),
         );
-        eprintln!(
-            "{actor}: {} missing on the way, {} after the last one the learner heard",
-            received.missing,
-            sent.saturating_sub(received.last_sum)
+        assert!(applied > 0, "{actor}: nothing applied: {status}");
+        assert_eq!(
+            received.missing, 0,
+            "{actor}: gradients lost on the way: {received:?}; {status}"
+        );
+        assert_eq!(
+            received.last_sum, sent,
+            "{actor}: sent {sent}, the learner heard up to {received:?}; {status}"
         );
     }
-    let status = stack.latest(LOSS_WINDOW);
-    eprintln!("gradients missing in all: {}", status["gradients_missing"]);
     eprintln!("whole test {:?}", started.elapsed());
 }

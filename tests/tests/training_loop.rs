@@ -3,7 +3,7 @@
 //! through its own zenoh session.
 
 use prost::Message;
-use rally_proto::bus::{Dtype, Gradients, RunStats, Tensor, Weights};
+use rally_proto::bus::{Dtype, Gradients, GradientsAck, RunStats, Tensor, Weights};
 use rally_tests::status::{gradients_sent, sequences_of_actor};
 use rally_tests::{free_port, wait_for, zenoh_session, Service};
 use serde_json::Value;
@@ -293,6 +293,7 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
 
     let session = zenoh_session(&cluster.endpoint);
     let status = subscribe(&session, "rally/bad/status");
+    let receipts = subscribe(&session, "rally/bad/acks/evil/*");
     let weights = wait_for("the learner's weights", PATIENCE, || {
         query_weights(&session, "bad")
     });
@@ -319,10 +320,12 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
                 }
             })
             .collect(),
+        sequence: 7,
         ..Default::default()
     };
     let wrong_model = Gradients {
         model: "not/this-network".into(),
+        sequence: 8,
         ..poisoned.clone()
     };
     let put = |key: &str, bytes: Vec<u8>| {
@@ -352,6 +355,20 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
         0,
         "{counted}"
     );
+    // Dropped messages get receipts too (the sender's credit), in order, from this learner;
+    // the undecodable one, without a sequence, gets none.
+    let acks: Vec<GradientsAck> =
+        std::iter::from_fn(|| receipts.recv_timeout(Duration::from_secs(5)).ok().flatten())
+            .take(2)
+            .map(|sample| {
+                GradientsAck::decode(sample.payload().to_bytes().as_ref()).expect("a receipt")
+            })
+            .collect();
+    let sequences: Vec<u64> = acks.iter().map(|ack| ack.sequence).collect();
+    assert_eq!(sequences, [7, 8], "{acks:?}");
+    assert!(acks
+        .iter()
+        .all(|ack| ack.incarnation == weights.incarnation));
     wait_for(
         "training to go on after the bad gradients",
         PATIENCE,
