@@ -1,7 +1,7 @@
 //! A protected bus: a `rally learner` whose zenoh config (deploy/zenoh-secure.json5's keys)
-//! accepts QUIC links only (TLS 1.3 inside) and requires a user/password from its dictionary. A peer with the
-//! right credentials sees the status and its gradients reach the learner; peers with no or
-//! wrong credentials get no session, and what they publish is never received.
+//! accepts QUIC links only (TLS 1.3 inside) and requires a user/password from its dictionary.
+//! A peer with the right credentials sees the status and its gradients reach the learner;
+//! peers with no or wrong credentials get no session, and what they publish is never received.
 
 use rally_tests::tls::make_certificates;
 use rally_tests::{free_port, wait_for, Service};

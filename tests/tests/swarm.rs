@@ -1,4 +1,4 @@
-//! deploy/stack.yml for real on a single-node Docker Swarm: deploys the stack (TLS bus with
+//! deploy/stack.yml for real on a single-node Docker Swarm: deploys the stack (QUIC bus with
 //! per-role credentials as secrets, the run as a config) with one actor replica, scales the
 //! actors to 3 and back to 1 while training goes on, and after each step reads the learner's
 //! status: which actors are alive, and gradients applied from each replica; for each removed
