@@ -43,6 +43,10 @@ pub enum Credit {
     /// No receipt came for the patience: the learner is gone or cut off; send anyway (the
     /// message costs nothing if nobody takes it, and a learner that comes back takes it).
     GaveUp,
+    /// The actor follows another learner incarnation now (a restart): nobody will acknowledge
+    /// this window; send (the learner drops the message, computed on the old weights, as
+    /// `other_incarnation`).
+    Superseded,
     /// The actor is stopping.
     Shutdown,
 }
@@ -100,7 +104,9 @@ impl Receipts {
 
     /// Waits until `worker` may send message `sequence` (of `window`): fewer than `limit` of
     /// its earlier messages lack a receipt. `limit` 0 never waits. Gives up after `patience`
-    /// without a receipt for this worker, and returns at once on shutdown.
+    /// without a receipt for this worker, stops waiting as soon as `superseded` says the actor
+    /// follows another learner than the window's, and returns at once on shutdown.
+    #[allow(clippy::too_many_arguments)]
     pub fn wait_for_credit(
         &self,
         worker: u32,
@@ -109,6 +115,7 @@ impl Receipts {
         limit: u64,
         patience: Duration,
         shutdown: &CancellationToken,
+        superseded: impl Fn() -> bool,
     ) -> Credit {
         if limit == 0 {
             return Credit::Granted;
@@ -121,6 +128,9 @@ impl Receipts {
             }
             if shutdown.is_cancelled() {
                 return Credit::Shutdown;
+            }
+            if superseded() {
+                return Credit::Superseded;
             }
             let now = Instant::now();
             if now >= deadline {
@@ -193,7 +203,8 @@ mod tests {
         let receipts = Receipts::default();
         let never = CancellationToken::new();
         let window = Window::next(None, 7, 1);
-        let wait = |sequence| receipts.wait_for_credit(0, window, sequence, 2, QUICK, &never);
+        let wait =
+            |sequence| receipts.wait_for_credit(0, window, sequence, 2, QUICK, &never, || false);
         // Messages 1 and 2 go at once; 3 waits while neither has a receipt.
         assert_eq!(wait(1), Credit::Granted);
         assert_eq!(wait(2), Credit::Granted);
@@ -216,7 +227,7 @@ mod tests {
         assert_eq!(wait(5), Credit::Granted);
         // No limit: never waits.
         assert_eq!(
-            receipts.wait_for_credit(0, window, 99, 0, QUICK, &never),
+            receipts.wait_for_credit(0, window, 99, 0, QUICK, &never, || false),
             Credit::Granted
         );
     }
@@ -230,10 +241,20 @@ mod tests {
         // Messages 1..=4 went to incarnation 7, which died without a receipt.
         let new = Window::next(Some(old), 9, 5);
         assert_eq!(new.first_sequence, 5);
-        let wait = |sequence| receipts.wait_for_credit(0, new, sequence, 2, QUICK, &never);
+        let wait =
+            |sequence| receipts.wait_for_credit(0, new, sequence, 2, QUICK, &never, || false);
         assert_eq!(wait(5), Credit::Granted);
         assert_eq!(wait(6), Credit::Granted);
         assert_eq!(wait(7), Credit::GaveUp);
+        // A worker still on the old window when the actor takes the new learner's weights
+        // stops waiting at once instead of for the whole patience.
+        let long = Duration::from_secs(30);
+        let started = Instant::now();
+        assert_eq!(
+            receipts.wait_for_credit(0, old, 3, 2, long, &never, || true),
+            Credit::Superseded
+        );
+        assert!(started.elapsed() < long);
     }
 
     #[test]
@@ -250,7 +271,7 @@ mod tests {
             })
         };
         assert_eq!(
-            receipts.wait_for_credit(3, window, 2, 1, long, &shutdown),
+            receipts.wait_for_credit(3, window, 2, 1, long, &shutdown, || false),
             Credit::Granted
         );
         sender.join().unwrap();
@@ -262,7 +283,7 @@ mod tests {
             })
         };
         assert_eq!(
-            receipts.wait_for_credit(3, window, 3, 1, long, &shutdown),
+            receipts.wait_for_credit(3, window, 3, 1, long, &shutdown, || false),
             Credit::Shutdown
         );
         stopper.join().unwrap();

@@ -12,7 +12,7 @@ use rally_agent::{
     compute_batch_gradients, A3cConfig, ActorCritic, AgentError, LstmState, ModelConfig, Rollout,
     RolloutStep, Sampling,
 };
-use rally_bus::{put_reliable, Keys, Session};
+use rally_bus::{put_reliable, Incarnation, Keys, Session};
 use rally_game_bridge::{Backoff, GameClient, ResetTo, SessionOptions};
 use rally_runner::{decide_batch, Episode, FinishedRun, RunnerConfig, RunnerError};
 use rally_sim::TrackPart;
@@ -452,6 +452,14 @@ impl Worker {
             .fetch_add(u64::from(steps), Ordering::Relaxed);
         let window = Window::next(self.window.get(), base.incarnation, sequence);
         self.window.set(Some(window));
+        // A restarted learner never acknowledges what was sent to the old one: stop waiting
+        // once the actor follows the new one.
+        let superseded = || {
+            self.latest
+                .get()
+                .and_then(|weights| Incarnation::of_weights(&weights))
+                .is_some_and(|followed| followed.id != window.incarnation)
+        };
         let credit = self.receipts.wait_for_credit(
             self.index,
             window,
@@ -459,6 +467,7 @@ impl Worker {
             self.config.gradients_in_flight,
             RECEIPT_PATIENCE,
             &self.shutdown,
+            superseded,
         );
         if credit == Credit::GaveUp {
             tracing::warn!(

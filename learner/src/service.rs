@@ -313,7 +313,7 @@ impl<'a> Learner<'a> {
     /// agree on where this one stopped.
     fn finish(mut self) -> Result<LearnerReport, LearnerError> {
         let checkpoint = self.checkpoint()?;
-        self.weights.publish(self.session, &self.trainer)?;
+        self.weights.publish_last(self.session, &self.trainer)?;
         tracing::info!(
             version = self.trainer.version(),
             updates_applied = self.totals.updates_applied,

@@ -212,7 +212,9 @@ fn bench_compute_prints_a_positive_limit() {
 }
 
 /// `rally train --track TRACK` for MINUTES into RUNS_DIR/NAME with one worker of two games.
-fn train_two_games(runs_dir: &Path, name: &str, track: &str, minutes: &str) {
+/// Trains one worker of two games on `track` for `steps` env steps (a budget of steps, not of
+/// minutes: what the assertions count, runs, must not depend on the machine's load).
+fn train_two_games(runs_dir: &Path, name: &str, track: &str, steps: &str) {
     let mut args = vec![
         "train",
         "--track",
@@ -221,8 +223,8 @@ fn train_two_games(runs_dir: &Path, name: &str, track: &str, minutes: &str) {
         name,
         "--runs-dir",
         runs_dir.to_str().unwrap(),
-        "--minutes",
-        minutes,
+        "--steps",
+        steps,
         "--workers",
         "1",
         "--envs-per-worker",
@@ -236,7 +238,7 @@ fn train_two_games(runs_dir: &Path, name: &str, track: &str, minutes: &str) {
 #[test]
 fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
     let dir = tempfile::tempdir().unwrap();
-    train_two_games(dir.path(), "two", "coast,snow", "0.3");
+    train_two_games(dir.path(), "two", "coast,snow", "3000");
     let run = dir.path().join("two");
 
     // Game 0 drives coast, game 1 snow: every run is on one of them, and both have runs.
@@ -346,7 +348,7 @@ fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
 #[test]
 fn a_generated_pool_gives_each_run_a_stage_of_the_pool() {
     let dir = tempfile::tempdir().unwrap();
-    train_two_games(dir.path(), "pool", "generated:20..40", "0.35");
+    train_two_games(dir.path(), "pool", "generated:20..40", "4000");
     let runs = csv_rows(&dir.path().join("pool").join("runs.csv"));
     let seeds: std::collections::BTreeSet<u64> = runs
         .iter()
