@@ -44,14 +44,10 @@ impl Keys {
         format!("{}/grads/**", self.prefix)
     }
 
-    /// Protobuf [`GradientsAck`](crate::GradientsAck) for one worker, put by the learner after
-    /// each of that worker's gradients messages it took (the worker's credit to send more).
-    pub fn ack(&self, actor: &str, worker: u32) -> String {
-        format!("{}/acks/{actor}/{worker}", self.prefix)
-    }
-
-    /// The receipt key answering the gradients key `grads_key` (same actor and worker), if
-    /// that is one of this run's.
+    /// Protobuf [`GradientsAck`](crate::GradientsAck) on `acks/<actor>/<worker>`, put by the
+    /// learner after each gradients message it took from `grads/<actor>/<worker>` (the
+    /// worker's credit to send more): the receipt key answering `grads_key`, if that is one of
+    /// this run's.
     pub fn ack_for_grads_key(&self, grads_key: &str) -> Option<String> {
         let worker = self.worker_of_grads_key(grads_key)?;
         Some(format!("{}/acks/{worker}", self.prefix))
@@ -129,10 +125,9 @@ mod tests {
         assert_eq!(keys.weights(), "rally/coast-1/weights");
         assert_eq!(keys.grads("host-a", 3), "rally/coast-1/grads/host-a/3");
         assert_eq!(keys.stats("host-a", 0), "rally/coast-1/stats/host-a/0");
-        assert_eq!(keys.ack("host-a", 3), "rally/coast-1/acks/host-a/3");
         assert_eq!(
-            keys.ack_for_grads_key(&keys.grads("host-a", 3)),
-            Some(keys.ack("host-a", 3))
+            keys.ack_for_grads_key(&keys.grads("host-a", 3)).as_deref(),
+            Some("rally/coast-1/acks/host-a/3")
         );
         assert_eq!(keys.ack_for_grads_key("rally/other/grads/host-a/3"), None);
         assert_eq!(

@@ -5,7 +5,7 @@
 use crate::trainer::Trainer;
 use crate::LearnerError;
 use prost::Message;
-use rally_bus::{put_lossy, put_reliable, unix_ns, Incarnation, Keys, Session};
+use rally_bus::{put_lossy, put_reliable, unix_ns, BusError, Incarnation, Keys, Session};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -73,10 +73,7 @@ impl WeightsPublisher {
     /// Puts the weights now, with Drop: a reader too slow to take them misses this version,
     /// not the learner's time (docs/bus.md, "Receipts").
     pub fn publish(&mut self, session: &Session, trainer: &Trainer) -> Result<(), LearnerError> {
-        let bytes = self.encode(trainer);
-        put_lossy(session, &self.key, bytes)?;
-        self.published(trainer);
-        Ok(())
+        self.put(session, trainer, put_lossy)
     }
 
     /// Puts the last weights of this learner, with Block: no later version makes good a lost
@@ -86,16 +83,21 @@ impl WeightsPublisher {
         session: &Session,
         trainer: &Trainer,
     ) -> Result<(), LearnerError> {
-        let bytes = self.encode(trainer);
-        put_reliable(session, &self.key, bytes)?;
-        self.published(trainer);
-        Ok(())
+        self.put(session, trainer, put_reliable)
     }
 
-    fn published(&mut self, trainer: &Trainer) {
+    fn put(
+        &mut self,
+        session: &Session,
+        trainer: &Trainer,
+        put: fn(&Session, &str, Vec<u8>) -> Result<(), BusError>,
+    ) -> Result<(), LearnerError> {
+        let bytes = self.encode(trainer);
+        put(session, &self.key, bytes)?;
         self.published_version = Some(trainer.version());
         self.last_put = Some(Instant::now());
         self.wanted = false;
+        Ok(())
     }
 
     /// Encodes the weights stamped with the incarnation and the time, into the slot too.
