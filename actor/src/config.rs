@@ -107,6 +107,11 @@ pub struct ActorConfig {
     /// their own loop, not in a zenoh queue that closes its link when full for 5 s. 0: no
     /// limit (the learner's bounded queue and zenoh's Block are the only brakes).
     pub gradients_in_flight: u64,
+    /// Seconds a gradient may go without any answer from a learner whose liveliness token is
+    /// present (no receipt, no weights) before the actor calls its bus session stuck and ends
+    /// with `ActorError::LinkStuck` (`rally actor` then opens a fresh session). Well above the
+    /// 10 s receipt patience; 0 turns the watchdog off.
+    pub link_patience_s: f64,
 }
 
 impl Default for ActorConfig {
@@ -129,6 +134,7 @@ impl Default for ActorConfig {
             action_repeat: 4,
             drain_s: 10.0,
             gradients_in_flight: 2,
+            link_patience_s: 20.0,
         }
     }
 }

@@ -7,6 +7,7 @@
 //! next. Only receipts of the learner incarnation a message was computed for count: messages
 //! sent to a learner that died are never acknowledged, and a new one starts a fresh window.
 
+use crate::link::LearnerLink;
 use crate::ActorError;
 use prost::Message;
 use rally_bus::zenoh::pubsub::Subscriber;
@@ -25,6 +26,8 @@ pub struct Receipts {
     arrived: Condvar,
     /// Receipt messages that did not decode (a peer speaking something else on our keys).
     pub malformed: AtomicU64,
+    /// What receipts say of the bus session: whether a live learner still answers.
+    pub link: LearnerLink,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,6 +82,7 @@ impl Receipts {
             self.malformed.fetch_add(1, Ordering::Relaxed);
             return;
         };
+        self.link.heard();
         let mut newest = self.newest.lock().unwrap_or_else(|p| p.into_inner());
         newest.insert(
             worker,

@@ -6,14 +6,17 @@
 //! forged, broken or stale-learner weights), declares the actor's liveliness token, runs the
 //! workers on OS threads and joins them on shutdown, then waits (bounded) until the learner
 //! counts the last gradients sent. Each worker keeps at most `gradients_in_flight` messages
-//! without the learner's receipt (`credit`). Modules depend one way: `service` -> `worker`,
-//! `drain`, `receiver` -> `credit`, `guard`, `weights`, `counters`, `config`.
+//! without the learner's receipt (`credit`); a session that carries nothing from a learner
+//! that is alive ends the run with [`ActorError::LinkStuck`] (`link`). Modules depend one way:
+//! `service` -> `worker`, `drain`, `receiver` -> `credit` (-> `link`), `guard`, `weights`,
+//! `counters`, `config`.
 
 mod config;
 mod counters;
 mod credit;
 mod drain;
 mod guard;
+mod link;
 mod receiver;
 mod run_stats;
 mod service;
@@ -42,4 +45,12 @@ pub enum ActorError {
     Worker { worker: usize, reason: String },
     #[error("weights receiver: {0}")]
     Weights(String),
+    /// The learner's liveliness token was present all along, yet nothing came from it (no
+    /// receipt, no weights) for the actor's `link_patience_s` after a gradient was sent: the
+    /// bus session is stuck (`link`); a fresh one heals it.
+    #[error(
+        "the learner is alive on the bus but answered none of this actor's gradients for \
+         {silent_s:.0} s: the bus session is stuck"
+    )]
+    LinkStuck { silent_s: f64 },
 }

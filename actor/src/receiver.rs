@@ -39,14 +39,19 @@ pub fn spawn(
         .wait()
         .map_err(|err| zenoh_error("declare_subscriber", &weights_key, err))?;
     // A learner (re)appearing is asked for its weights at once, instead of waiting for its next
-    // put, which it makes only when its version moves.
+    // put, which it makes only when its version moves. The link watchdog learns whether one is
+    // present (`history`: a token declared before this subscriber counts as appearing).
     let learner_appeared = Arc::new(AtomicBool::new(false));
     let appeared = learner_appeared.clone();
+    let watched = receipts.clone();
     let learner_watch = session
         .liveliness()
         .declare_subscriber(keys.alive_learner())
+        .history(true)
         .callback(move |sample| {
-            if sample.kind() == SampleKind::Put {
+            let present = sample.kind() == SampleKind::Put;
+            watched.link.learner_present(present, Instant::now());
+            if present {
                 appeared.store(true, Ordering::Relaxed);
             }
         })

@@ -13,7 +13,8 @@ use rally_bus::zenoh::Wait;
 use rally_bus::{zenoh_error, Keys, Session};
 use rally_sim::TrackPart;
 use std::sync::Arc;
-use std::time::Duration;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 use tokio_util::sync::CancellationToken;
 
 /// Runs the actor until `shutdown` is cancelled. `counters` lets a caller watch progress.
@@ -105,9 +106,20 @@ pub fn run(
         model = model_cfg.id(),
         "actor started"
     );
+    let link_patience = Duration::from_secs_f64(config.link_patience_s);
+    let mut stuck = None;
     while !shutdown.is_cancelled() {
         if handles.iter().any(|handle| handle.is_finished()) {
             tracing::error!(actor = config.name, "a worker ended; stopping the actor");
+            shutdown.cancel();
+            break;
+        }
+        if let Some(silent) = receipts.link.stuck(link_patience, Instant::now()) {
+            let err = ActorError::LinkStuck {
+                silent_s: silent.as_secs_f64(),
+            };
+            tracing::error!(actor = config.name, "{err}");
+            stuck = Some(err);
             shutdown.cancel();
             break;
         }
@@ -126,6 +138,11 @@ pub fn run(
             worker: index,
             reason: outcome,
         });
+    }
+    if let Some(stuck) = stuck {
+        // Nothing drains through a stuck session; the caller opens a fresh one.
+        join_receiver(weights_receiver)?;
+        return Err(first_error.unwrap_or(stuck));
     }
     // The gradients put last may still be queued on the way: leaving now would drop them.
     let drained = drain::wait_until_counted(
@@ -155,19 +172,19 @@ pub fn run(
             keys.acks_of_actor(&config.name)
         );
     }
-    match weights_receiver.join() {
-        Ok(Ok(())) => {}
-        Ok(Err(err)) => {
-            first_error.get_or_insert(err);
-        }
-        Err(_) => {
-            first_error.get_or_insert(ActorError::Weights("the receiver panicked".into()));
-        }
+    if let Err(err) = join_receiver(weights_receiver) {
+        first_error.get_or_insert(err);
     }
     if let Some(err) = first_error {
         return Err(err);
     }
     Ok(counters.report(drained))
+}
+
+fn join_receiver(receiver: JoinHandle<Result<(), ActorError>>) -> Result<(), ActorError> {
+    receiver
+        .join()
+        .unwrap_or_else(|_| Err(ActorError::Weights("the receiver panicked".into())))
 }
 
 fn check(config: &ActorConfig) -> Result<(), ActorError> {
@@ -199,6 +216,12 @@ fn check(config: &ActorConfig) -> Result<(), ActorError> {
         return Err(ActorError::Config(format!(
             "drain_s must be 0 or more seconds, got {}",
             config.drain_s
+        )));
+    }
+    if !(config.link_patience_s.is_finite() && config.link_patience_s >= 0.0) {
+        return Err(ActorError::Config(format!(
+            "link_patience_s must be 0 or more seconds, got {}",
+            config.link_patience_s
         )));
     }
     if !(config.crash_penalty.is_finite() && config.crash_penalty >= 0.0) {

@@ -477,7 +477,10 @@ impl Worker {
             );
         }
         match put_reliable(&self.session, &key, bytes) {
-            Ok(()) => self.counters.sent(self.index, sequence),
+            Ok(()) => {
+                self.counters.sent(self.index, sequence);
+                self.receipts.link.sent(Instant::now());
+            }
             Err(err) => tracing::warn!(
                 worker = self.index,
                 "cannot publish gradients {sequence}: {err}"

@@ -1,7 +1,7 @@
 //! The fault matrix (docs/reliability.md) with real processes: `kill -9` of a game server, of
 //! an actor and of the learner, each started again with the same command, and a silent cut of
 //! an actor host's network (packets dropped, links up: only zenoh's lease notices) and its
-//! healing. Each case prints how long the cluster took to recover (the first gradient applied
+//! healing, and an actor's session that hears nothing from a live learner (reopened). Each case prints how long the cluster took to recover (the first gradient applied
 //! from the part that failed), the updates lost and whether learning went on, and asserts them.
 //!
 //! The network case needs root for `ip netns` and iptables (it skips itself, saying so,
@@ -245,7 +245,7 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
     // Checkpoints every 3 s, so a checkpoint exists and the run has gone on past it.
     let learner_flags = ["--checkpoint-minutes", "0.05"];
     let mut learner = run.start_learner("learner", &learner_flags);
-    let _actor = run.start_actor("actor", "e2e", 2);
+    let actor = run.start_actor("actor", "e2e", 2);
     let session = zenoh_session(&run.endpoint);
     let feed = StatusFeed::subscribe(&session, &run.run);
     feed.wait("both workers training", PATIENCE, |s| {
@@ -303,6 +303,9 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
     let late_applied = updates_applied(&went_on) - updates_applied(&back);
     eprintln!("  afterwards: {late_applied} applied, {late_drops} dropped");
     assert!(late_drops < late_applied, "{went_on}");
+    // A learner that died and came back is not a stuck session (actor/src/link.rs).
+    let said = actor.output();
+    assert!(!said.contains("opening a fresh session"), "{said}");
 }
 
 /// Actor host b's packets are dropped both ways (the links stay up): the learner declares b
@@ -376,4 +379,75 @@ fn fault_silent_network_cut_of_an_actor_host_heals() {
     );
     assert!(recovery.recover <= PART_RECOVERY, "b's recovery too slow");
     assert!(version(&back) > version(&at_cut));
+}
+
+/// zenoh config for an actor that never hears the learner's receipts: its own ACL refuses
+/// them on arrival (every peer here is on loopback).
+const NO_RECEIPTS: &str = r#"{
+  access_control: {
+    enabled: true,
+    default_permission: "allow",
+    rules: [
+      { id: "receipts", permission: "deny", flows: ["ingress"], messages: ["put"],
+        key_exprs: ["rally/*/acks/**"] },
+    ],
+    subjects: [{ id: "loopback", interfaces: ["lo"] }],
+    policies: [{ id: "deaf", rules: ["receipts"], subjects: ["loopback"] }],
+  },
+}"#;
+
+/// A session that carries nothing from a learner whose liveliness token is present (the
+/// state zenoh can be left in after a network cut; here made by an ACL that refuses the
+/// receipts): the actor calls it stuck after `link_patience_s`, `rally actor` opens a fresh
+/// session, and the learner goes on applying its gradients, numbered on from the last.
+#[test]
+fn fault_a_session_that_hears_no_receipts_is_reopened_and_training_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = LoopbackRun::new(dir.path(), "deaf", 1);
+    let _games = run.start_games();
+    let _learner = run.start_learner("learner", &[]);
+    let acl = dir.path().join("no-receipts.json5");
+    std::fs::write(&acl, NO_RECEIPTS).unwrap();
+    let config = dir.path().join("actor.toml");
+    std::fs::write(&config, "[actor]\nlink_patience_s = 3\n").unwrap();
+    let actor = run.start_actor_with(
+        "actor",
+        "deaf",
+        1,
+        &[
+            "--zenoh-config",
+            acl.to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+        ],
+    );
+    let session = zenoh_session(&run.endpoint);
+    let feed = StatusFeed::subscribe(&session, &run.run);
+    let reopened = |n: usize| actor.output().matches("opening a fresh session").count() >= n;
+    wait_for("the actor to reopen its session twice", PATIENCE, || {
+        reopened(2).then_some(())
+    });
+    let log = actor.output();
+    assert!(
+        log.contains("answered none of this actor's gradients"),
+        "the actor does not say why it reopened:\n{log}"
+    );
+    let before = feed.wait("a status after the reopening", PATIENCE, |_| true);
+    let after = feed.wait("gradients of the fresh sessions applied", PATIENCE, |s| {
+        applied(s, "deaf/0") >= applied(&before, "deaf/0") + 2
+    });
+    let sequences = &after["sequences_by_worker"]["deaf/0"];
+    assert_eq!(
+        sequences["first"], 1,
+        "the numbering started again in a fresh session: {after}"
+    );
+    assert!(
+        sequences["last"].as_u64().unwrap() >= applied(&after, "deaf/0"),
+        "{after}"
+    );
+    eprintln!(
+        "reopened {} times; deaf/0 applied {}, sequences {sequences}",
+        actor.output().matches("opening a fresh session").count(),
+        applied(&after, "deaf/0")
+    );
 }

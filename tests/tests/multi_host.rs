@@ -52,7 +52,7 @@ fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
     let _learner = Service::start_in_netns(lab.netns(0), "learner", logs, &learner_args);
     let to_learner = |link| format!("tcp/{}:7447", lab.address(link, 1));
     let _host_a = start_actor_host(lab.netns(1), RUN, &["--connect", &to_learner(1)], "a", logs);
-    let _host_b = start_actor_host(lab.netns(2), RUN, &["--connect", &to_learner(2)], "b", logs);
+    let host_b = start_actor_host(lab.netns(2), RUN, &["--connect", &to_learner(2)], "b", logs);
 
     let session = zenoh_session(&to_learner(3));
     let status = session
@@ -105,6 +105,9 @@ fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
         next_status(&status).filter(|s| alive(s, "b") && applied(s, "b/0") >= b_while_cut + 2)
     });
     eprintln!("b rejoined after {:?}: {rejoined}", back_at.elapsed());
+    // Whether b had to open a fresh session (actor/src/link.rs): rare, and healed if so.
+    let reopened = host_b[1].output().contains("opening a fresh session");
+    eprintln!("b reopened its bus session: {reopened}");
 }
 
 /// deploy/zenohd.json5's router (here, in this test's namespace) joins a learner and an actor

@@ -3,7 +3,7 @@
 use super::shared::CommonArgs;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
-use rally_actor::ActorCounters;
+use rally_actor::{ActorCounters, ActorError};
 use rally_bus::zenoh::Wait;
 use rally_cluster::local::start_local_games;
 use rally_cluster::signals::shutdown_on_signals;
@@ -58,27 +58,38 @@ pub fn run(args: Args) -> Result<()> {
     }
 
     let shutdown = shutdown_on_signals()?;
-    let session = config.bus.open().context("cannot join the bus")?;
-    tracing::info!(
-        run = keys.prefix(),
-        games = ?config.actor.games,
-        "actor {} on the bus",
-        config.actor.name
-    );
     let counters = Arc::new(ActorCounters::default());
-    let report = rally_actor::run(
-        &session,
-        &keys,
-        &config.model,
-        &config.a3c,
-        &config.actor,
-        counters,
-        &shutdown,
-    )?;
+    // A session that carries nothing from a learner that is alive (a zenoh state after some
+    // network cuts, actor/src/link.rs) is closed and a fresh one opened: the workers start
+    // again, their counters and gradient sequences go on.
+    let report = loop {
+        let session = config.bus.open().context("cannot join the bus")?;
+        tracing::info!(
+            run = keys.prefix(),
+            games = ?config.actor.games,
+            "actor {} on the bus",
+            config.actor.name
+        );
+        let outcome = rally_actor::run(
+            &session,
+            &keys,
+            &config.model,
+            &config.a3c,
+            &config.actor,
+            counters.clone(),
+            &shutdown,
+        );
+        if let Err(err) = session.close().wait() {
+            tracing::warn!("closing the zenoh session: {err}");
+        }
+        match outcome {
+            Err(err @ ActorError::LinkStuck { .. }) if !shutdown.is_cancelled() => {
+                tracing::warn!("{err}; opening a fresh session");
+            }
+            outcome => break outcome?,
+        }
+    };
     drop(local_servers);
-    if let Err(err) = session.close().wait() {
-        tracing::warn!("closing the zenoh session: {err}");
-    }
     println!(
         "actor stopped: {} env steps, {} gradients sent ({}), {} runs, {} game reconnects",
         report.env_steps,
