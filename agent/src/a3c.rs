@@ -11,7 +11,9 @@
 //! A'_t = (A_t - mean A) / (std A + 1e-8) if normalize_advantages (over the batch), else A_t
 //! policy_loss = sum_t -log pi(a_t | s_t) * A'_t
 //! entropy     = sum_t H(pi(. | s_t))
-//! value_loss  = sum_t 0.5 * (R_t - V_t)^2
+//! value_loss  = sum_t 0.5 * (R_t - V_t)^2                       (value_loss = squared)
+//!             = sum_t huber_delta(R_t - V_t)                     (value_loss = huber)
+//!   huber_d(e) = 0.5 e^2 if |e| <= d, else d (|e| - d / 2)      (PyTorch's huber_loss)
 //! total       = policy_loss - entropy_beta * entropy + value_loss_coef * value_loss
 //! ```
 //!
@@ -58,6 +60,21 @@ pub struct A3cConfig {
     /// GAE's lambda, 0 to 1: 1 gives the n-step returns (the paper's A3C); lower values weigh
     /// the critic's estimate of the next states more (see the module comment).
     pub gae_lambda: f64,
+    /// How the critic's error is charged: `squared` (the paper's) or `huber`, whose gradient
+    /// per step is at most `huber_delta`: a return far from the value (a crash the critic did
+    /// not see coming) no longer dominates the clipped gradient's direction.
+    pub value_loss: ValueLoss,
+    /// Where `huber` turns from squared to linear, in (scaled) return units.
+    pub huber_delta: f64,
+}
+
+/// The critic's loss on the error `R_t - V_t` (see the module comment).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ValueLoss {
+    #[default]
+    Squared,
+    Huber,
 }
 
 impl Default for A3cConfig {
@@ -72,6 +89,8 @@ impl Default for A3cConfig {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            value_loss: ValueLoss::Squared,
+            huber_delta: 10.0,
         }
     }
 }
@@ -313,7 +332,16 @@ pub fn compute_batch_gradients(
     };
     let policy_loss = -(log_probs * weights).sum(Kind::Float);
     let entropy = entropies.sum(Kind::Float);
-    let value_loss = ((&returns - &values).square() * 0.5).sum(Kind::Float);
+    let error = &returns - &values;
+    let value_loss = match config.value_loss {
+        ValueLoss::Squared => (error.square() * 0.5).sum(Kind::Float),
+        ValueLoss::Huber => {
+            // The squared part up to delta, linear beyond: gradient delta * sign(e) there.
+            let abs = error.abs();
+            let inner = abs.clamp_max(config.huber_delta);
+            (inner.square() * 0.5 + (abs - &inner) * config.huber_delta).sum(Kind::Float)
+        }
+    };
     let total =
         &policy_loss - &entropy * config.entropy_beta + &value_loss * config.value_loss_coef;
 

@@ -34,7 +34,7 @@ pub mod saliency;
 
 pub use a3c::{
     compute_batch_gradients, compute_gradients, A3cConfig, Gradients, LossStats, Rollout,
-    RolloutStep,
+    RolloutStep, ValueLoss,
 };
 pub use actions::{Action, Controls, CONTROL_CLASSES, NUM_CLASSES};
 pub use augment::Augment;

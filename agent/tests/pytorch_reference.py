@@ -8,7 +8,9 @@ Called by agent/tests/pytorch_reference.rs with one or more case folders. Each h
                        speeds f32 [N] (m/s), prev_class i64 [N] (-1 for none) or prev_controls f32
                        [N, 4], action_class i64 [T] or action_controls f32 [T, 4], rewards f32 [T],
                        h0 and c0 f32 [1, lstm], with metadata "case" (JSON: encoder, head, gamma,
-                       entropy_beta, value_loss_coef, max_grad_norm, terminal, mutations)
+                       entropy_beta, value_loss_coef, max_grad_norm, terminal, mutations;
+                       reward_scale, normalize_advantages, gae_lambda and huber_delta, null
+                       for the squared value loss)
 
 and gets out.safetensors (and out.<mutation>.safetensors for each mutation) with loss.policy,
 loss.value, loss.entropy, loss.total, grad_norm (before clipping), final.h, final.c and
@@ -204,7 +206,11 @@ def run_case(folder, mutation):
         advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
     policy_loss = -(log_prob * advantage).sum()
     entropy_sum = entropy.sum()
-    value_loss = (0.5 * (returns - values) ** 2).sum()
+    delta = case.get("huber_delta")
+    if delta is not None and mutation != "squared-value":
+        value_loss = torch.nn.functional.huber_loss(values, returns, reduction="sum", delta=delta)
+    else:
+        value_loss = (0.5 * (returns - values) ** 2).sum()
     beta = case["entropy_beta"]
     if mutation == "flip-entropy":
         beta = -beta

@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
+use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep, ValueLoss};
 use rally_agent::checkpoint::{self, Counters};
 use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, PolicyInput};
 use rally_agent::{Action, Controls, Gradients, LossStats, NUM_CLASSES};
@@ -61,6 +61,8 @@ struct Case {
     reward_scale: f64,
     normalize_advantages: bool,
     gae_lambda: f64,
+    /// `A3cConfig::huber_delta` with `value_loss = huber`; `None`: squared.
+    huber_delta: Option<f64>,
     mutations: &'static [&'static str],
 }
 
@@ -80,6 +82,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: both,
         },
         Case {
@@ -93,6 +96,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: &["flip-entropy"],
         },
         Case {
@@ -106,6 +110,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: both,
         },
         Case {
@@ -119,6 +124,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: &["no-bootstrap"],
         },
         Case {
@@ -132,6 +138,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: both,
         },
         Case {
@@ -145,6 +152,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: &[],
         },
         Case {
@@ -158,7 +166,22 @@ fn cases() -> Vec<Case> {
             reward_scale: 0.1,
             normalize_advantages: true,
             gae_lambda: 0.9,
+            huber_delta: None,
             mutations: both,
+        },
+        Case {
+            name: "mnih-discrete-huber",
+            encoder: Mnih,
+            head: Discrete,
+            steps: 5,
+            terminal: false,
+            first_prev_none: false,
+            max_grad_norm: 1e6,
+            reward_scale: 1.0,
+            normalize_advantages: false,
+            gae_lambda: 1.0,
+            huber_delta: Some(0.05),
+            mutations: &["squared-value"],
         },
         Case {
             name: "impala-discrete",
@@ -171,6 +194,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: both,
         },
         Case {
@@ -184,6 +208,7 @@ fn cases() -> Vec<Case> {
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,
+            huber_delta: None,
             mutations: &["flip-entropy"],
         },
     ]
@@ -255,6 +280,11 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
         reward_scale: case.reward_scale,
         normalize_advantages: case.normalize_advantages,
         gae_lambda: case.gae_lambda,
+        value_loss: match case.huber_delta {
+            Some(_) => ValueLoss::Huber,
+            None => ValueLoss::Squared,
+        },
+        huber_delta: case.huber_delta.unwrap_or(10.0),
         ..Default::default()
     };
 
@@ -371,7 +401,7 @@ fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, p
         "value_loss_coef": a3c.value_loss_coef, "max_grad_norm": a3c.max_grad_norm,
         "terminal": case.terminal, "mutations": case.mutations,
         "reward_scale": a3c.reward_scale, "normalize_advantages": a3c.normalize_advantages,
-        "gae_lambda": a3c.gae_lambda,
+        "gae_lambda": a3c.gae_lambda, "huber_delta": case.huber_delta,
     });
     let views: Vec<(String, TensorView)> = t
         .iter()

@@ -239,6 +239,12 @@ impl RunConfig {
                 "a3c.gae_lambda must be 0 to 1 (1: the paper's n-step returns), got {lambda}"
             )));
         }
+        let delta = self.a3c.huber_delta;
+        if !(delta.is_finite() && delta > 0.0) {
+            return Err(ClusterError::Config(format!(
+                "a3c.huber_delta must be a positive number of return units, got {delta}"
+            )));
+        }
         let penalty = self.actor.crash_penalty;
         if !(penalty.is_finite() && penalty >= 0.0) {
             return Err(ClusterError::Config(format!(
@@ -366,6 +372,10 @@ mod tests {
         config.a3c.reward_scale = 0.0;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("a3c.reward_scale"), "{err}");
+        let mut config = RunConfig::default();
+        config.a3c.huber_delta = f64::NAN;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("a3c.huber_delta"), "{err}");
         let mut config = RunConfig::default();
         config.a3c.gae_lambda = 1.5;
         let err = config.validate().unwrap_err().to_string();
