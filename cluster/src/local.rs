@@ -424,6 +424,9 @@ pub fn train(
     let counters = Arc::new(ActorCounters::default());
     // The learner stops with the actor here: no status would count its last gradients.
     config.actor.drain_s = 0.0;
+    // Loopback in one process is never cut off, and nobody here would open a fresh session:
+    // a stuck-session verdict could only end the whole run.
+    config.actor.link_patience_s = 0.0;
     let actor_thread = {
         let (keys, config, shutdown) = (keys.clone(), config.clone(), shutdown.clone());
         let (session, counters) = (actor_session.clone(), counters.clone());
