@@ -235,6 +235,10 @@ pub(crate) fn padded(values: &[f64], pad: f64, from_zero: bool) -> std::ops::Ran
     };
     let span = hi - lo;
     if span <= 1e-12 * hi.abs().max(1.0) {
+        if from_zero && hi > 0.0 {
+            // A flat positive line (a share that stays 1): from 0, just above it.
+            return 0.0..hi * (1.0 + pad);
+        }
         let half = (hi.abs() * 0.1).max(1.0);
         return (lo - half)..(hi + half);
     }
@@ -390,6 +394,8 @@ mod tests {
         assert!((r.start - 89.5).abs() < 1e-9);
         let flat = padded(&[3.0, 3.0], 0.05, false);
         assert!(flat.start < 3.0 && flat.end > 3.0);
+        let share = padded(&[1.0, 1.0], 0.05, true);
+        assert_eq!((share.start, share.end), (0.0, 1.05));
     }
 
     #[test]
