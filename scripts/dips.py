@@ -54,11 +54,18 @@ def before(rows, index, seconds):
 
 
 def figures(r):
-    return (
+    line = (
         f"value {float(r['value_mean']):7.1f}, entropy {float(r['entropy_rel']):.2f}, "
         f"|g| {float(r['grad_norm_mean']) / 1e3:6.1f} k (max {float(r['grad_norm_max']) / 1e3:6.1f} k), "
         f"staleness {float(r['mean_staleness']):.1f}"
     )
+    # The shared features' health, in runs recorded since 21 December 2026.
+    if r.get("features_zero_share") and r.get("lstm_saturated_share"):
+        line += (
+            f", encoder at 0 {float(r['features_zero_share']):.2f}, "
+            f"LSTM saturated {float(r['lstm_saturated_share']):.2f}"
+        )
+    return line
 
 
 def main():

@@ -135,7 +135,15 @@ pub struct LossStats {
     pub value_sum: f64,
     pub advantage_sum: f64,
     pub advantage_sq_sum: f64,
+    /// Sums over the steps of the share of the encoder's outputs that are 0 (after its ReLU)
+    /// and of the LSTM's outputs with |h| > [`SATURATED`]: the shared features' health.
+    pub features_zero_sum: f64,
+    pub lstm_saturated_sum: f64,
 }
+
+/// An LSTM output beyond this (in absolute value) counts as saturated: tanh's slope there is
+/// under a tenth of its slope at 0.
+pub const SATURATED: f64 = 0.95;
 
 /// Named gradient tensors sorted by name (the model's parameter order), detached copies on the
 /// model's device.
@@ -391,9 +399,24 @@ pub fn compute_batch_gradients(
         value_sum: sum(&values.detach()),
         advantage_sum: sum(&advantages),
         advantage_sq_sum: sum(&advantages.square()),
+        features_zero_sum: shares_sum(outs.iter().map(|o| o.features.eq(0.0))),
+        lstm_saturated_sum: shares_sum(outs.iter().map(|o| o.hidden.abs().gt(SATURATED))),
     };
     let states = outs.iter().map(|o| o.state.detached()).collect();
     Ok((grads, stats, states))
+}
+
+/// Sum over the rows (steps) of `masks` (boolean `[T, units]` each) of the share of a row's
+/// units that are set.
+fn shares_sum(masks: impl Iterator<Item = Tensor>) -> f64 {
+    masks
+        .map(|m| {
+            m.to_kind(Kind::Double)
+                .mean_dim(1, false, Kind::Double)
+                .sum(Kind::Double)
+                .double_value(&[])
+        })
+        .sum()
 }
 
 /// V(s_T) of each rollout's bootstrap observation from the state the rollout ends in (no

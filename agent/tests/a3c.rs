@@ -62,9 +62,30 @@ fn act_and_the_loss_see_the_same_network() {
                     "{head}: value {a} vs {b}"
                 );
             }
+            // The shared features' health, from the same unroll: per step, the share of the
+            // encoder's outputs at 0 and of the LSTM's outputs beyond 0.95, summed.
+            let per_step = |mask: tch::Tensor| {
+                Vec::<f64>::try_from(mask.to_kind(tch::Kind::Double).mean_dim(
+                    1,
+                    false,
+                    tch::Kind::Double,
+                ))
+                .unwrap()
+                .iter()
+                .sum::<f64>()
+            };
+            let zero = per_step(unrolled.features.eq(0.0));
+            let saturated = per_step(unrolled.hidden.abs().gt(0.95));
             let (grads, stats, final_state) =
                 compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
             assert_eq!(stats.steps, 5);
+            assert!((stats.features_zero_sum - zero).abs() < 1e-9, "{head}");
+            assert!(
+                (stats.lstm_saturated_sum - saturated).abs() < 1e-9,
+                "{head}"
+            );
+            // A fresh ReLU layer has units at 0 and units above it.
+            assert!(zero > 0.0 && zero < 5.0, "{head}: {zero}");
             assert!(grads.all_finite() && stats.grad_norm > 0.0);
             let diff = (&final_state.h - &state.h).abs().max().double_value(&[]);
             assert!(diff < 1e-5, "{head}: carried state differs by {diff}");

@@ -114,6 +114,8 @@ impl MetricsWriter {
                 ("values/value_mean", l.value_mean),
                 ("values/advantage_mean", l.advantage_mean),
                 ("values/advantage_std", l.advantage_std),
+                ("features/zero_share", l.features_zero_share),
+                ("features/lstm_saturated_share", l.lstm_saturated_share),
             ]);
             if let Some(rel) = l.entropy_rel {
                 scalars.push(("losses/entropy_rel", rel));

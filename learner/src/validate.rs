@@ -68,6 +68,8 @@ pub fn check_finite(grads: &Gradients) -> Result<(), String> {
             ("learning.value_sum", stats.value_sum),
             ("learning.advantage_sum", stats.advantage_sum),
             ("learning.advantage_sq_sum", stats.advantage_sq_sum),
+            ("learning.features_zero_sum", stats.features_zero_sum),
+            ("learning.lstm_saturated_sum", stats.lstm_saturated_sum),
         ] {
             if !value.is_finite() {
                 return Err(format!("{what} is {value}"));

@@ -257,10 +257,18 @@ fn losses(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<PathBuf, PlotE
                 }),
             ],
         ),
+        panel(
+            "Shared features (encoder, LSTM)",
+            "share of units (0..1)",
+            vec![
+                series("encoder outputs at 0", |r| r.features_zero_share),
+                series("LSTM outputs |h| > 0.95", |r| r.lstm_saturated_share),
+            ],
+        ),
     ];
     let path = out.join("losses.png");
     let title = format!("Learning diagnostics of the training, {stage}");
-    panel_chart(&path, &title, &charts, 4)?;
+    panel_chart(&path, &title, &charts, 3)?;
     Ok(path)
 }
 
@@ -486,6 +494,8 @@ mod tests {
                     advantage_std: 0.7,
                     // Never known in this run: its panel says so instead of drawing.
                     explained_variance: None,
+                    features_zero_share: 0.4,
+                    lstm_saturated_share: 0.01 * i as f64,
                     ..Default::default()
                 });
             }
@@ -495,9 +505,9 @@ mod tests {
         let drawn = draw_run_folder(dir.path(), &out, Some("coast")).unwrap();
         let path = losses_path(&drawn).expect("losses.png written");
         assert_eq!(path, &out.join("losses.png"));
-        // 4 x 2 panels of 640 x 440 under a 50 px title band.
+        // 3 x 3 panels of 640 x 440 under a 50 px title band.
         let img = image::open(path).unwrap().to_rgb8();
-        assert_eq!(img.dimensions(), (2560, 930));
+        assert_eq!(img.dimensions(), (1920, 1370));
         assert!(
             !drawn.notes.iter().any(|n| n.contains("learning")),
             "{:?}",

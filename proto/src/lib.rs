@@ -94,6 +94,8 @@ mod tests {
                 value_sum: 38.0,
                 advantage_sum: 2.0,
                 advantage_sq_sum: 4.5,
+                features_zero_sum: 2.5,
+                lstm_saturated_sum: 0.25,
             }),
         };
         let bytes = grads.encode_to_vec();

@@ -11,6 +11,8 @@
 //! | `return_mean`, `value_mean` | `sum R_t / n`, `sum V_t / n` |
 //! | `advantage_mean`, `advantage_std` | of `A_t = R_t - V_t` |
 //! | `explained_variance` | `1 - Var(A) / Var(R)`: 1 is a perfect critic, 0 one no better than the mean, below 0 worse |
+//! | `features_zero_share` | the share of the encoder's outputs (after its ReLU) that are 0, mean over steps: 1 is features that died |
+//! | `lstm_saturated_share` | the share of the LSTM's outputs with \|h\| > 0.95, mean over steps: 1 is an LSTM stuck at its limits |
 
 use rally_proto::bus::Gradients;
 use serde::{Deserialize, Serialize};
@@ -32,6 +34,8 @@ pub struct LearningSums {
     values: f64,
     advantages: f64,
     advantages_sq: f64,
+    features_zero: f64,
+    lstm_saturated: f64,
 }
 
 impl LearningSums {
@@ -54,6 +58,8 @@ impl LearningSums {
         self.values += stats.value_sum;
         self.advantages += stats.advantage_sum;
         self.advantages_sq += stats.advantage_sq_sum;
+        self.features_zero += stats.features_zero_sum;
+        self.lstm_saturated += stats.lstm_saturated_sum;
         true
     }
 
@@ -86,6 +92,8 @@ impl LearningSums {
             advantage_std: advantage_var.sqrt(),
             // Returns without spread (one step, or all alike) explain nothing either way.
             explained_variance: (return_var > 1e-12).then(|| 1.0 - advantage_var / return_var),
+            features_zero_share: self.features_zero / n,
+            lstm_saturated_share: self.lstm_saturated / n,
         })
     }
 }
@@ -108,6 +116,8 @@ pub struct LearningFigures {
     pub advantage_mean: f64,
     pub advantage_std: f64,
     pub explained_variance: Option<f64>,
+    pub features_zero_share: f64,
+    pub lstm_saturated_share: f64,
 }
 
 /// One line for logs and `rally monitor`: `H 0.83 | EV 0.41 | |g| 85 (97% clipped)`.
@@ -153,6 +163,9 @@ mod tests {
                 value_sum: values.iter().sum(),
                 advantage_sum: adv.iter().sum(),
                 advantage_sq_sum: adv.iter().map(|a| a * a).sum(),
+                // Every step with half its features at 0, the first one's LSTM saturated.
+                features_zero_sum: 0.5 * returns.len() as f64,
+                lstm_saturated_sum: 1.0,
             }),
             ..Default::default()
         }
@@ -176,6 +189,7 @@ mod tests {
         assert_eq!(f.clipped_share, 0.5);
         assert_eq!(f.policy_loss, 0.5);
         assert_eq!(f.value_loss, 0.25);
+        assert_eq!((f.features_zero_share, f.lstm_saturated_share), (0.5, 0.5));
         assert_eq!(f.to_string(), "H 1.00 | EV 0.90 | |g| 30.0 (50% clipped)");
     }
 

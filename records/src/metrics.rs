@@ -99,6 +99,11 @@ pub struct MetricsRow {
     /// The largest staleness of the interval's applied gradients (`mean_staleness` is the mean).
     #[serde(default)]
     pub max_staleness: Option<u64>,
+    // The shared features' health (after `max_staleness`: older files end there).
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub features_zero_share: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub lstm_saturated_share: Option<f64>,
 }
 
 impl MetricsRow {
@@ -130,6 +135,8 @@ impl MetricsRow {
             advantage_mean: self.advantage_mean?,
             advantage_std: self.advantage_std?,
             explained_variance: self.explained_variance,
+            features_zero_share: self.features_zero_share.unwrap_or(0.0),
+            lstm_saturated_share: self.lstm_saturated_share.unwrap_or(0.0),
         })
     }
 
@@ -146,6 +153,8 @@ impl MetricsRow {
         self.advantage_mean = Some(f.advantage_mean);
         self.advantage_std = Some(f.advantage_std);
         self.explained_variance = f.explained_variance;
+        self.features_zero_share = Some(f.features_zero_share);
+        self.lstm_saturated_share = Some(f.lstm_saturated_share);
     }
 
     pub fn set_rolling(&mut self, rolling: Rolling) {
@@ -235,7 +244,7 @@ mean_speed_kmh,hits_per_km,mean_reward,gradients_received,updates_applied,rollin
 rolling_speed_mean_kmh,rolling_speed_std_kmh,rolling_distance_mean_m,rolling_distance_std_m,\
 exploration,policy_loss,value_loss,entropy,entropy_rel,grad_norm_mean,grad_norm_max,\
 clipped_share,return_mean,value_mean,advantage_mean,advantage_std,explained_variance,\
-learning_rate,max_staleness";
+learning_rate,max_staleness,features_zero_share,lstm_saturated_share";
 
     #[test]
     fn rows_follow_the_header_and_a_reopen_appends() {
@@ -268,7 +277,7 @@ learning_rate,max_staleness";
         assert_eq!(
             lines[1],
             "2.0,3,15,0.00,0.0,0,0.00,0,0,1,0.0,12.35,0.000,0.000,0,0,2,0.00,0.00,0.0,0.0,0.5000,\
--0.01235,1234,0,0.5000,,,,,,,,,7.000e-4,"
+-0.01235,1234,0,0.5000,,,,,,,,,7.000e-4,,,"
         );
         assert_eq!(header(), HEADER);
         let back = read_metrics(&path).unwrap();

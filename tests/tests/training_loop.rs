@@ -153,6 +153,12 @@ fn learning_diagnostics_are_written_and_finite(run_dir: &Path) {
         assert!(l
             .explained_variance
             .is_none_or(|ev| ev.is_finite() && ev <= 1.0));
+        // Shares of units; a fresh ReLU layer has some at 0 and some not.
+        assert!(
+            l.features_zero_share > 0.0 && l.features_zero_share < 1.0,
+            "{l:?}"
+        );
+        assert!((0.0..=1.0).contains(&l.lstm_saturated_share), "{l:?}");
     }
     let with_rate = rows.iter().filter_map(|r| r.learning_rate);
     assert!(with_rate.clone().count() > 0 && with_rate.clone().all(|lr| lr > 0.0));
@@ -175,6 +181,7 @@ fn learning_diagnostics_are_written_and_finite(run_dir: &Path) {
         "values/explained_variance",
         "charts/learning_rate",
         "learner/staleness",
+        "features/zero_share",
     ] {
         assert!(has(tag), "no {tag} in the TensorBoard events");
     }

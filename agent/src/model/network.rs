@@ -24,6 +24,10 @@ pub struct Unrolled {
     pub values: Tensor,
     /// The state after the last step.
     pub state: LstmState,
+    /// `[T, FC_SIZE]`: the encoder's outputs (after its ReLU), the features both heads share.
+    pub features: Tensor,
+    /// `[T, lstm_size]`: the LSTM's outputs h, what the heads read.
+    pub hidden: Tensor,
 }
 
 /// The actor-critic network, owning its parameters. One per thread.
@@ -339,7 +343,8 @@ impl ActorCritic {
                 self.lstm.sequence(&x, &state)
             };
             for (g, &i) in members.iter().enumerate() {
-                let (policy, values) = self.heads(&hs.select(1, g as i64));
+                let hidden = hs.select(1, g as i64);
+                let (policy, values) = self.heads(&hidden);
                 let pick = |t: &Tensor| t.narrow(0, g as i64, 1);
                 unrolled[i] = Some(Unrolled {
                     policy,
@@ -348,6 +353,10 @@ impl ActorCritic {
                         h: pick(&next.h),
                         c: pick(&next.c),
                     },
+                    features: inputs
+                        .narrow(0, starts[i], len as i64)
+                        .narrow(1, 0, FC_SIZE),
+                    hidden,
                 });
             }
         }
@@ -371,11 +380,14 @@ impl ActorCritic {
                 state.batch_size()
             )));
         }
-        let next = self.lstm_step(&self.lstm_inputs(obs)?, &state.to(self.device));
+        let inputs = self.lstm_inputs(obs)?;
+        let next = self.lstm_step(&inputs, &state.to(self.device));
         let (policy, values) = self.heads(&next.h);
         Ok(Unrolled {
             policy,
             values,
+            features: inputs.narrow(1, 0, FC_SIZE),
+            hidden: next.h.shallow_clone(),
             state: next,
         })
     }
