@@ -1,13 +1,15 @@
 //! Whether the bus still carries anything between this actor and a learner that is alive: a
-//! watchdog for the one failure nothing else heals (docs/reliability.md, "a stuck link").
+//! watchdog for the one failure nothing else heals (docs/reliability.md, "A session that
+//! carries nothing").
 //!
 //! After a network cut that ends near zenoh's lease, zenoh 1.10 can come back with the two
-//! peers seeing each other's liveliness tokens while neither's puts reach the other (seen in
-//! tests/tests/multi_host.rs: "Unable to find transport for link event", then no receipt and no
-//! weights for good). A gradient that goes without a receipt for `patience` while the learner's
-//! token was present the whole time is that state: the actor ends with [`crate::ActorError::LinkStuck`]
-//! and `rally actor` opens a fresh session. A learner that is gone (no token) is waited for, as
-//! before; a slow one still sends receipts for what it takes, dropped messages included.
+//! peers seeing each other's liveliness tokens while neither's puts reach the other (seen once
+//! in CI's run of tests/tests/multi_host.rs: "Unable to find transport for link event", then
+//! no receipt and no gradient through for the test's remaining minute). A gradient that goes
+//! without a receipt for `patience` while the learner's token was present the whole time is
+//! that state: the actor ends with [`crate::ActorError::LinkStuck`] and `rally actor` opens a
+//! fresh session. A learner that is gone (no token) is waited for, as before; a slow one still
+//! sends receipts for what it takes, dropped messages included.
 
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
