@@ -330,6 +330,15 @@ pub fn compute_batch_gradients(
     let returns = Tensor::from_slice(&returns).to_device(device);
     let policy = Tensor::cat(&outs.iter().map(|o| &o.policy).collect::<Vec<_>>(), 0);
     let values = Tensor::cat(&outs.iter().map(|o| &o.values).collect::<Vec<_>>(), 0);
+    // The shared features' health, for the diagnostics only: no gradient through these.
+    let features = Tensor::cat(
+        &outs.iter().map(|o| o.features.detach()).collect::<Vec<_>>(),
+        0,
+    );
+    let hidden = Tensor::cat(
+        &outs.iter().map(|o| o.hidden.detach()).collect::<Vec<_>>(),
+        0,
+    );
 
     let (log_probs, entropies) = model.log_prob_entropy(&policy, &actions);
     let advantages = (&returns - &values).detach();
@@ -399,24 +408,16 @@ pub fn compute_batch_gradients(
         value_sum: sum(&values.detach()),
         advantage_sum: sum(&advantages),
         advantage_sq_sum: sum(&advantages.square()),
-        features_zero_sum: shares_sum(outs.iter().map(|o| o.features.eq(0.0))),
-        lstm_saturated_sum: shares_sum(outs.iter().map(|o| o.hidden.abs().gt(SATURATED))),
+        features_zero_sum: sum(&row_shares(&features.eq(0.0))),
+        lstm_saturated_sum: sum(&row_shares(&hidden.abs().gt(SATURATED))),
     };
     let states = outs.iter().map(|o| o.state.detached()).collect();
     Ok((grads, stats, states))
 }
 
-/// Sum over the rows (steps) of `masks` (boolean `[T, units]` each) of the share of a row's
-/// units that are set.
-fn shares_sum(masks: impl Iterator<Item = Tensor>) -> f64 {
-    masks
-        .map(|m| {
-            m.to_kind(Kind::Double)
-                .mean_dim(1, false, Kind::Double)
-                .sum(Kind::Double)
-                .double_value(&[])
-        })
-        .sum()
+/// Per row (step) of the boolean `[N, units]` `mask`, the share of its units that are set.
+fn row_shares(mask: &Tensor) -> Tensor {
+    mask.to_kind(Kind::Double).mean_dim(1, false, Kind::Double)
 }
 
 /// V(s_T) of each rollout's bootstrap observation from the state the rollout ends in (no
