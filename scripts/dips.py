@@ -65,6 +65,17 @@ def figures(r):
             f", encoder at 0 {float(r['features_zero_share']):.2f}, "
             f"LSTM saturated {float(r['lstm_saturated_share']):.2f}"
         )
+    if r.get("features_abs_mean") and r.get("hidden_abs_mean"):
+        line += (
+            f", mean |encoder| {float(r['features_abs_mean']):.3g}, "
+            f"mean |h| {float(r['hidden_abs_mean']):.3f}"
+        )
+    # The learner's step per update, in runs recorded since 22 December 2026.
+    if r.get("update_norm_mean"):
+        line += (
+            f", step {float(r['update_norm_mean']):.3f} "
+            f"(max {float(r['update_norm_max']):.3f}, {float(r['update_capped_share']):.0%} capped)"
+        )
     return line
 
 
@@ -82,11 +93,12 @@ def main():
         since = "the first quarter" if start is None else f"{start:.0f} s"
         print(f"{folder}: {len(found)} dips below half of the best after {since}")
         for rows_, dip in found:
-            start, low, end = rows_[dip["start"]], rows_[dip["lowest"]], rows_[dip["end"]]
-            lasted = float(end["uptime_s"]) - float(start["uptime_s"]) + 1
+            # (not `start`: that is --from, for the next folders too)
+            first, low, end = rows_[dip["start"]], rows_[dip["lowest"]], rows_[dip["end"]]
+            lasted = float(end["uptime_s"]) - float(first["uptime_s"]) + 1
             depth = float(low["mean_distance_m"]) / dip["best"]
             print(
-                f"  at {float(start['uptime_s']):7.1f} s ({int(start['env_steps']):,} env steps): "
+                f"  at {float(first['uptime_s']):7.1f} s ({int(first['env_steps']):,} env steps): "
                 f"{lasted:.0f} s below half, lowest {float(low['mean_distance_m']):.0f} m = "
                 f"{depth:.2f} of the best {dip['best']:.0f} m"
             )

@@ -139,6 +139,10 @@ pub struct LossStats {
     /// and of the LSTM's outputs with |h| > [`SATURATED`]: the shared features' health.
     pub features_zero_sum: f64,
     pub lstm_saturated_sum: f64,
+    /// Sums over the steps of the mean |x| of the encoder's outputs and of the LSTM's outputs:
+    /// their scale (a layer can shrink without any unit reaching 0).
+    pub features_abs_sum: f64,
+    pub hidden_abs_sum: f64,
 }
 
 /// An LSTM output beyond this (in absolute value) counts as saturated: tanh's slope there is
@@ -410,6 +414,8 @@ pub fn compute_batch_gradients(
         advantage_sq_sum: sum(&advantages.square()),
         features_zero_sum: sum(&row_shares(&features.eq(0.0))),
         lstm_saturated_sum: sum(&row_shares(&hidden.abs().gt(SATURATED))),
+        features_abs_sum: sum(&features.abs().mean_dim(1, false, Kind::Double)),
+        hidden_abs_sum: sum(&hidden.abs().mean_dim(1, false, Kind::Double)),
     };
     let states = outs.iter().map(|o| o.state.detached()).collect();
     Ok((grads, stats, states))

@@ -302,6 +302,8 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
             advantage_sq_sum: meta.stats.advantage_sq_sum,
             features_zero_sum: meta.stats.features_zero_sum,
             lstm_saturated_sum: meta.stats.lstm_saturated_sum,
+            features_abs_sum: meta.stats.features_abs_sum,
+            hidden_abs_sum: meta.stats.hidden_abs_sum,
         }),
         // Stamped by the actor: the incarnation of the weights it computed them on, and its
         // worker's count of messages.

@@ -45,7 +45,7 @@ pub use error::AgentError;
 pub use model::{
     ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, PolicyInput, Sampling,
 };
-pub use optim::{RmsProp, RmsPropConfig};
+pub use optim::{RmsProp, RmsPropConfig, UpdateStep};
 pub use reward::RewardKind;
 pub use reward_source::RewardSource;
 

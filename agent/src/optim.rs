@@ -3,9 +3,14 @@
 //!
 //! ```text
 //! ms = alpha * ms + (1 - alpha) * g^2
-//! p  = p - lr(t) * g / sqrt(ms + eps)          (eps inside the square root)
+//! d  = lr(t) * g / sqrt(ms + eps)              (eps inside the square root)
+//! p  = p - d * min(1, max_update_norm / |d|)   (|d|: the L2 norm over every parameter;
+//!                                               no cap when max_update_norm is 0)
 //! lr(t) = lr * max(0, 1 - t / anneal_env_steps)  (t: env steps so far; constant when 0)
 //! ```
+//!
+//! `|d|` is what one update moves the network by; [`RmsProp::apply`] returns it (before the
+//! cap) for the learner's diagnostics.
 
 use tch::{Device, Kind, Tensor};
 
@@ -23,6 +28,9 @@ pub struct RmsPropConfig {
     /// Env steps over which the learning rate falls linearly to 0 (the run's length); 0 keeps it
     /// constant.
     pub anneal_env_steps: u64,
+    /// The largest L2 norm of one update's parameter step; a longer step is scaled down to it
+    /// (a trust region on the step rather than on the gradient). 0: no cap (plain RMSProp).
+    pub max_update_norm: f64,
 }
 
 impl Default for RmsPropConfig {
@@ -32,7 +40,23 @@ impl Default for RmsPropConfig {
             alpha: 0.99,
             eps: 0.1,
             anneal_env_steps: 0,
+            max_update_norm: 0.0,
         }
+    }
+}
+
+/// What one update did to the parameters.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateStep {
+    /// The L2 norm, over every parameter, of the step RMSProp proposed (`|d|`, before the cap).
+    pub norm: f64,
+    /// The factor the step was scaled by: 1, or `max_update_norm / norm` when capped.
+    pub scale: f64,
+}
+
+impl UpdateStep {
+    pub fn capped(&self) -> bool {
+        self.scale < 1.0
     }
 }
 
@@ -98,13 +122,14 @@ impl RmsProp {
         Ok(())
     }
 
-    /// Applies one gradient to `model` with the learning rate of `env_steps_so_far`.
+    /// Applies one gradient to `model` with the learning rate of `env_steps_so_far`, in two
+    /// passes: the mean squares and the step's norm first, then the (capped) step.
     pub fn apply(
         &mut self,
         model: &mut ActorCritic,
         grads: &Gradients,
         env_steps_so_far: u64,
-    ) -> Result<(), AgentError> {
+    ) -> Result<UpdateStep, AgentError> {
         if grads.names() != self.names.as_slice()
             || model.parameters().len() != self.names.len()
             || model
@@ -128,60 +153,109 @@ impl RmsProp {
         }
         let lr = self.lr_at(env_steps_so_far);
         let (alpha, eps) = (self.config.alpha, self.config.eps);
+        let cap = self.config.max_update_norm;
         tch::no_grad(|| {
+            let mut sum_sq = 0.0;
+            for (ms, g) in self.square_avg.iter_mut().zip(grads.tensors()) {
+                sum_sq += match fused_square_avg(ms, g, alpha, eps) {
+                    Some(s) => s,
+                    None => tensor_square_avg(ms, g, alpha, eps),
+                };
+            }
+            let norm = lr * sum_sq.sqrt();
+            let scale = if cap > 0.0 && norm > cap {
+                cap / norm
+            } else {
+                1.0
+            };
             for (((_, p), ms), g) in model
                 .parameters()
                 .iter()
-                .zip(&mut self.square_avg)
+                .zip(&self.square_avg)
                 .zip(grads.tensors())
             {
-                if !fused_step(p, ms, g, lr, alpha, eps) {
-                    tensor_step(p, ms, g, lr, alpha, eps);
+                if !fused_descend(p, ms, g, lr * scale, eps) {
+                    tensor_descend(p, ms, g, lr * scale, eps);
                 }
             }
-        });
-        Ok(())
+            Ok(UpdateStep { norm, scale })
+        })
     }
 }
 
-/// The update as tensor operations (any device, any layout).
-fn tensor_step(p: &Tensor, ms: &mut Tensor, g: &Tensor, lr: f64, alpha: f64, eps: f64) {
+/// `ms = alpha ms + (1 - alpha) g^2` as tensor operations (any device, any layout); returns
+/// `sum (g / sqrt(ms + eps))^2` with the new `ms`.
+fn tensor_square_avg(ms: &mut Tensor, g: &Tensor, alpha: f64, eps: f64) -> f64 {
     let _ = ms.g_mul_scalar_(alpha);
     let _ = ms.addcmul_(&(g * (1.0 - alpha)), g);
-    let step = g / (&*ms + eps).sqrt() * lr;
+    (g.square() / (&*ms + eps))
+        .sum(Kind::Double)
+        .double_value(&[])
+}
+
+/// `p = p - lr g / sqrt(ms + eps)` as tensor operations.
+fn tensor_descend(p: &Tensor, ms: &Tensor, g: &Tensor, lr: f64, eps: f64) {
+    let step = g / (ms + eps).sqrt() * lr;
     let _ = p.shallow_clone().g_sub_(&step);
 }
 
-/// The update in one pass over the three arrays, for contiguous f32 tensors on the CPU (the
-/// learner's case); false (nothing done) otherwise. About five times faster than the tensor
-/// expression, which makes five temporaries the size of the parameter.
-fn fused_step(p: &Tensor, ms: &mut Tensor, g: &Tensor, lr: f64, alpha: f64, eps: f64) -> bool {
-    let usable =
-        |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous();
-    if !(usable(p) && usable(ms) && usable(g)) {
-        return false;
+/// Contiguous f32 CPU tensors (the learner's case) are updated in one pass over their arrays,
+/// about five times faster than the tensor expressions, which make temporaries the size of
+/// the parameter.
+fn fused(t: &Tensor) -> bool {
+    t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous()
+}
+
+/// [`tensor_square_avg`] in one pass; None (nothing done) when a tensor is not [`fused`].
+fn fused_square_avg(ms: &mut Tensor, g: &Tensor, alpha: f64, eps: f64) -> Option<f64> {
+    let n = ms.numel();
+    if !(fused(ms) && fused(g)) || g.numel() != n {
+        return None;
     }
-    let n = p.numel();
-    if n == 0 || ms.numel() != n || g.numel() != n {
-        return n == 0;
+    if n == 0 {
+        return Some(0.0);
     }
-    // SAFETY: the three tensors are distinct, contiguous f32 CPU tensors of n elements: the
-    // parameter (owned by the model, which the caller borrows mutably), the optimizer's own
-    // state, and the gradient (only read). Nothing else reads or writes them meanwhile: a model
-    // belongs to one thread. No autograd graph is alive on the learner's model, so bypassing the
-    // version counter is harmless.
-    let (p, ms, g) = unsafe {
+    // SAFETY: two distinct contiguous f32 CPU tensors of n elements: the optimizer's own state
+    // (borrowed mutably) and the gradient (only read). Nothing else touches them meanwhile.
+    let (ms, g) = unsafe {
         (
-            std::slice::from_raw_parts_mut(p.data_ptr() as *mut f32, n),
             std::slice::from_raw_parts_mut(ms.data_ptr() as *mut f32, n),
             std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
         )
     };
-    let (a, b, lr, eps) = (alpha as f32, (1.0 - alpha) as f32, lr as f32, eps as f32);
-    for ((p, m), &g) in p.iter_mut().zip(ms.iter_mut()).zip(g) {
-        let m2 = a * *m + b * g * g;
-        *m = m2;
-        *p -= lr * g / (m2 + eps).sqrt();
+    let (a, b, eps) = (alpha as f32, (1.0 - alpha) as f32, eps as f32);
+    let mut sum_sq = 0.0f64;
+    for (m, &g) in ms.iter_mut().zip(g) {
+        *m = a * *m + b * g * g;
+        sum_sq += f64::from(g * g / (*m + eps));
+    }
+    Some(sum_sq)
+}
+
+/// [`tensor_descend`] in one pass; false (nothing done) when a tensor is not [`fused`].
+fn fused_descend(p: &Tensor, ms: &Tensor, g: &Tensor, lr: f64, eps: f64) -> bool {
+    let n = p.numel();
+    if !(fused(p) && fused(ms) && fused(g)) || ms.numel() != n || g.numel() != n {
+        return false;
+    }
+    if n == 0 {
+        return true;
+    }
+    // SAFETY: the parameter (owned by the model, which the caller borrows mutably), the
+    // optimizer's state and the gradient (both only read) are distinct contiguous f32 CPU
+    // tensors of n elements; nothing else touches them meanwhile: a model belongs to one
+    // thread. No autograd graph is alive on the learner's model, so bypassing the version
+    // counter is harmless.
+    let (p, ms, g) = unsafe {
+        (
+            std::slice::from_raw_parts_mut(p.data_ptr() as *mut f32, n),
+            std::slice::from_raw_parts(ms.data_ptr() as *const f32, n),
+            std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
+        )
+    };
+    let (lr, eps) = (lr as f32, eps as f32);
+    for ((p, &m), &g) in p.iter_mut().zip(ms).zip(g) {
+        *p -= lr * g / (m + eps).sqrt();
     }
     true
 }
@@ -259,11 +333,72 @@ mod tests {
         let g = Tensor::randn([33, 64], opts).transpose(0, 1);
         let (p1, mut ms1) = (p.copy(), ms.copy());
         let (p2, mut ms2) = (p.copy(), ms.copy());
-        assert!(!fused_step(&p1, &mut ms1, &g, 0.01, 0.99, 0.1));
-        tensor_step(&p1, &mut ms1, &g, 0.01, 0.99, 0.1);
-        assert!(fused_step(&p2, &mut ms2, &g.contiguous(), 0.01, 0.99, 0.1));
+        assert_eq!(fused_square_avg(&mut ms1, &g, 0.99, 0.1), None);
+        let s1 = tensor_square_avg(&mut ms1, &g, 0.99, 0.1);
+        assert!(!fused_descend(&p1, &ms1, &g, 0.01, 0.1));
+        tensor_descend(&p1, &ms1, &g, 0.01, 0.1);
+        let g = g.contiguous();
+        let s2 = fused_square_avg(&mut ms2, &g, 0.99, 0.1).unwrap();
+        assert!(fused_descend(&p2, &ms2, &g, 0.01, 0.1));
+        assert!((s1 - s2).abs() < 1e-6 * s1, "{s1} vs {s2}");
         let diff = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
         assert!(diff(&ms1, &ms2) < 1e-6 && diff(&p1, &p2) < 1e-6);
         assert!(diff(&p1, &p) > 1e-3, "the parameters moved");
+    }
+
+    /// The step's norm is the distance the parameters moved; a cap shortens it to the cap.
+    #[test]
+    fn the_step_norm_is_reported_and_capped() {
+        tch::manual_seed(4);
+        let mut m = ActorCritic::new(
+            &ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
+            Device::Cpu,
+        );
+        let grads = Gradients::zeros_like(&m);
+        for (_, g) in grads.iter() {
+            let _ = g.shallow_clone().copy_(&g.randn_like());
+        }
+        // The first step from zero mean squares: d = lr g / sqrt((1 - alpha) g^2 + eps).
+        let (lr, eps) = (7e-4, 1e-5);
+        let expected = grads
+            .iter()
+            .map(|(_, g)| {
+                (g.square() / (g.square() * 0.01 + eps))
+                    .sum(Kind::Double)
+                    .double_value(&[])
+            })
+            .sum::<f64>()
+            .sqrt()
+            * lr;
+        for cap in [0.0, 0.05] {
+            let before: Vec<Tensor> = m.parameters().iter().map(|(_, p)| p.copy()).collect();
+            let mut o = RmsProp::new(
+                &m,
+                RmsPropConfig {
+                    lr,
+                    eps,
+                    max_update_norm: cap,
+                    ..Default::default()
+                },
+            );
+            let step = o.apply(&mut m, &grads, 0).unwrap();
+            let moved = before
+                .iter()
+                .zip(m.parameters())
+                .map(|(b, (_, p))| (p - b).square().sum(Kind::Double).double_value(&[]))
+                .sum::<f64>()
+                .sqrt();
+            assert!(
+                (step.norm - expected).abs() < 1e-4 * expected,
+                "{step:?} vs {expected}"
+            );
+            if cap == 0.0 {
+                assert_eq!(step.scale, 1.0);
+                assert!((moved - expected).abs() < 1e-3 * expected, "moved {moved}");
+            } else {
+                assert!(step.capped() && expected > cap);
+                assert!((moved - cap).abs() < 1e-3 * cap, "moved {moved}, cap {cap}");
+            }
+        }
     }
 }

@@ -76,6 +76,8 @@ fn act_and_the_loss_see_the_same_network() {
             };
             let zero = per_step(unrolled.features.eq(0.0));
             let saturated = per_step(unrolled.hidden.abs().gt(0.95));
+            let features_abs = per_step(unrolled.features.abs());
+            let hidden_abs = per_step(unrolled.hidden.abs());
             let (grads, stats, final_state) =
                 compute_gradients(&mut model, &rollout, &A3cConfig::default()).unwrap();
             assert_eq!(stats.steps, 5);
@@ -84,6 +86,12 @@ fn act_and_the_loss_see_the_same_network() {
                 (stats.lstm_saturated_sum - saturated).abs() < 1e-9,
                 "{head}"
             );
+            assert!(
+                (stats.features_abs_sum - features_abs).abs() < 1e-6,
+                "{head}"
+            );
+            assert!((stats.hidden_abs_sum - hidden_abs).abs() < 1e-6, "{head}");
+            assert!(hidden_abs > 0.0 && hidden_abs < 5.0, "{head}: {hidden_abs}");
             // A fresh ReLU layer has units at 0 and units above it.
             assert!(zero > 0.0 && zero < 5.0, "{head}: {zero}");
             assert!(grads.all_finite() && stats.grad_norm > 0.0);

@@ -62,6 +62,12 @@ pub struct Status {
     /// Gradients messages lost between the actors and this learner process: the gaps in the
     /// workers' sequences.
     pub gradients_missing: u64,
+    /// How far the updates applied in the last interval moved the network: the L2 norm over
+    /// every parameter of RMSProp's step (before any `max_update_norm` cap), mean and max.
+    pub update_norm_mean: f64,
+    pub update_norm_max: f64,
+    /// The share of the last interval's updates whose step `max_update_norm` shortened.
+    pub update_capped_share: f64,
 }
 
 /// The sequence numbers (`Gradients.sequence`) of one worker's messages as one learner process

@@ -4,6 +4,7 @@
 use crate::trainer::{ApplyError, Trainer};
 use crate::validate::{check_finite, DropReason};
 use prost::Message;
+use rally_agent::UpdateStep;
 use rally_bus::{Gradients, Incarnation};
 
 /// Why a message was not applied, with what the log says about it.
@@ -33,6 +34,8 @@ pub struct Applied {
     pub staleness: u64,
     /// The message without its tensors (its loss terms and learning stats).
     pub message: Gradients,
+    /// How far applying it moved the parameters.
+    pub step: UpdateStep,
 }
 
 /// Checks one message against this learner (`incarnation`, `max_staleness`) and applies it.
@@ -92,7 +95,7 @@ fn check_decoded(
         ));
     }
     check_finite(&grads).map_err(|detail| Dropped::new(DropReason::NonFinite, detail))?;
-    trainer.apply(&grads).map_err(|err| match err {
+    let step = trainer.apply(&grads).map_err(|err| match err {
         ApplyError::Mismatch(err) => Dropped::new(DropReason::Mismatch, err.to_string()),
         ApplyError::Optimizer(err) => Dropped::new(DropReason::ApplyFailed, err.to_string()),
     })?;
@@ -100,6 +103,7 @@ fn check_decoded(
     Ok(Applied {
         staleness,
         message: grads,
+        step,
     })
 }
 

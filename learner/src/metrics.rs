@@ -67,6 +67,11 @@ impl MetricsWriter {
             max_staleness: Some(status.max_staleness),
             ..Default::default()
         };
+        if status.updates_per_s > 0.0 {
+            row.update_norm_mean = Some(status.update_norm_mean);
+            row.update_norm_max = Some(status.update_norm_max);
+            row.update_capped_share = Some(status.update_capped_share);
+        }
         row.set_rolling(rolling);
         if let Some(learning) = &status.learning {
             row.set_learning(learning);
@@ -102,6 +107,13 @@ impl MetricsWriter {
             ("learner/max_staleness", status.max_staleness as f64),
             ("charts/learning_rate", status.learning_rate),
         ]);
+        if status.updates_per_s > 0.0 {
+            scalars.extend([
+                ("optimizer/update_norm_mean", status.update_norm_mean),
+                ("optimizer/update_norm_max", status.update_norm_max),
+                ("optimizer/update_capped_share", status.update_capped_share),
+            ]);
+        }
         if let Some(l) = &status.learning {
             scalars.extend([
                 ("losses/policy_loss", l.policy_loss),
@@ -116,6 +128,8 @@ impl MetricsWriter {
                 ("values/advantage_std", l.advantage_std),
                 ("features/zero_share", l.features_zero_share),
                 ("features/lstm_saturated_share", l.lstm_saturated_share),
+                ("features/encoder_abs_mean", l.features_abs_mean),
+                ("features/lstm_abs_mean", l.hidden_abs_mean),
             ]);
             if let Some(rel) = l.entropy_rel {
                 scalars.push(("losses/entropy_rel", rel));

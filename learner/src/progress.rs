@@ -86,6 +86,10 @@ pub struct Window {
     pub stalenesses: Vec<u64>,
     learning: LearningSums,
     by_worker: BTreeMap<String, WorkerWindow>,
+    /// The applied updates' parameter steps: sum and max of their norms, how many capped.
+    step_norm_sum: f64,
+    step_norm_max: f64,
+    steps_capped: u64,
 }
 
 #[derive(Default)]
@@ -102,6 +106,9 @@ pub struct Rates {
     pub bytes_per_update: f64,
     pub mean_staleness: f64,
     pub max_staleness: u64,
+    pub update_norm_mean: f64,
+    pub update_norm_max: f64,
+    pub update_capped_share: f64,
 }
 
 impl Window {
@@ -115,6 +122,9 @@ impl Window {
             stalenesses: Vec::new(),
             learning: LearningSums::default(),
             by_worker: BTreeMap::new(),
+            step_norm_sum: 0.0,
+            step_norm_max: 0.0,
+            steps_capped: 0,
         }
     }
 
@@ -123,6 +133,9 @@ impl Window {
         self.applied += 1;
         self.stalenesses.push(applied.staleness);
         self.learning.add(&applied.message);
+        self.step_norm_sum += applied.step.norm;
+        self.step_norm_max = self.step_norm_max.max(applied.step.norm);
+        self.steps_capped += u64::from(applied.step.capped());
         let mine = self.by_worker.entry(worker.to_string()).or_default();
         mine.applied += 1;
         mine.staleness_sum += applied.staleness;
@@ -144,6 +157,9 @@ impl Window {
             bytes_per_update: per_update(self.bytes),
             mean_staleness: per_update(self.stalenesses.iter().sum()),
             max_staleness: self.stalenesses.iter().copied().max().unwrap_or(0),
+            update_norm_mean: self.step_norm_sum / self.applied.max(1) as f64,
+            update_norm_max: self.step_norm_max,
+            update_capped_share: self.steps_capped as f64 / self.applied.max(1) as f64,
         }
     }
 

@@ -263,6 +263,9 @@ impl<'a> Learner<'a> {
             learning_by_worker: self.window.by_worker(self.trainer.action_classes()),
             sequences_by_worker: self.sequences.by_worker().clone(),
             gradients_missing: self.sequences.missing(),
+            update_norm_mean: rates.update_norm_mean,
+            update_norm_max: rates.update_norm_max,
+            update_capped_share: rates.update_capped_share,
         }
     }
 

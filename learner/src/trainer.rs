@@ -4,7 +4,8 @@
 use rally_agent::checkpoint::{self, Counters};
 use rally_agent::codec;
 use rally_agent::{
-    ActorCritic, AgentError, Dtype, HeadKind, ModelConfig, RmsProp, RmsPropConfig, NUM_CLASSES,
+    ActorCritic, AgentError, Dtype, HeadKind, ModelConfig, RmsProp, RmsPropConfig, UpdateStep,
+    NUM_CLASSES,
 };
 use rally_bus::{Gradients, Weights};
 use std::path::Path;
@@ -99,16 +100,18 @@ impl Trainer {
     }
 
     /// Decodes and applies one gradient message, bumping the version. Validation of the
-    /// message's model and values is the caller's; a shape mismatch is reported here.
-    pub fn apply(&mut self, grads: &Gradients) -> Result<(), ApplyError> {
+    /// message's model and values is the caller's; a shape mismatch is reported here. Returns
+    /// how far the update moved the parameters.
+    pub fn apply(&mut self, grads: &Gradients) -> Result<UpdateStep, ApplyError> {
         let decoded = codec::decode_gradients(&self.model, grads).map_err(ApplyError::Mismatch)?;
         self.counters.env_steps += u64::from(grads.env_steps);
-        self.optimizer
+        let step = self
+            .optimizer
             .apply(&mut self.model, &decoded, self.counters.env_steps)
             .map_err(ApplyError::Optimizer)?;
         self.counters.version += 1;
         self.counters.updates += 1;
-        Ok(())
+        Ok(step)
     }
 
     /// The current parameters as a bus message (f32: actors need them exactly).

@@ -70,6 +70,8 @@ pub fn check_finite(grads: &Gradients) -> Result<(), String> {
             ("learning.advantage_sq_sum", stats.advantage_sq_sum),
             ("learning.features_zero_sum", stats.features_zero_sum),
             ("learning.lstm_saturated_sum", stats.lstm_saturated_sum),
+            ("learning.features_abs_sum", stats.features_abs_sum),
+            ("learning.hidden_abs_sum", stats.hidden_abs_sum),
         ] {
             if !value.is_finite() {
                 return Err(format!("{what} is {value}"));

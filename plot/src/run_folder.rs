@@ -226,9 +226,20 @@ fn losses(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<PathBuf, PlotE
             ],
         ),
         panel(
-            "Share of gradients clipped",
+            "Gradients clipped, steps capped",
             "share (0..1)",
-            vec![series("clipped", |r| r.clipped_share)],
+            vec![
+                series("gradients clipped", |r| r.clipped_share),
+                series("steps capped", |r| r.update_capped_share),
+            ],
+        ),
+        panel(
+            "Parameter step per update",
+            "L2 norm",
+            vec![
+                series("mean", |r| r.update_norm_mean),
+                series("max", |r| r.update_norm_max),
+            ],
         ),
         panel(
             "Explained variance of the value head",
@@ -263,12 +274,13 @@ fn losses(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<PathBuf, PlotE
             vec![
                 series("encoder outputs at 0", |r| r.features_zero_share),
                 series("LSTM outputs |h| > 0.95", |r| r.lstm_saturated_share),
+                series("LSTM mean |h|", |r| r.hidden_abs_mean),
             ],
         ),
     ];
     let path = out.join("losses.png");
     let title = format!("Learning diagnostics of the training, {stage}");
-    panel_chart(&path, &title, &charts, 3)?;
+    panel_chart(&path, &title, &charts, 5)?;
     Ok(path)
 }
 
@@ -499,15 +511,19 @@ mod tests {
                     ..Default::default()
                 });
             }
+            if i >= 3 {
+                (r.update_norm_mean, r.update_norm_max) = (Some(0.5), Some(0.9));
+                r.update_capped_share = Some(0.0);
+            }
             csv.append(&r).unwrap();
         }
         let out = dir.path().join("plots");
         let drawn = draw_run_folder(dir.path(), &out, Some("coast")).unwrap();
         let path = losses_path(&drawn).expect("losses.png written");
         assert_eq!(path, &out.join("losses.png"));
-        // 3 x 3 panels of 640 x 440 under a 50 px title band.
+        // 2 x 5 panels of 640 x 440 under a 50 px title band.
         let img = image::open(path).unwrap().to_rgb8();
-        assert_eq!(img.dimensions(), (1920, 1370));
+        assert_eq!(img.dimensions(), (3200, 930));
         assert!(
             !drawn.notes.iter().any(|n| n.contains("learning")),
             "{:?}",

@@ -96,6 +96,8 @@ mod tests {
                 advantage_sq_sum: 4.5,
                 features_zero_sum: 2.5,
                 lstm_saturated_sum: 0.25,
+                features_abs_sum: 1.5,
+                hidden_abs_sum: 0.75,
             }),
         };
         let bytes = grads.encode_to_vec();

@@ -13,6 +13,7 @@
 //! | `explained_variance` | `1 - Var(A) / Var(R)`: 1 is a perfect critic, 0 one no better than the mean, below 0 worse |
 //! | `features_zero_share` | the share of the encoder's outputs (after its ReLU) that are 0, mean over steps: 1 is features that died |
 //! | `lstm_saturated_share` | the share of the LSTM's outputs with \|h\| > 0.95, mean over steps: 1 is an LSTM stuck at its limits |
+//! | `features_abs_mean`, `hidden_abs_mean` | the mean \|x\| of the encoder's outputs and of the LSTM's, mean over steps: their scale |
 
 use rally_proto::bus::Gradients;
 use serde::{Deserialize, Serialize};
@@ -36,6 +37,8 @@ pub struct LearningSums {
     advantages_sq: f64,
     features_zero: f64,
     lstm_saturated: f64,
+    features_abs: f64,
+    hidden_abs: f64,
 }
 
 impl LearningSums {
@@ -60,6 +63,8 @@ impl LearningSums {
         self.advantages_sq += stats.advantage_sq_sum;
         self.features_zero += stats.features_zero_sum;
         self.lstm_saturated += stats.lstm_saturated_sum;
+        self.features_abs += stats.features_abs_sum;
+        self.hidden_abs += stats.hidden_abs_sum;
         true
     }
 
@@ -94,6 +99,8 @@ impl LearningSums {
             explained_variance: (return_var > 1e-12).then(|| 1.0 - advantage_var / return_var),
             features_zero_share: self.features_zero / n,
             lstm_saturated_share: self.lstm_saturated / n,
+            features_abs_mean: self.features_abs / n,
+            hidden_abs_mean: self.hidden_abs / n,
         })
     }
 }
@@ -118,6 +125,8 @@ pub struct LearningFigures {
     pub explained_variance: Option<f64>,
     pub features_zero_share: f64,
     pub lstm_saturated_share: f64,
+    pub features_abs_mean: f64,
+    pub hidden_abs_mean: f64,
 }
 
 /// One line for logs and `rally monitor`: `H 0.83 | EV 0.41 | |g| 85 (97% clipped)`.
@@ -166,6 +175,8 @@ mod tests {
                 // Every step with half its features at 0, the first one's LSTM saturated.
                 features_zero_sum: 0.5 * returns.len() as f64,
                 lstm_saturated_sum: 1.0,
+                features_abs_sum: 2.0 * returns.len() as f64,
+                hidden_abs_sum: 0.25 * returns.len() as f64,
             }),
             ..Default::default()
         }
@@ -190,6 +201,7 @@ mod tests {
         assert_eq!(f.policy_loss, 0.5);
         assert_eq!(f.value_loss, 0.25);
         assert_eq!((f.features_zero_share, f.lstm_saturated_share), (0.5, 0.5));
+        assert_eq!((f.features_abs_mean, f.hidden_abs_mean), (2.0, 0.25));
         assert_eq!(f.to_string(), "H 1.00 | EV 0.90 | |g| 30.0 (50% clipped)");
     }
 

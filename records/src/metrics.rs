@@ -104,6 +104,19 @@ pub struct MetricsRow {
     pub features_zero_share: Option<f64>,
     #[serde(default, serialize_with = "fixed::opt_d4")]
     pub lstm_saturated_share: Option<f64>,
+    // How far the interval's updates moved the network (the learner's RMSProp step, L2 over
+    // every parameter, before any cap): mean, max, and the share the cap shortened.
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub update_norm_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub update_norm_max: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub update_capped_share: Option<f64>,
+    // The shared features' scale (mean |x| of the encoder's and the LSTM's outputs).
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub features_abs_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub hidden_abs_mean: Option<f64>,
 }
 
 impl MetricsRow {
@@ -137,6 +150,8 @@ impl MetricsRow {
             explained_variance: self.explained_variance,
             features_zero_share: self.features_zero_share.unwrap_or(0.0),
             lstm_saturated_share: self.lstm_saturated_share.unwrap_or(0.0),
+            features_abs_mean: self.features_abs_mean.unwrap_or(0.0),
+            hidden_abs_mean: self.hidden_abs_mean.unwrap_or(0.0),
         })
     }
 
@@ -155,6 +170,8 @@ impl MetricsRow {
         self.explained_variance = f.explained_variance;
         self.features_zero_share = Some(f.features_zero_share);
         self.lstm_saturated_share = Some(f.lstm_saturated_share);
+        self.features_abs_mean = Some(f.features_abs_mean);
+        self.hidden_abs_mean = Some(f.hidden_abs_mean);
     }
 
     pub fn set_rolling(&mut self, rolling: Rolling) {
@@ -244,7 +261,8 @@ mean_speed_kmh,hits_per_km,mean_reward,gradients_received,updates_applied,rollin
 rolling_speed_mean_kmh,rolling_speed_std_kmh,rolling_distance_mean_m,rolling_distance_std_m,\
 exploration,policy_loss,value_loss,entropy,entropy_rel,grad_norm_mean,grad_norm_max,\
 clipped_share,return_mean,value_mean,advantage_mean,advantage_std,explained_variance,\
-learning_rate,max_staleness,features_zero_share,lstm_saturated_share";
+learning_rate,max_staleness,features_zero_share,lstm_saturated_share,update_norm_mean,\
+update_norm_max,update_capped_share,features_abs_mean,hidden_abs_mean";
 
     #[test]
     fn rows_follow_the_header_and_a_reopen_appends() {
@@ -277,7 +295,7 @@ learning_rate,max_staleness,features_zero_share,lstm_saturated_share";
         assert_eq!(
             lines[1],
             "2.0,3,15,0.00,0.0,0,0.00,0,0,1,0.0,12.35,0.000,0.000,0,0,2,0.00,0.00,0.0,0.0,0.5000,\
--0.01235,1234,0,0.5000,,,,,,,,,7.000e-4,,,"
+-0.01235,1234,0,0.5000,,,,,,,,,7.000e-4,,,,,,,,"
         );
         assert_eq!(header(), HEADER);
         let back = read_metrics(&path).unwrap();

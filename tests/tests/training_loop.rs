@@ -159,10 +159,28 @@ fn learning_diagnostics_are_written_and_finite(run_dir: &Path) {
             "{l:?}"
         );
         assert!((0.0..=1.0).contains(&l.lstm_saturated_share), "{l:?}");
+        // The scales: |h| < 1 (o tanh c), a live encoder's outputs above 0.
+        assert!(l.hidden_abs_mean > 0.0 && l.hidden_abs_mean < 1.0, "{l:?}");
+        assert!(
+            l.features_abs_mean > 0.0 && l.features_abs_mean.is_finite(),
+            "{l:?}"
+        );
     }
     let with_rate = rows.iter().filter_map(|r| r.learning_rate);
     assert!(with_rate.clone().count() > 0 && with_rate.clone().all(|lr| lr > 0.0));
     assert!(rows.iter().any(|r| r.max_staleness.is_some()));
+    // Every interval that applied updates says how far they moved the network.
+    let steps: Vec<(f64, f64)> = rows
+        .iter()
+        .filter_map(|r| Some((r.update_norm_mean?, r.update_norm_max?)))
+        .collect();
+    assert!(steps.iter().any(|&(mean, _)| mean > 0.0), "{steps:?}");
+    assert!(
+        steps
+            .iter()
+            .all(|&(mean, max)| mean.is_finite() && mean >= 0.0 && max >= mean),
+        "{steps:?}"
+    );
     // Tags are plain bytes inside the event protobufs.
     let events = std::fs::read_dir(run_dir.join("tensorboard"))
         .unwrap()
@@ -182,6 +200,7 @@ fn learning_diagnostics_are_written_and_finite(run_dir: &Path) {
         "charts/learning_rate",
         "learner/staleness",
         "features/zero_share",
+        "optimizer/update_norm_mean",
     ] {
         assert!(has(tag), "no {tag} in the TensorBoard events");
     }
