@@ -9,7 +9,9 @@ worst over its seeds): the final evaluation (distance per run, speed, hits per k
 the untrained network's distance), the training rate, the collapse figure (after the first
 quarter of MINUTES, the lowest training distance, the mean of the learner's last 50 runs, as a
 share of its best so far; issue 12's rule: never below 0.5, with the longest stretch it stayed
-below half) and the share of the training runs of the last quarter that ended stuck. Writes OUT_DIR/summary.md and prints it.
+below half; and the same figure over a 200-run window, computed from runs.csv, whose noise a
+policy that stopped changing does not bring below 0.5: scripts/rule-noise.py) and the share of
+the training runs of the last quarter that ended stuck. Writes OUT_DIR/summary.md and prints it.
 """
 import csv
 import json
@@ -39,6 +41,27 @@ def worst_share(rows, minutes):
     return worst, (longest if worst is not None else None)
 
 
+def worst_share_of_window(folder, minutes, window=200):
+    """The collapse figure over the mean of the last `window` finished runs (runs.csv, in the
+    order they finished), taken once a second as the learner's status takes its own: after the
+    first quarter, the lowest mean / best so far."""
+    runs = list(csv.DictReader(open(f"{folder}/runs.csv")))
+    best, worst, total, second = 0.0, None, 0.0, None
+    for i, r in enumerate(runs):
+        total += float(r["distance_m"])
+        if i >= window:
+            total -= float(runs[i - window]["distance_m"])
+        t = float(r["uptime_s"])
+        if i + 1 < window or int(t) == second:
+            continue
+        second = int(t)
+        mean = total / window
+        best = max(best, mean)
+        if t >= minutes * 60 / 4 and best > 0:
+            worst = mean / best if worst is None else min(worst, mean / best)
+    return worst
+
+
 def stuck_share(folder, minutes):
     """Share of the training runs of the budget's last quarter that ended stuck."""
     runs = list(csv.DictReader(open(f"{folder}/runs.csv")))
@@ -62,31 +85,34 @@ def main():
             steps=int(rows[-1]["env_steps"]),
             rate=sum(float(r["env_steps_per_s"]) for r in half) / max(len(half), 1),
             share=worst_share(rows, minutes)[0], below=worst_share(rows, minutes)[1],
+            share200=worst_share_of_window(folder, minutes),
             stuck=stuck_share(folder, minutes)))
 
     opt = lambda x, fmt: "n/a" if x is None else format(x, fmt)
     lines = ["| variant | seed | final distance/run (m) | speed (km/h) | hits/km | x untrained | "
-             "lowest/best training distance after 1/4 | longest below half (s) | stuck, last 1/4 | "
-             "env steps | env steps/s |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "lowest/best training distance after 1/4 | longest below half (s) | "
+             "lowest/best, 200-run window | stuck, last 1/4 | env steps | env steps/s |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for v, rs in by_variant.items():
         for r in sorted(rs, key=lambda r: r["seed"]):
             lines.append(
                 f"| {v} | {r['seed']} | {r['distance']:.1f} | {r['speed']:.1f} | {r['hits']:.2f} | "
                 f"{r['ratio']:.2f} | {opt(r['share'], '.2f')} | {opt(r['below'], '.0f')} | "
-                f"{opt(r['stuck'], '.0%')} | "
+                f"{opt(r['share200'], '.2f')} | {opt(r['stuck'], '.0%')} | "
                 f"{r['steps']} | {r['rate']:.0f} |")
     lines += ["", "| variant | seeds | distance/run: mean (worst) | x untrained: mean (worst) | "
-              "speed: mean (worst) | lowest/best: worst | env steps/s: mean |",
-              "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+              "speed: mean (worst) | lowest/best: worst | lowest/best, 200 runs: worst | env steps/s: mean |",
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for v, rs in by_variant.items():
         mean = lambda k: sum(r[k] for r in rs) / len(rs)
         worst = lambda k: min(r[k] for r in rs)
         shares = [r["share"] for r in rs if r["share"] is not None]
+        shares200 = [r["share200"] for r in rs if r["share200"] is not None]
         lines.append(
             f"| {v} | {len(rs)} | {mean('distance'):.1f} ({worst('distance'):.1f}) | "
             f"{mean('ratio'):.2f} ({worst('ratio'):.2f}) | {mean('speed'):.1f} ({worst('speed'):.1f}) | "
-            f"{opt(min(shares) if shares else None, '.2f')} | {mean('rate'):.0f} |")
+            f"{opt(min(shares) if shares else None, '.2f')} | "
+            f"{opt(min(shares200) if shares200 else None, '.2f')} | {mean('rate'):.0f} |")
     text = "\n".join(lines)
     open(f"{out}/summary.md", "w").write(text + "\n")
     print(text)

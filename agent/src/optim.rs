@@ -154,26 +154,37 @@ impl RmsProp {
         let lr = self.lr_at(env_steps_so_far);
         let (alpha, eps) = (self.config.alpha, self.config.eps);
         let cap = self.config.max_update_norm;
+        let params = model.parameters();
+        let square_avg = &mut self.square_avg;
+        // The tensor path's sums stay tensors until one read at the end: one device sync per
+        // update, not one per parameter.
+        let (mut sum_sq, mut on_device) = (0.0, Vec::new());
         tch::no_grad(|| {
-            let mut sum_sq = 0.0;
-            for (ms, g) in self.square_avg.iter_mut().zip(grads.tensors()) {
-                sum_sq += match fused_square_avg(ms, g, alpha, eps) {
-                    Some(s) => s,
-                    None => tensor_square_avg(ms, g, alpha, eps),
-                };
+            if cap <= 0.0 {
+                // No cap: one pass, the step's norm summed on the way.
+                let states = square_avg.iter_mut();
+                for (((_, p), ms), g) in params.iter().zip(states).zip(grads.tensors()) {
+                    match fused_step(p, ms, g, lr, alpha, eps) {
+                        Some(s) => sum_sq += s,
+                        None => {
+                            on_device.push(tensor_square_avg(ms, g, alpha, eps));
+                            tensor_descend(p, ms, g, lr, eps);
+                        }
+                    }
+                }
+                let norm = lr * total(sum_sq, &on_device).sqrt();
+                return Ok(UpdateStep { norm, scale: 1.0 });
             }
-            let norm = lr * sum_sq.sqrt();
-            let scale = if cap > 0.0 && norm > cap {
-                cap / norm
-            } else {
-                1.0
-            };
-            for (((_, p), ms), g) in model
-                .parameters()
-                .iter()
-                .zip(&self.square_avg)
-                .zip(grads.tensors())
-            {
+            // A cap: the step's norm must be known before any parameter moves.
+            for (ms, g) in square_avg.iter_mut().zip(grads.tensors()) {
+                match fused_square_avg(ms, g, alpha, eps) {
+                    Some(s) => sum_sq += s,
+                    None => on_device.push(tensor_square_avg(ms, g, alpha, eps)),
+                }
+            }
+            let norm = lr * total(sum_sq, &on_device).sqrt();
+            let scale = if norm > cap { cap / norm } else { 1.0 };
+            for (((_, p), ms), g) in params.iter().zip(square_avg.iter()).zip(grads.tensors()) {
                 if !fused_descend(p, ms, g, lr * scale, eps) {
                     tensor_descend(p, ms, g, lr * scale, eps);
                 }
@@ -183,14 +194,22 @@ impl RmsProp {
     }
 }
 
-/// `ms = alpha ms + (1 - alpha) g^2` as tensor operations (any device, any layout); returns
-/// `sum (g / sqrt(ms + eps))^2` with the new `ms`.
-fn tensor_square_avg(ms: &mut Tensor, g: &Tensor, alpha: f64, eps: f64) -> f64 {
-    let _ = ms.g_mul_scalar_(alpha);
-    let _ = ms.addcmul_(&(g * (1.0 - alpha)), g);
-    (g.square() / (&*ms + eps))
+/// `sum` plus the 0-dim tensors of the tensor path, read once.
+fn total(sum: f64, on_device: &[Tensor]) -> f64 {
+    if on_device.is_empty() {
+        return sum;
+    }
+    sum + Tensor::stack(on_device, 0)
         .sum(Kind::Double)
         .double_value(&[])
+}
+
+/// `ms = alpha ms + (1 - alpha) g^2` as tensor operations (any device, any layout); returns
+/// `sum (g / sqrt(ms + eps))^2` with the new `ms`, as a 0-dim f64 tensor on `ms`'s device.
+fn tensor_square_avg(ms: &mut Tensor, g: &Tensor, alpha: f64, eps: f64) -> Tensor {
+    let _ = ms.g_mul_scalar_(alpha);
+    let _ = ms.addcmul_(&(g * (1.0 - alpha)), g);
+    (g.square() / (&*ms + eps)).sum(Kind::Double)
 }
 
 /// `p = p - lr g / sqrt(ms + eps)` as tensor operations.
@@ -228,6 +247,42 @@ fn fused_square_avg(ms: &mut Tensor, g: &Tensor, alpha: f64, eps: f64) -> Option
     for (m, &g) in ms.iter_mut().zip(g) {
         *m = a * *m + b * g * g;
         sum_sq += f64::from(g * g / (*m + eps));
+    }
+    Some(sum_sq)
+}
+
+/// [`tensor_square_avg`] then [`tensor_descend`] in one pass over the three arrays (no cap);
+/// returns `sum (g / sqrt(ms + eps))^2`, or None (nothing done) when a tensor is not [`fused`].
+fn fused_step(
+    p: &Tensor,
+    ms: &mut Tensor,
+    g: &Tensor,
+    lr: f64,
+    alpha: f64,
+    eps: f64,
+) -> Option<f64> {
+    let n = p.numel();
+    if !(fused(p) && fused(ms) && fused(g)) || ms.numel() != n || g.numel() != n {
+        return None;
+    }
+    if n == 0 {
+        return Some(0.0);
+    }
+    // SAFETY: as in `fused_descend`, with the optimizer's state (borrowed mutably) written too.
+    let (p, ms, g) = unsafe {
+        (
+            std::slice::from_raw_parts_mut(p.data_ptr() as *mut f32, n),
+            std::slice::from_raw_parts_mut(ms.data_ptr() as *mut f32, n),
+            std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
+        )
+    };
+    let (a, b, lr, eps) = (alpha as f32, (1.0 - alpha) as f32, lr as f32, eps as f32);
+    let mut sum_sq = 0.0f64;
+    for ((p, m), &g) in p.iter_mut().zip(ms.iter_mut()).zip(g) {
+        *m = a * *m + b * g * g;
+        let u = g / (*m + eps).sqrt();
+        *p -= lr * u;
+        sum_sq += f64::from(u * u);
     }
     Some(sum_sq)
 }
@@ -334,15 +389,20 @@ mod tests {
         let (p1, mut ms1) = (p.copy(), ms.copy());
         let (p2, mut ms2) = (p.copy(), ms.copy());
         assert_eq!(fused_square_avg(&mut ms1, &g, 0.99, 0.1), None);
-        let s1 = tensor_square_avg(&mut ms1, &g, 0.99, 0.1);
+        let s1 = tensor_square_avg(&mut ms1, &g, 0.99, 0.1).double_value(&[]);
         assert!(!fused_descend(&p1, &ms1, &g, 0.01, 0.1));
         tensor_descend(&p1, &ms1, &g, 0.01, 0.1);
         let g = g.contiguous();
+        let (p3, mut ms3) = (p2.copy(), ms2.copy());
         let s2 = fused_square_avg(&mut ms2, &g, 0.99, 0.1).unwrap();
         assert!(fused_descend(&p2, &ms2, &g, 0.01, 0.1));
         assert!((s1 - s2).abs() < 1e-6 * s1, "{s1} vs {s2}");
+        // The one-pass step (no cap) does both at once.
+        let s3 = fused_step(&p3, &mut ms3, &g, 0.01, 0.99, 0.1).unwrap();
+        assert!((s1 - s3).abs() < 1e-6 * s1, "{s1} vs {s3}");
         let diff = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
         assert!(diff(&ms1, &ms2) < 1e-6 && diff(&p1, &p2) < 1e-6);
+        assert!(diff(&ms1, &ms3) < 1e-6 && diff(&p1, &p3) < 1e-6);
         assert!(diff(&p1, &p) > 1e-3, "the parameters moved");
     }
 
@@ -356,7 +416,7 @@ mod tests {
         );
         let grads = Gradients::zeros_like(&m);
         for (_, g) in grads.iter() {
-            let _ = g.shallow_clone().copy_(&g.randn_like());
+            g.shallow_clone().copy_(&g.randn_like());
         }
         // The first step from zero mean squares: d = lr g / sqrt((1 - alpha) g^2 + eps).
         let (lr, eps) = (7e-4, 1e-5);
