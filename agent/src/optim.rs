@@ -122,8 +122,9 @@ impl RmsProp {
         Ok(())
     }
 
-    /// Applies one gradient to `model` with the learning rate of `env_steps_so_far`, in two
-    /// passes: the mean squares and the step's norm first, then the (capped) step.
+    /// Applies one gradient to `model` with the learning rate of `env_steps_so_far` and says
+    /// how far it moved the parameters: one pass over each parameter without a cap; with
+    /// `max_update_norm`, two (the mean squares and the step's norm, then the capped step).
     pub fn apply(
         &mut self,
         model: &mut ActorCritic,
