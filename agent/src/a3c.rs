@@ -398,6 +398,7 @@ pub fn compute_batch_gradients(
         });
     }
     let sum = |t: &Tensor| t.sum(Kind::Double).double_value(&[]);
+    let hidden_abs = hidden.abs();
     let stats = LossStats {
         policy_loss: policy_loss.double_value(&[]) as f32,
         value_loss: value_loss.double_value(&[]) as f32,
@@ -413,9 +414,9 @@ pub fn compute_batch_gradients(
         advantage_sum: sum(&advantages),
         advantage_sq_sum: sum(&advantages.square()),
         features_zero_sum: sum(&row_shares(&features.eq(0.0))),
-        lstm_saturated_sum: sum(&row_shares(&hidden.abs().gt(SATURATED))),
+        lstm_saturated_sum: sum(&row_shares(&hidden_abs.gt(SATURATED))),
         features_abs_sum: sum(&features.abs().mean_dim(1, false, Kind::Double)),
-        hidden_abs_sum: sum(&hidden.abs().mean_dim(1, false, Kind::Double)),
+        hidden_abs_sum: sum(&hidden_abs.mean_dim(1, false, Kind::Double)),
     };
     let states = outs.iter().map(|o| o.state.detached()).collect();
     Ok((grads, stats, states))
