@@ -12,7 +12,8 @@ For each dip: when it began (uptime, env steps), how long it stayed below half, 
 (lowest distance / best so far), and, 3 s before it began and at its lowest, the critic's mean
 value, the entropy relative to ln 32, the mean and max gradient norm before clipping and the
 mean staleness. A dip whose value and entropy move before the distance does is the critic and
-the policy failing together (docs/training.md, "Learning, measured").
+the policy failing together (docs/training.md, "Learning, measured"); the probe's figures
+(where the run has them) say whether the network changed on states that did not.
 """
 import csv
 import sys
@@ -75,6 +76,15 @@ def figures(r):
         line += (
             f", step {float(r['update_norm_mean']):.3f} "
             f"(max {float(r['update_norm_max']):.3f}, {float(r['update_capped_share']):.0%} capped)"
+        )
+    # The workers' fixed probes (since 22 December 2026; empty in an interval without one):
+    # the same network on the same states, so a change here is the network's own.
+    if r.get("probe_value_mean"):
+        line += (
+            f"; probe: entropy {float(r['probe_entropy_rel'] or 'nan'):.2f}, "
+            f"value {float(r['probe_value_mean']):.1f}, "
+            f"mean |h| {float(r['probe_hidden_abs_mean']):.3f}, "
+            f"KL {float(r['probe_kl_mean'] or 'nan'):.2g}"
         )
     return line
 

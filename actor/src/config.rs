@@ -112,6 +112,10 @@ pub struct ActorConfig {
     /// with `ActorError::LinkStuck` (`rally actor` then opens a fresh session). Well above the
     /// 10 s receipt patience; 0 turns the watchdog off.
     pub link_patience_s: f64,
+    /// Seconds between a worker's measurements of its probe (rally_agent::probe: the rollouts
+    /// of its 20th gradient, their first 10 steps each, run again through the weights it acts
+    /// with), whose figures ride in the next gradient's learning stats; 0 turns the probe off.
+    pub probe_every_s: f64,
 }
 
 impl Default for ActorConfig {
@@ -135,6 +139,7 @@ impl Default for ActorConfig {
             drain_s: 10.0,
             gradients_in_flight: 2,
             link_patience_s: 20.0,
+            probe_every_s: 1.0,
         }
     }
 }

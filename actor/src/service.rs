@@ -224,6 +224,12 @@ fn check(config: &ActorConfig) -> Result<(), ActorError> {
             config.link_patience_s
         )));
     }
+    if !(config.probe_every_s.is_finite() && config.probe_every_s >= 0.0) {
+        return Err(ActorError::Config(format!(
+            "probe_every_s must be 0 or more seconds, got {}",
+            config.probe_every_s
+        )));
+    }
     if !(config.crash_penalty.is_finite() && config.crash_penalty >= 0.0) {
         return Err(ActorError::Config(format!(
             "crash_penalty must be 0 or more, got {}",

@@ -9,8 +9,8 @@ use crate::weights::LatestWeights;
 use prost::Message;
 use rally_agent::codec::{self, GradientsMeta};
 use rally_agent::{
-    compute_batch_gradients, A3cConfig, ActorCritic, AgentError, LstmState, ModelConfig, Rollout,
-    RolloutStep, Sampling,
+    compute_batch_gradients, A3cConfig, ActorCritic, AgentError, LstmState, ModelConfig, Probe,
+    ProbeStats, Rollout, RolloutStep, Sampling,
 };
 use rally_bus::{put_reliable, Incarnation, Keys, Session};
 use rally_game_bridge::{Backoff, GameClient, ResetTo, SessionOptions};
@@ -102,6 +102,63 @@ const RECEIPT_PATIENCE: Duration = Duration::from_secs(10);
 /// Mixed into the worker's seed for its stage draws.
 const STAGE_STREAM: u64 = 0x5354_4147_4553; // "STAGES"
 
+/// The gradient whose rollouts become the worker's probe: within seconds of its start, so that
+/// every run has one, and after the first few (while games may still be connecting).
+const PROBE_AT_GRADIENT: u64 = 20;
+
+/// Steps kept of each of that gradient's rollouts: 10 of 20 halves a measurement's cost (a
+/// measurement of 6 x 20 steps took 58 ms, nearly half an update over them, `encoders` bench).
+const PROBE_STEPS_PER_ROLLOUT: usize = 10;
+
+/// The worker's probe ([`Probe`]): recorded once from one gradient's rollouts, then measured
+/// at most once per `every` with the weights the worker acts with.
+struct Probing {
+    every: Option<Duration>,
+    gradients: u64,
+    probe: Option<Probe>,
+    last: Option<Instant>,
+}
+
+impl Probing {
+    fn new(every_s: f64) -> Self {
+        Self {
+            every: (every_s > 0.0).then(|| Duration::from_secs_f64(every_s)),
+            gradients: 0,
+            probe: None,
+            last: None,
+        }
+    }
+
+    /// The probe's figures to send with the gradient of `rollouts`, when their turn has come
+    /// (the probe recorded first, from the `PROBE_AT_GRADIENT`-th gradient's rollouts).
+    fn measure(
+        &mut self,
+        model: &ActorCritic,
+        rollouts: &[Rollout],
+        worker: u32,
+    ) -> Option<ProbeStats> {
+        let every = self.every?;
+        self.gradients += 1;
+        if self.probe.is_none() {
+            if self.gradients < PROBE_AT_GRADIENT {
+                return None;
+            }
+            self.probe = Probe::new(rollouts, PROBE_STEPS_PER_ROLLOUT).ok();
+        }
+        if self.last.is_some_and(|last| last.elapsed() < every) {
+            return None;
+        }
+        self.last = Some(Instant::now());
+        match self.probe.as_mut()?.measure(model) {
+            Ok(stats) => Some(stats),
+            Err(err) => {
+                tracing::warn!(worker, "probe not measured: {err}");
+                None
+            }
+        }
+    }
+}
+
 /// The worker's two random streams: the policy's samples and the stages drawn from pools.
 struct Rngs<'a> {
     policy: &'a mut ChaCha8Rng,
@@ -121,6 +178,7 @@ impl Worker {
             self.config.seed.wrapping_add(u64::from(self.index)) ^ STAGE_STREAM,
         );
         let mut loaded: Option<Loaded> = None;
+        let mut probing = Probing::new(self.config.probe_every_s);
         let mut games: Vec<Driven> = Vec::new();
         // When each missing game may be tried next.
         let mut missing: Vec<(usize, Instant)> = (0..self.game_addrs.len())
@@ -140,8 +198,15 @@ impl Worker {
                 policy: &mut rng,
                 stages: &mut stages,
             };
-            self.rollout(&mut model, &mut games, &mut missing, &mut loaded, &mut rngs)
-                .map_err(WorkerError::Game)?;
+            self.rollout(
+                &mut model,
+                &mut games,
+                &mut missing,
+                &mut loaded,
+                &mut rngs,
+                &mut probing,
+            )
+            .map_err(WorkerError::Game)?;
         }
         for game in games {
             let _ = game.episode.into_env().close();
@@ -296,6 +361,7 @@ impl Worker {
         missing: &mut Vec<(usize, Instant)>,
         loaded: &mut Option<Loaded>,
         rngs: &mut Rngs,
+        probing: &mut Probing,
     ) -> Result<(), RunnerError> {
         self.load_newest(model, loaded);
         // The gradients name the weights the rollouts were driven with, even if newer ones come
@@ -395,7 +461,7 @@ impl Worker {
             }
         }
         if !rollouts.is_empty() {
-            self.learn(model, &rollouts, base);
+            self.learn(model, &rollouts, base, probing);
         }
         Ok(())
     }
@@ -419,8 +485,16 @@ impl Worker {
         missing.push((slot, Instant::now()));
     }
 
-    /// Computes and publishes the rollouts' gradients, summed into one message.
-    fn learn(&self, model: &mut ActorCritic, rollouts: &[Rollout], base: Loaded) {
+    /// Computes and publishes the rollouts' gradients, summed into one message (with the probe's
+    /// figures when their turn has come).
+    fn learn(
+        &self,
+        model: &mut ActorCritic,
+        rollouts: &[Rollout],
+        base: Loaded,
+        probing: &mut Probing,
+    ) {
+        let probe = probing.measure(model, rollouts, self.index);
         let (grads, stats, _states) = match compute_batch_gradients(model, rollouts, &self.a3c) {
             Ok(computed) => computed,
             Err(err) => {
@@ -440,6 +514,7 @@ impl Worker {
             env_steps: steps,
             rollouts: rollouts.len() as u32,
             stats,
+            probe,
         };
         let mut message = codec::encode_gradients(&grads, self.config.grad_dtype.to_proto(), &meta);
         message.incarnation = base.incarnation;

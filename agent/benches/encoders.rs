@@ -1,7 +1,8 @@
 //! The compute limit of one core: both encoders (discrete head) on the CPU with one libtorch
 //! thread, for one step of acting (forward, batch 1, with sampling) and one 5-step A3C update
 //! (forward over 5 frames, the bootstrap frame, backward, gradient copies and clipping); then the
-//! codecs and RMSProp on the full parameter set, which sit on the same hot path.
+//! codecs and RMSProp on the full parameter set, which sit on the same hot path; and a worker's
+//! probe (one measurement of 6 x 20 steps) beside one update over the same 6 x 20 steps.
 //!
 //! Each benchmark runs twice: with the wall clock (`wall/...`) and with the calling thread's CPU
 //! time (`cpu/...`, Linux; libtorch runs on the calling thread with one intra-op thread), which
@@ -11,13 +12,15 @@
 
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use rally_agent::a3c::{compute_gradients, A3cConfig, Rollout, RolloutStep};
+use rally_agent::a3c::{
+    compute_batch_gradients, compute_gradients, A3cConfig, Rollout, RolloutStep,
+};
 use rally_agent::codec::{
     decode_gradients, encode_gradients, encode_weights, load_weights, GradientsMeta,
 };
 use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, PolicyInput, Sampling};
 use rally_agent::optim::{RmsProp, RmsPropConfig};
-use rally_agent::{Action, Dtype};
+use rally_agent::{Action, Dtype, Probe};
 use rally_proto::Message;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -188,14 +191,59 @@ impl Measurement for ThreadCpu {
     }
 }
 
+/// What a worker's probe costs: one measurement of a probe of 6 rollouts x 20 steps and of the
+/// first 10 steps of each (a default worker's probe, measured about once a second) beside one
+/// update over the 6 x 20 steps.
+fn probe<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
+    tch::set_num_threads(1);
+    let mut g = c.benchmark_group(format!("{clock}/probe"));
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(6))
+        .warm_up_time(Duration::from_secs(2));
+    let (mut model, _, mut rng) = setup(EncoderKind::Mnih);
+    let cfg = model.config().clone();
+    let batch: Vec<Rollout> = (0..6)
+        .map(|_| Rollout {
+            initial_state: model.initial_state(),
+            steps: (0..20)
+                .map(|k| RolloutStep {
+                    observation: PolicyInput {
+                        image: (0..cfg.image_bytes()).map(|_| rng.random()).collect(),
+                        speed_mps: 15.0,
+                        prev_action: Some(Action::Class(k % 32)),
+                    },
+                    action: Action::Class((k + 1) % 32),
+                    reward: 0.5,
+                })
+                .collect(),
+            bootstrap: None,
+        })
+        .collect();
+    for steps in [20, 10] {
+        let mut probe = Probe::new(&batch, steps).unwrap();
+        g.throughput(Throughput::Elements(6 * steps as u64));
+        g.bench_function(format!("measure_6x{steps}"), |b| {
+            b.iter(|| probe.measure(&model).unwrap())
+        });
+    }
+    g.throughput(Throughput::Elements(120));
+    let a3c = A3cConfig::default();
+    g.bench_function("update_6x20", |b| {
+        b.iter(|| compute_batch_gradients(&mut model, &batch, &a3c).unwrap())
+    });
+    g.finish();
+}
+
 fn wall(c: &mut Criterion) {
     encoders(c, "wall");
     codecs(c, "wall");
+    probe(c, "wall");
 }
 
 fn cpu(c: &mut Criterion<ThreadCpu>) {
     encoders(c, "cpu");
     codecs(c, "cpu");
+    probe(c, "cpu");
 }
 
 criterion_group!(wall_clock, wall);

@@ -11,6 +11,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::a3c::{Gradients, LossStats};
 use crate::model::ActorCritic;
+use crate::probe::ProbeStats;
 
 pub use crate::error::CodecError;
 pub use rally_proto::bus::Dtype;
@@ -26,6 +27,8 @@ pub struct GradientsMeta {
     pub env_steps: u32,
     pub rollouts: u32,
     pub stats: LossStats,
+    /// The worker's probe, when it was measured for this message.
+    pub probe: Option<ProbeStats>,
 }
 
 /// A tensor's values as little-endian `dtype` bytes (copied to the CPU when needed; bf16 is
@@ -277,6 +280,7 @@ pub fn load_weights(model: &mut ActorCritic, weights: &bus::Weights) -> Result<(
 
 /// A gradients message.
 pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -> bus::Gradients {
+    let probe = meta.probe.unwrap_or_default();
     bus::Gradients {
         base_version: meta.base_version,
         actor: meta.actor.clone(),
@@ -304,6 +308,12 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
             lstm_saturated_sum: meta.stats.lstm_saturated_sum,
             features_abs_sum: meta.stats.features_abs_sum,
             hidden_abs_sum: meta.stats.hidden_abs_sum,
+            probe_steps: probe.steps,
+            probe_entropy_sum: probe.entropy_sum,
+            probe_value_sum: probe.value_sum,
+            probe_hidden_abs_sum: probe.hidden_abs_sum,
+            probe_kl_steps: probe.kl_steps,
+            probe_kl_sum: probe.kl_sum,
         }),
         // Stamped by the actor: the incarnation of the weights it computed them on, and its
         // worker's count of messages.

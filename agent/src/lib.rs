@@ -12,6 +12,7 @@
 //! - [`checkpoint`]: safetensors checkpoints that PyTorch loads.
 //! - [`device`]: [`DeviceChoice`], CPU or CUDA.
 //! - [`saliency`]: guided backpropagation of a policy output to the input image.
+//! - [`probe`]: a fixed batch of recorded states run through each new version of the weights.
 //! - [`augment`]: random shifts of the images a training policy sees ([`Augment`]).
 //!
 //! A model is one [`tch::nn::VarStore`]: keep one per thread and move bytes (the codecs) between
@@ -28,6 +29,7 @@ pub mod error;
 pub mod input;
 pub mod model;
 pub mod optim;
+pub mod probe;
 pub mod reward;
 pub mod reward_source;
 pub mod saliency;
@@ -46,6 +48,7 @@ pub use model::{
     ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, PolicyInput, Sampling,
 };
 pub use optim::{RmsProp, RmsPropConfig, UpdateStep};
+pub use probe::{Probe, ProbeStats};
 pub use reward::RewardKind;
 pub use reward_source::RewardSource;
 

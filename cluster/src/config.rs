@@ -245,6 +245,23 @@ impl RunConfig {
                 "a3c.huber_delta must be a positive number of return units, got {delta}"
             )));
         }
+        let kl = self.learner.kl_target;
+        if !(kl.is_finite() && kl >= 0.0) {
+            return Err(ClusterError::Config(format!(
+                "learner.kl_target must be 0 (off) or a positive KL in nats, got {kl}"
+            )));
+        }
+        let every = self.actor.probe_every_s;
+        if !(every.is_finite() && every >= 0.0) {
+            return Err(ClusterError::Config(format!(
+                "actor.probe_every_s must be 0 (off) or more seconds, got {every}"
+            )));
+        }
+        if kl > 0.0 && every == 0.0 {
+            return Err(ClusterError::Config(
+                "learner.kl_target needs the workers' probes: actor.probe_every_s is 0".into(),
+            ));
+        }
         let penalty = self.actor.crash_penalty;
         if !(penalty.is_finite() && penalty >= 0.0) {
             return Err(ClusterError::Config(format!(
@@ -377,6 +394,14 @@ mod tests {
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("a3c.huber_delta"), "{err}");
         let mut config = RunConfig::default();
+        config.learner.kl_target = -1.0;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("learner.kl_target"), "{err}");
+        config.learner.kl_target = 0.05;
+        config.actor.probe_every_s = 0.0;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("actor.probe_every_s is 0"), "{err}");
+        config.learner.kl_target = 0.0;
         config.a3c.gae_lambda = 1.5;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("a3c.gae_lambda"), "{err}");

@@ -6,6 +6,7 @@
 
 pub mod checkpoints;
 mod gradients;
+pub mod kl_control;
 mod listeners;
 mod metrics;
 mod progress;
@@ -50,6 +51,9 @@ pub struct LearnerConfig {
     /// Anneal the learning rate linearly to 0 over this many minutes of this learner process
     /// (0: off). `rally train --minutes M` sets it to M, as `--steps` sets the env-step horizon.
     pub anneal_minutes: f64,
+    /// KL per probe measurement (nats, the workers' probes about a second apart) that the
+    /// learning rate is scaled to hold ([`kl_control`]; 0: off, the paper's schedule alone).
+    pub kl_target: f64,
     /// Seeds the initial network of a fresh run (experiments compare variants from one seed).
     pub seed: u64,
     /// Where the shared network and its optimizer run.
@@ -67,6 +71,7 @@ impl Default for LearnerConfig {
             gradient_queue: 32,
             stats_window: 50,
             anneal_minutes: 0.0,
+            kl_target: 0.0,
             seed: 0,
             device: DeviceChoice::default(),
         }

@@ -137,6 +137,16 @@ impl MetricsWriter {
             if let Some(ev) = l.explained_variance {
                 scalars.push(("values/explained_variance", ev));
             }
+            for (tag, value) in [
+                ("probe/entropy_rel", l.probe_entropy_rel),
+                ("probe/value_mean", l.probe_value_mean),
+                ("probe/lstm_abs_mean", l.probe_hidden_abs_mean),
+                ("probe/kl_mean", l.probe_kl_mean),
+            ] {
+                if let Some(value) = value {
+                    scalars.push((tag, value));
+                }
+            }
         }
         // By family: a generated pool is one series, not hundreds.
         let mut named: Vec<(String, f64)> = exploration_by_group

@@ -6,6 +6,7 @@
 
 use crate::checkpoints;
 use crate::gradients;
+use crate::kl_control::KlControl;
 use crate::listeners::Listeners;
 use crate::metrics::MetricsWriter;
 use crate::progress::{Totals, Window};
@@ -85,6 +86,8 @@ struct Learner<'a> {
     window: Window,
     started: Instant,
     last_status: Instant,
+    /// The learning rate's scale from the workers' probes (off unless `kl_target` is set).
+    kl_control: KlControl,
     last_checkpoint: (Instant, u64),
     poll: Duration,
 }
@@ -126,6 +129,7 @@ impl<'a> Learner<'a> {
             totals: Totals::default(),
             started: Instant::now(),
             last_status: Instant::now(),
+            kl_control: KlControl::new(config.kl_target),
             poll: Duration::from_millis(20).min(weights_interval.max(Duration::from_millis(1))),
         })
     }
@@ -151,12 +155,15 @@ impl<'a> Learner<'a> {
         self.checkpoint_if_due()
     }
 
-    /// Time-based learning-rate annealing over `anneal_minutes` of this process.
+    /// Time-based learning-rate annealing over `anneal_minutes` of this process, times the KL
+    /// control's scale.
     fn anneal(&mut self) {
+        let mut scale = self.kl_control.scale();
         if self.config.anneal_minutes > 0.0 {
             let spent = self.started.elapsed().as_secs_f64() / (self.config.anneal_minutes * 60.0);
-            self.trainer.set_lr_scale(1.0 - spent);
+            scale *= 1.0 - spent;
         }
+        self.trainer.set_lr_scale(scale);
     }
 
     fn take_gradients(&mut self, sample: &Sample) {
@@ -272,6 +279,8 @@ impl<'a> Learner<'a> {
     /// The status on the bus, and the run folder's records of the interval.
     fn publish_status(&mut self) {
         let status = self.status();
+        self.kl_control
+            .observe(status.learning.as_ref().and_then(|l| l.probe_kl_mean));
         let window = std::mem::replace(&mut self.window, Window::new(&self.trainer));
         if let Err(err) = put_lossy(self.session, &self.keys.status(), status.to_json()) {
             tracing::warn!("cannot publish the status: {err}");

@@ -72,6 +72,10 @@ pub fn check_finite(grads: &Gradients) -> Result<(), String> {
             ("learning.lstm_saturated_sum", stats.lstm_saturated_sum),
             ("learning.features_abs_sum", stats.features_abs_sum),
             ("learning.hidden_abs_sum", stats.hidden_abs_sum),
+            ("learning.probe_entropy_sum", stats.probe_entropy_sum),
+            ("learning.probe_value_sum", stats.probe_value_sum),
+            ("learning.probe_hidden_abs_sum", stats.probe_hidden_abs_sum),
+            ("learning.probe_kl_sum", stats.probe_kl_sum),
         ] {
             if !value.is_finite() {
                 return Err(format!("{what} is {value}"));

@@ -196,7 +196,10 @@ fn losses(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<PathBuf, PlotE
         panel(
             "Entropy relative to its maximum",
             "entropy / ln(classes)",
-            vec![series("entropy_rel", |r| r.entropy_rel)],
+            vec![
+                series("entropy_rel", |r| r.entropy_rel),
+                series("on the probe", |r| r.probe_entropy_rel),
+            ],
         )
     } else {
         panel(
@@ -253,6 +256,7 @@ fn losses(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<PathBuf, PlotE
                 series("return R", |r| r.return_mean),
                 series("value V", |r| r.value_mean),
                 series("std of R - V", |r| r.advantage_std),
+                series("V on the probe", |r| r.probe_value_mean),
             ],
         ),
         panel(
@@ -275,12 +279,18 @@ fn losses(rows: &[MetricsRow], stage: &str, out: &Path) -> Result<PathBuf, PlotE
                 series("encoder outputs at 0", |r| r.features_zero_share),
                 series("LSTM outputs |h| > 0.95", |r| r.lstm_saturated_share),
                 series("LSTM mean |h|", |r| r.hidden_abs_mean),
+                series("LSTM mean |h| on the probe", |r| r.probe_hidden_abs_mean),
             ],
+        ),
+        panel(
+            "Policy change on the probe",
+            "KL between measurements (nats)",
+            vec![series("KL", |r| r.probe_kl_mean)],
         ),
     ];
     let path = out.join("losses.png");
     let title = format!("Learning diagnostics of the training, {stage}");
-    panel_chart(&path, &title, &charts, 5)?;
+    panel_chart(&path, &title, &charts, 4)?;
     Ok(path)
 }
 
@@ -508,6 +518,8 @@ mod tests {
                     explained_variance: None,
                     features_zero_share: 0.4,
                     lstm_saturated_share: 0.01 * i as f64,
+                    // The probe measured in every other interval only.
+                    probe_kl_mean: (i % 2 == 0).then_some(1e-3),
                     ..Default::default()
                 });
             }
@@ -521,9 +533,9 @@ mod tests {
         let drawn = draw_run_folder(dir.path(), &out, Some("coast")).unwrap();
         let path = losses_path(&drawn).expect("losses.png written");
         assert_eq!(path, &out.join("losses.png"));
-        // 2 x 5 panels of 640 x 440 under a 50 px title band.
+        // 3 x 4 panels (11 drawn) of 640 x 440 under a 50 px title band.
         let img = image::open(path).unwrap().to_rgb8();
-        assert_eq!(img.dimensions(), (3200, 930));
+        assert_eq!(img.dimensions(), (2560, 1370));
         assert!(
             !drawn.notes.iter().any(|n| n.contains("learning")),
             "{:?}",

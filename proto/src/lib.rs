@@ -98,6 +98,12 @@ mod tests {
                 lstm_saturated_sum: 0.25,
                 features_abs_sum: 1.5,
                 hidden_abs_sum: 0.75,
+                probe_steps: 120,
+                probe_entropy_sum: 200.0,
+                probe_value_sum: 900.0,
+                probe_hidden_abs_sum: 60.0,
+                probe_kl_steps: 120,
+                probe_kl_sum: 0.25,
             }),
         };
         let bytes = grads.encode_to_vec();

@@ -14,6 +14,8 @@
 //! | `features_zero_share` | the share of the encoder's outputs (after its ReLU) that are 0, mean over steps: 1 is features that died |
 //! | `lstm_saturated_share` | the share of the LSTM's outputs with \|h\| > 0.95, mean over steps: 1 is an LSTM stuck at its limits |
 //! | `features_abs_mean`, `hidden_abs_mean` | the mean \|x\| of the encoder's outputs and of the LSTM's, mean over steps: their scale |
+//! | `probe_entropy_rel`, `probe_value_mean`, `probe_hidden_abs_mean` | the same figures on the workers' fixed probes (`rally_agent::probe`), sums over the probes' steps / those steps; `None` in an interval without a measurement |
+//! | `probe_kl_mean` | `KL(previous policy \|\| this one)` on the probes, between a worker's consecutive measurements (about a second apart), mean over the steps |
 
 use rally_proto::bus::Gradients;
 use serde::{Deserialize, Serialize};
@@ -39,6 +41,12 @@ pub struct LearningSums {
     lstm_saturated: f64,
     features_abs: f64,
     hidden_abs: f64,
+    probe_steps: u64,
+    probe_entropy: f64,
+    probe_value: f64,
+    probe_hidden_abs: f64,
+    probe_kl_steps: u64,
+    probe_kl: f64,
 }
 
 impl LearningSums {
@@ -65,6 +73,16 @@ impl LearningSums {
         self.lstm_saturated += stats.lstm_saturated_sum;
         self.features_abs += stats.features_abs_sum;
         self.hidden_abs += stats.hidden_abs_sum;
+        if stats.probe_steps > 0 {
+            self.probe_steps += u64::from(stats.probe_steps);
+            self.probe_entropy += stats.probe_entropy_sum;
+            self.probe_value += stats.probe_value_sum;
+            self.probe_hidden_abs += stats.probe_hidden_abs_sum;
+        }
+        if stats.probe_kl_steps > 0 {
+            self.probe_kl_steps += u64::from(stats.probe_kl_steps);
+            self.probe_kl += stats.probe_kl_sum;
+        }
         true
     }
 
@@ -79,15 +97,15 @@ impl LearningSums {
         let variance = |sum: f64, sum_sq: f64| (sum_sq / n - (sum / n).powi(2)).max(0.0);
         let return_var = variance(self.returns, self.returns_sq);
         let advantage_var = variance(self.advantages, self.advantages_sq);
+        let probe = |sum: f64| (self.probe_steps > 0).then(|| sum / self.probe_steps as f64);
+        let relative = |nats: f64| classes.filter(|&c| c > 1).map(|c| nats / (c as f64).ln());
         Some(LearningFigures {
             updates: self.updates,
             steps: self.steps,
             policy_loss: self.policy_loss / n,
             value_loss: self.value_loss / n,
             entropy,
-            entropy_rel: classes
-                .filter(|&c| c > 1)
-                .map(|c| entropy / (c as f64).ln()),
+            entropy_rel: relative(entropy),
             grad_norm_mean: self.grad_norm / self.updates as f64,
             grad_norm_max: self.grad_norm_max,
             clipped_share: self.clipped as f64 / self.updates as f64,
@@ -101,6 +119,11 @@ impl LearningSums {
             lstm_saturated_share: self.lstm_saturated / n,
             features_abs_mean: self.features_abs / n,
             hidden_abs_mean: self.hidden_abs / n,
+            probe_entropy_rel: probe(self.probe_entropy).and_then(relative),
+            probe_value_mean: probe(self.probe_value),
+            probe_hidden_abs_mean: probe(self.probe_hidden_abs),
+            probe_kl_mean: (self.probe_kl_steps > 0)
+                .then(|| self.probe_kl / self.probe_kl_steps as f64),
         })
     }
 }
@@ -127,6 +150,10 @@ pub struct LearningFigures {
     pub lstm_saturated_share: f64,
     pub features_abs_mean: f64,
     pub hidden_abs_mean: f64,
+    pub probe_entropy_rel: Option<f64>,
+    pub probe_value_mean: Option<f64>,
+    pub probe_hidden_abs_mean: Option<f64>,
+    pub probe_kl_mean: Option<f64>,
 }
 
 /// One line for logs and `rally monitor`: `H 0.83 | EV 0.41 | |g| 85 (97% clipped)`.
@@ -177,6 +204,7 @@ mod tests {
                 lstm_saturated_sum: 1.0,
                 features_abs_sum: 2.0 * returns.len() as f64,
                 hidden_abs_sum: 0.25 * returns.len() as f64,
+                ..Default::default()
             }),
             ..Default::default()
         }
@@ -203,6 +231,37 @@ mod tests {
         assert_eq!((f.features_zero_share, f.lstm_saturated_share), (0.5, 0.5));
         assert_eq!((f.features_abs_mean, f.hidden_abs_mean), (2.0, 0.25));
         assert_eq!(f.to_string(), "H 1.00 | EV 0.90 | |g| 30.0 (50% clipped)");
+        // No message carried a probe.
+        assert_eq!(
+            (f.probe_entropy_rel, f.probe_value_mean, f.probe_kl_mean),
+            (None, None, None)
+        );
+    }
+
+    /// The probes' figures are means over their own steps, whatever the messages' steps; the KL
+    /// only over the measurements that had a previous one.
+    #[test]
+    fn the_probes_average_over_their_own_steps() {
+        let mut sums = LearningSums::default();
+        let with_probe = |kl_steps: u32, kl_sum: f64| {
+            let mut m = message(&[1.0, 3.0], &[1.0, 3.0], 10.0, false);
+            let stats = m.learning.as_mut().unwrap();
+            stats.probe_steps = 10;
+            stats.probe_entropy_sum = 10.0 * 0.5 * (32f64).ln();
+            stats.probe_value_sum = 40.0;
+            stats.probe_hidden_abs_sum = 3.0;
+            stats.probe_kl_steps = kl_steps;
+            stats.probe_kl_sum = kl_sum;
+            m
+        };
+        sums.add(&with_probe(0, 0.0));
+        sums.add(&message(&[1.0, 3.0], &[1.0, 3.0], 10.0, false));
+        sums.add(&with_probe(10, 0.02));
+        let f = sums.figures(Some(32)).unwrap();
+        assert!((f.probe_entropy_rel.unwrap() - 0.5).abs() < 1e-12);
+        assert_eq!(f.probe_value_mean, Some(4.0));
+        assert_eq!(f.probe_hidden_abs_mean, Some(0.3));
+        assert!((f.probe_kl_mean.unwrap() - 0.002).abs() < 1e-15);
     }
 
     #[test]

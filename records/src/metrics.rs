@@ -117,6 +117,16 @@ pub struct MetricsRow {
     pub features_abs_mean: Option<f64>,
     #[serde(default, serialize_with = "fixed::opt_d4")]
     pub hidden_abs_mean: Option<f64>,
+    // The same figures on the workers' fixed probes, and the policy's KL between a worker's
+    // consecutive measurements of its probe (empty in an interval without one).
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub probe_entropy_rel: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub probe_value_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_d4")]
+    pub probe_hidden_abs_mean: Option<f64>,
+    #[serde(default, serialize_with = "fixed::opt_sig4")]
+    pub probe_kl_mean: Option<f64>,
 }
 
 impl MetricsRow {
@@ -152,6 +162,10 @@ impl MetricsRow {
             lstm_saturated_share: self.lstm_saturated_share.unwrap_or(0.0),
             features_abs_mean: self.features_abs_mean.unwrap_or(0.0),
             hidden_abs_mean: self.hidden_abs_mean.unwrap_or(0.0),
+            probe_entropy_rel: self.probe_entropy_rel,
+            probe_value_mean: self.probe_value_mean,
+            probe_hidden_abs_mean: self.probe_hidden_abs_mean,
+            probe_kl_mean: self.probe_kl_mean,
         })
     }
 
@@ -172,6 +186,10 @@ impl MetricsRow {
         self.lstm_saturated_share = Some(f.lstm_saturated_share);
         self.features_abs_mean = Some(f.features_abs_mean);
         self.hidden_abs_mean = Some(f.hidden_abs_mean);
+        self.probe_entropy_rel = f.probe_entropy_rel;
+        self.probe_value_mean = f.probe_value_mean;
+        self.probe_hidden_abs_mean = f.probe_hidden_abs_mean;
+        self.probe_kl_mean = f.probe_kl_mean;
     }
 
     pub fn set_rolling(&mut self, rolling: Rolling) {
@@ -262,7 +280,8 @@ rolling_speed_mean_kmh,rolling_speed_std_kmh,rolling_distance_mean_m,rolling_dis
 exploration,policy_loss,value_loss,entropy,entropy_rel,grad_norm_mean,grad_norm_max,\
 clipped_share,return_mean,value_mean,advantage_mean,advantage_std,explained_variance,\
 learning_rate,max_staleness,features_zero_share,lstm_saturated_share,update_norm_mean,\
-update_norm_max,update_capped_share,features_abs_mean,hidden_abs_mean";
+update_norm_max,update_capped_share,features_abs_mean,hidden_abs_mean,probe_entropy_rel,\
+probe_value_mean,probe_hidden_abs_mean,probe_kl_mean";
 
     #[test]
     fn rows_follow_the_header_and_a_reopen_appends() {
@@ -295,7 +314,7 @@ update_norm_max,update_capped_share,features_abs_mean,hidden_abs_mean";
         assert_eq!(
             lines[1],
             "2.0,3,15,0.00,0.0,0,0.00,0,0,1,0.0,12.35,0.000,0.000,0,0,2,0.00,0.00,0.0,0.0,0.5000,\
--0.01235,1234,0,0.5000,,,,,,,,,7.000e-4,,,,,,,,"
+-0.01235,1234,0,0.5000,,,,,,,,,7.000e-4,,,,,,,,,,,,"
         );
         assert_eq!(header(), HEADER);
         let back = read_metrics(&path).unwrap();

@@ -166,6 +166,27 @@ fn learning_diagnostics_are_written_and_finite(run_dir: &Path) {
             "{l:?}"
         );
     }
+    // The workers' probes: measured twice at least (a KL needs a previous measurement).
+    let probes: Vec<_> = learning
+        .iter()
+        .filter(|l| l.probe_value_mean.is_some())
+        .collect();
+    assert!(
+        probes.iter().any(|l| l.probe_kl_mean.is_some()),
+        "no interval with a probe's KL: {learning:?}"
+    );
+    for l in probes {
+        let rel = l.probe_entropy_rel.unwrap();
+        assert!(rel > 0.0 && rel <= 1.0 + 1e-6, "{l:?}");
+        assert!(l.probe_value_mean.unwrap().is_finite(), "{l:?}");
+        let h = l.probe_hidden_abs_mean.unwrap();
+        assert!(h > 0.0 && h < 1.0, "{l:?}");
+        assert!(
+            l.probe_kl_mean
+                .is_none_or(|kl| kl >= -1e-6 && kl.is_finite()),
+            "{l:?}"
+        );
+    }
     let with_rate = rows.iter().filter_map(|r| r.learning_rate);
     assert!(with_rate.clone().count() > 0 && with_rate.clone().all(|lr| lr > 0.0));
     assert!(rows.iter().any(|r| r.max_staleness.is_some()));
@@ -201,6 +222,7 @@ fn learning_diagnostics_are_written_and_finite(run_dir: &Path) {
         "learner/staleness",
         "features/zero_share",
         "optimizer/update_norm_mean",
+        "probe/kl_mean",
     ] {
         assert!(has(tag), "no {tag} in the TensorBoard events");
     }
@@ -226,6 +248,10 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
         })
     });
     assert!(trained["version"].as_u64().unwrap() >= 4, "{trained}");
+    // Each worker records its probe from its 20th gradient and measures it once a second.
+    wait_for("a probe measured twice", PATIENCE, || {
+        next_status(&status).filter(|s| s["learning"]["probe_kl_mean"].is_number())
+    });
     assert!(
         trained["actors_alive"]
             .as_array()
