@@ -300,19 +300,13 @@ pub fn compute_batch_gradients(
         return Err(AgentError::Input("empty rollout".into()));
     }
     let device = model.device();
-    let sequences: Vec<Vec<&PolicyInput>> = rollouts
-        .iter()
-        .map(|r| r.steps.iter().map(|s| &s.observation).collect())
-        .collect();
-    let sequence_refs: Vec<&[&PolicyInput]> = sequences.iter().map(Vec::as_slice).collect();
-    let initial: Vec<&LstmState> = rollouts.iter().map(|r| &r.initial_state).collect();
     let actions: Vec<Action> = rollouts
         .iter()
         .flat_map(|r| r.steps.iter().map(|s| s.action))
         .collect();
 
     // Forward through the rollouts, then bootstrap each from the state it ends in.
-    let outs = model.unroll_many(&sequence_refs, &initial)?;
+    let outs = unroll_rollouts(model, rollouts)?;
     let bootstraps = bootstrap_values(model, rollouts, &outs)?;
 
     // The (lambda-)returns of each rollout, computed backwards in f64.
@@ -332,17 +326,11 @@ pub fn compute_batch_gradients(
     }
     let n = returns.len();
     let returns = Tensor::from_slice(&returns).to_device(device);
-    let policy = Tensor::cat(&outs.iter().map(|o| &o.policy).collect::<Vec<_>>(), 0);
-    let values = Tensor::cat(&outs.iter().map(|o| &o.values).collect::<Vec<_>>(), 0);
+    let policy = concat(&outs, |o| &o.policy);
+    let values = concat(&outs, |o| &o.values);
     // The shared features' health, for the diagnostics only: no gradient through these.
-    let features = Tensor::cat(
-        &outs.iter().map(|o| o.features.detach()).collect::<Vec<_>>(),
-        0,
-    );
-    let hidden = Tensor::cat(
-        &outs.iter().map(|o| o.hidden.detach()).collect::<Vec<_>>(),
-        0,
-    );
+    let features = concat(&outs, |o| &o.features).detach();
+    let hidden = concat(&outs, |o| &o.hidden).detach();
 
     let (log_probs, entropies) = model.log_prob_entropy(&policy, &actions);
     let advantages = (&returns - &values).detach();
@@ -429,6 +417,26 @@ fn row_shares(mask: &Tensor) -> Tensor {
 
 /// V(s_T) of each rollout's bootstrap observation from the state the rollout ends in (no
 /// gradient), in one batch; 0 for a rollout that ended its episode.
+/// The network over each rollout from its initial state, all in one batched unroll
+/// ([`ActorCritic::unroll_many`]): one [`Unrolled`] per rollout, in order.
+pub(crate) fn unroll_rollouts(
+    model: &ActorCritic,
+    rollouts: &[Rollout],
+) -> Result<Vec<Unrolled>, AgentError> {
+    let sequences: Vec<Vec<&PolicyInput>> = rollouts
+        .iter()
+        .map(|r| r.steps.iter().map(|s| &s.observation).collect())
+        .collect();
+    let sequence_refs: Vec<&[&PolicyInput]> = sequences.iter().map(Vec::as_slice).collect();
+    let initial: Vec<&LstmState> = rollouts.iter().map(|r| &r.initial_state).collect();
+    model.unroll_many(&sequence_refs, &initial)
+}
+
+/// One output of every rollout's unroll, concatenated along the steps.
+pub(crate) fn concat(outs: &[Unrolled], output: fn(&Unrolled) -> &Tensor) -> Tensor {
+    Tensor::cat(&outs.iter().map(output).collect::<Vec<_>>(), 0)
+}
+
 fn bootstrap_values(
     model: &ActorCritic,
     rollouts: &[Rollout],

@@ -17,9 +17,9 @@
 
 use tch::{Kind, Tensor};
 
-use crate::a3c::Rollout;
+use crate::a3c::{concat, unroll_rollouts, Rollout};
 use crate::error::AgentError;
-use crate::model::{ActorCritic, HeadKind, LstmState, PolicyInput, Unrolled};
+use crate::model::{ActorCritic, HeadKind};
 
 /// The recorded rollouts and the policy of the last measurement.
 pub struct Probe {
@@ -73,19 +73,10 @@ impl Probe {
     /// measurement's KL.
     pub fn measure(&mut self, model: &ActorCritic) -> Result<ProbeStats, AgentError> {
         let _no_grad = tch::no_grad_guard();
-        let sequences: Vec<Vec<&PolicyInput>> = self
-            .rollouts
-            .iter()
-            .map(|r| r.steps.iter().map(|s| &s.observation).collect())
-            .collect();
-        let refs: Vec<&[&PolicyInput]> = sequences.iter().map(Vec::as_slice).collect();
-        let states: Vec<&LstmState> = self.rollouts.iter().map(|r| &r.initial_state).collect();
-        let outs = model.unroll_many(&refs, &states)?;
-        let cat =
-            |f: fn(&Unrolled) -> &Tensor| Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0);
-        let policy = cat(|o| &o.policy);
-        let values = cat(|o| &o.values);
-        let hidden = cat(|o| &o.hidden);
+        let outs = unroll_rollouts(model, &self.rollouts)?;
+        let policy = concat(&outs, |o| &o.policy);
+        let values = concat(&outs, |o| &o.values);
+        let hidden = concat(&outs, |o| &o.hidden);
         let actions: Vec<_> = self
             .rollouts
             .iter()
@@ -130,7 +121,7 @@ impl Probe {
 mod tests {
     use super::*;
     use crate::a3c::{compute_batch_gradients, A3cConfig, RolloutStep};
-    use crate::model::{EncoderKind, ModelConfig, Sampling};
+    use crate::model::{EncoderKind, ModelConfig, PolicyInput, Sampling};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use tch::Device;
