@@ -17,6 +17,10 @@
 //! total       = policy_loss - entropy_beta * entropy + value_loss_coef * value_loss
 //! ```
 //!
+//! With `critic_trains_features` off, V_t in `value_loss` is the value head on the LSTM output
+//! h_t detached: the same numbers, but the critic's gradient stops at its own head, and the
+//! encoder and the LSTM learn from the policy's terms alone.
+//!
 //! A batch of rollouts (a worker's E games, see [`compute_batch_gradients`]) sums `total` over
 //! its rollouts, each with its own returns and bootstrap: one gradient, clipped once.
 //!
@@ -66,6 +70,10 @@ pub struct A3cConfig {
     pub value_loss: ValueLoss,
     /// Where `huber` turns from squared to linear, in (scaled) return units.
     pub huber_delta: f64,
+    /// Whether the critic's loss trains the features both heads share (the encoder and the
+    /// LSTM), as in the paper's one network. Off: it trains only the value head, so a critic
+    /// knocked off by a few bad returns cannot drag the policy's features with it.
+    pub critic_trains_features: bool,
 }
 
 /// The critic's loss on the error `R_t - V_t` (see the module comment).
@@ -91,6 +99,7 @@ impl Default for A3cConfig {
             gae_lambda: 1.0,
             value_loss: ValueLoss::Squared,
             huber_delta: 10.0,
+            critic_trains_features: true,
         }
     }
 }
@@ -327,10 +336,14 @@ pub fn compute_batch_gradients(
     let n = returns.len();
     let returns = Tensor::from_slice(&returns).to_device(device);
     let policy = concat(&outs, |o| &o.policy);
-    let values = concat(&outs, |o| &o.values);
     // The shared features' health, for the diagnostics only: no gradient through these.
     let features = concat(&outs, |o| &o.features).detach();
     let hidden = concat(&outs, |o| &o.hidden).detach();
+    let values = if config.critic_trains_features {
+        concat(&outs, |o| &o.values)
+    } else {
+        model.values(&hidden)
+    };
 
     let (log_probs, entropies) = model.log_prob_entropy(&policy, &actions);
     let advantages = (&returns - &values).detach();

@@ -47,7 +47,7 @@ pub use error::AgentError;
 pub use model::{
     ActorCritic, EncoderKind, HeadKind, LstmState, ModelConfig, PolicyInput, Sampling,
 };
-pub use optim::{RmsProp, RmsPropConfig, UpdateStep};
+pub use optim::{LrSchedule, RmsProp, RmsPropConfig, UpdateStep};
 pub use probe::{Probe, ProbeStats};
 pub use reward::RewardKind;
 pub use reward_source::RewardSource;

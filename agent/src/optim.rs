@@ -6,8 +6,11 @@
 //! d  = lr(t) * g / sqrt(ms + eps)              (eps inside the square root)
 //! p  = p - d * min(1, max_update_norm / |d|)   (|d|: the L2 norm over every parameter;
 //!                                               no cap when max_update_norm is 0)
-//! lr(t) = lr * max(0, 1 - t / anneal_env_steps)  (t: env steps so far; constant when 0)
+//! lr(t) = lr * f(t / anneal_env_steps)          (t: env steps so far; constant when 0)
 //! ```
+//!
+//! `f` is the [`LrSchedule`]: a piecewise-linear factor over the fraction of the budget spent,
+//! `[[0, 1], [1, 0]]` (a linear fall to 0) unless the config says otherwise.
 //!
 //! `|d|` is what one update moves the network by; [`RmsProp::apply`] returns it (before the
 //! cap) for the learner's diagnostics.
@@ -31,6 +34,82 @@ pub struct RmsPropConfig {
     /// The largest L2 norm of one update's parameter step; a longer step is scaled down to it
     /// (a trust region on the step rather than on the gradient). 0: no cap (plain RMSProp).
     pub max_update_norm: f64,
+    /// The learning rate's shape over a budget (env steps here, minutes in the learner).
+    pub lr_schedule: LrSchedule,
+}
+
+/// The factor on the learning rate over the fraction of a budget spent: points
+/// `[fraction, factor]` from fraction 0 to fraction 1, linear between them. In a config file:
+/// `lr_schedule = [[0.0, 1.0], [0.25, 0.2], [1.0, 0.0]]`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(transparent)]
+pub struct LrSchedule(Vec<[f64; 2]>);
+
+impl Default for LrSchedule {
+    /// Linear from the full rate to 0 (Mnih et al.'s annealing).
+    fn default() -> Self {
+        Self(vec![[0.0, 1.0], [1.0, 0.0]])
+    }
+}
+
+impl LrSchedule {
+    /// Checks the points: at least two, fractions rising strictly from 0 to 1, factors from 0
+    /// to 1 (the schedule only ever slows the configured rate).
+    pub fn new(points: Vec<[f64; 2]>) -> Result<Self, String> {
+        if points.len() < 2 {
+            return Err(format!(
+                "needs at least two [fraction, factor] points, got {}",
+                points.len()
+            ));
+        }
+        if points[0][0] != 0.0 || points[points.len() - 1][0] != 1.0 {
+            return Err(format!(
+                "its fractions must run from 0.0 to 1.0, got {} to {}",
+                points[0][0],
+                points[points.len() - 1][0]
+            ));
+        }
+        if let Some(w) = points.windows(2).find(|w| !(w[1][0] > w[0][0])) {
+            return Err(format!(
+                "its fractions must rise strictly, got {} then {}",
+                w[0][0], w[1][0]
+            ));
+        }
+        if let Some(p) = points.iter().find(|p| !(0.0..=1.0).contains(&p[1])) {
+            return Err(format!(
+                "its factors must be 0 to 1, got {} at fraction {}",
+                p[1], p[0]
+            ));
+        }
+        Ok(Self(points))
+    }
+
+    /// Checks a schedule read from a file (serde does not call [`LrSchedule::new`]).
+    pub fn validate(&self) -> Result<(), String> {
+        Self::new(self.0.clone()).map(|_| ())
+    }
+
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.0
+    }
+
+    /// The factor at `fraction` of the budget (clamped to 0..1; a NaN counts as the start).
+    pub fn factor(&self, fraction: f64) -> f64 {
+        let x = if fraction.is_nan() {
+            0.0
+        } else {
+            fraction.clamp(0.0, 1.0)
+        };
+        for w in self.0.windows(2) {
+            let ([x0, y0], [x1, y1]) = (w[0], w[1]);
+            if x <= x1 {
+                let t = (x - x0) / (x1 - x0);
+                // Weighted this way the ends are exact (y1 at t = 1), never a hair below 0.
+                return y0 * (1.0 - t) + y1 * t;
+            }
+        }
+        self.0.last().map_or(1.0, |p| p[1])
+    }
 }
 
 impl Default for RmsPropConfig {
@@ -41,6 +120,7 @@ impl Default for RmsPropConfig {
             eps: 0.1,
             anneal_env_steps: 0,
             max_update_norm: 0.0,
+            lr_schedule: LrSchedule::default(),
         }
     }
 }
@@ -97,7 +177,9 @@ impl RmsProp {
         if c.anneal_env_steps == 0 {
             return c.lr;
         }
-        c.lr * (1.0 - env_steps as f64 / c.anneal_env_steps as f64).max(0.0)
+        c.lr * c
+            .lr_schedule
+            .factor(env_steps as f64 / c.anneal_env_steps as f64)
     }
 
     /// The mean squares, with the parameter names, sorted by name.
@@ -339,6 +421,46 @@ mod tests {
         assert_eq!(o.lr_at(5000), 0.0);
         o.set_config(RmsPropConfig::default());
         assert_eq!(o.lr_at(u64::MAX), 7e-4);
+
+        // A shaped schedule: a quarter of the budget down to 0.2, then linear to 0.
+        let shaped = LrSchedule::new(vec![[0.0, 1.0], [0.25, 0.2], [1.0, 0.0]]).unwrap();
+        o.set_config(RmsPropConfig {
+            anneal_env_steps: 1000,
+            lr_schedule: shaped,
+            ..Default::default()
+        });
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(o.lr_at(125), 7e-4 * 0.6));
+        assert!(close(o.lr_at(250), 7e-4 * 0.2));
+        assert!(close(o.lr_at(625), 7e-4 * 0.1));
+        assert_eq!(o.lr_at(1000), 0.0);
+        assert_eq!(o.lr_at(5000), 0.0);
+    }
+
+    #[test]
+    fn bad_schedules_are_refused_by_name() {
+        let bad = |points: Vec<[f64; 2]>, what: &str| {
+            let err = LrSchedule::new(points).unwrap_err();
+            assert!(err.contains(what), "{err}");
+        };
+        bad(vec![[0.0, 1.0]], "at least two");
+        bad(vec![[0.1, 1.0], [1.0, 0.0]], "from 0.0 to 1.0");
+        bad(vec![[0.0, 1.0], [0.9, 0.0]], "from 0.0 to 1.0");
+        bad(
+            vec![[0.0, 1.0], [0.5, 0.5], [0.5, 0.2], [1.0, 0.0]],
+            "rise strictly",
+        );
+        bad(
+            vec![[0.0, 1.0], [f64::NAN, 0.5], [1.0, 0.0]],
+            "rise strictly",
+        );
+        bad(vec![[0.0, 1.5], [1.0, 0.0]], "factors must be 0 to 1");
+        bad(vec![[0.0, 1.0], [1.0, -0.1]], "factors must be 0 to 1");
+        let linear = LrSchedule::default();
+        assert_eq!(linear.factor(0.5), 0.5);
+        assert_eq!(linear.factor(f64::NAN), 1.0);
+        assert_eq!(linear.factor(-1.0), 1.0);
+        assert_eq!(linear.factor(2.0), 0.0);
     }
 
     /// Two steps by hand on one scalar, against the formulas.

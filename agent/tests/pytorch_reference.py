@@ -9,8 +9,8 @@ Called by agent/tests/pytorch_reference.rs with one or more case folders. Each h
                        [N, 4], action_class i64 [T] or action_controls f32 [T, 4], rewards f32 [T],
                        h0 and c0 f32 [1, lstm], with metadata "case" (JSON: encoder, head, gamma,
                        entropy_beta, value_loss_coef, max_grad_norm, terminal, mutations;
-                       reward_scale, normalize_advantages, gae_lambda and huber_delta, null
-                       for the squared value loss)
+                       reward_scale, normalize_advantages, gae_lambda, huber_delta (null
+                       for the squared value loss) and critic_trains_features)
 
 and gets out.safetensors (and out.<mutation>.safetensors for each mutation) with loss.policy,
 loss.value, loss.entropy, loss.total, grad_norm (before clipping), final.h, final.c and
@@ -23,7 +23,8 @@ previous action], linear policy and value heads. Computed in float64, so that th
 measures the Rust (float32) side's error.
 
 Mutations (to prove the test can fail): "flip-entropy" adds the entropy bonus with the wrong
-sign; "no-bootstrap" bootstraps from 0 even when the rollout did not end the episode.
+sign; "no-bootstrap" bootstraps from 0 even when the rollout did not end the episode;
+"attached-critic" lets the critic's loss reach the shared layers when the case detaches them.
 """
 
 import json
@@ -120,7 +121,7 @@ class Net(nn.Module):
             h, c = self.lstm(inputs[t : t + 1], (h, c))
             outs.append(h)
         hs = torch.cat(outs, 0)
-        return self.policy(hs), self.value(hs).squeeze(1), (h, c)
+        return self.policy(hs), self.value(hs).squeeze(1), (h, c), hs
 
 
 def distribution_terms(net, policy_out, actions):
@@ -176,12 +177,15 @@ def run_case(folder, mutation):
     assert n == steps + (0 if terminal else 1)
 
     state = (r["h0"].double(), r["c0"].double())
-    policy_out, values, final = net.unroll(images[:steps], extras[:steps], state)
+    policy_out, values, final, hs = net.unroll(images[:steps], extras[:steps], state)
+    if not case.get("critic_trains_features", True) and mutation != "attached-critic":
+        # The same values, but the critic's gradient stops at the value head.
+        values = net.value(hs.detach()).squeeze(1)
     if terminal or mutation == "no-bootstrap":
         R = torch.zeros((), dtype=torch.float64)
     else:
         with torch.no_grad():
-            _, boot_values, _ = net.unroll(images[steps:], extras[steps:], final)
+            _, boot_values, _, _ = net.unroll(images[steps:], extras[steps:], final)
         R = boot_values[0]
     scale, gamma, lam = case.get("reward_scale", 1.0), case["gamma"], case.get("gae_lambda", 1.0)
     returns = []

@@ -63,6 +63,8 @@ struct Case {
     gae_lambda: f64,
     /// `A3cConfig::huber_delta` with `value_loss = huber`; `None`: squared.
     huber_delta: Option<f64>,
+    /// `A3cConfig::critic_trains_features`.
+    critic_trains_features: bool,
     mutations: &'static [&'static str],
 }
 
@@ -83,6 +85,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: both,
         },
         Case {
@@ -97,6 +100,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: &["flip-entropy"],
         },
         Case {
@@ -111,6 +115,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: both,
         },
         Case {
@@ -125,6 +130,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: &["no-bootstrap"],
         },
         Case {
@@ -139,6 +145,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: both,
         },
         Case {
@@ -153,6 +160,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: &[],
         },
         Case {
@@ -167,6 +175,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: true,
             gae_lambda: 0.9,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: both,
         },
         Case {
@@ -181,7 +190,23 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: Some(0.05),
+            critic_trains_features: true,
             mutations: &["squared-value"],
+        },
+        Case {
+            name: "mnih-discrete-detached-critic",
+            encoder: Mnih,
+            head: Discrete,
+            steps: 5,
+            terminal: false,
+            first_prev_none: false,
+            max_grad_norm: 1e6,
+            reward_scale: 1.0,
+            normalize_advantages: false,
+            gae_lambda: 1.0,
+            huber_delta: None,
+            critic_trains_features: false,
+            mutations: &["attached-critic"],
         },
         Case {
             name: "impala-discrete",
@@ -195,6 +220,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: both,
         },
         Case {
@@ -209,6 +235,7 @@ fn cases() -> Vec<Case> {
             normalize_advantages: false,
             gae_lambda: 1.0,
             huber_delta: None,
+            critic_trains_features: true,
             mutations: &["flip-entropy"],
         },
     ]
@@ -285,6 +312,7 @@ fn prepare(case: &Case, seed: u64, dir: &Path) -> (ActorCritic, Rollout, A3cConf
             None => ValueLoss::Squared,
         },
         huber_delta: case.huber_delta.unwrap_or(10.0),
+        critic_trains_features: case.critic_trains_features,
         ..Default::default()
     };
 
@@ -402,6 +430,7 @@ fn write_rollout(case: &Case, cfg: &ModelConfig, r: &Rollout, a3c: &A3cConfig, p
         "terminal": case.terminal, "mutations": case.mutations,
         "reward_scale": a3c.reward_scale, "normalize_advantages": a3c.normalize_advantages,
         "gae_lambda": a3c.gae_lambda, "huber_delta": case.huber_delta,
+        "critic_trains_features": a3c.critic_trains_features,
     });
     let views: Vec<(String, TensorView)> = t
         .iter()

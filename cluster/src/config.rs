@@ -245,6 +245,10 @@ impl RunConfig {
                 "a3c.huber_delta must be a positive number of return units, got {delta}"
             )));
         }
+        self.optimizer
+            .lr_schedule
+            .validate()
+            .map_err(|err| ClusterError::Config(format!("optimizer.lr_schedule {err}")))?;
         let kl = self.learner.kl_target;
         if !(kl.is_finite() && kl >= 0.0) {
             return Err(ClusterError::Config(format!(
@@ -393,6 +397,18 @@ mod tests {
         config.a3c.huber_delta = f64::NAN;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("a3c.huber_delta"), "{err}");
+        let mut config = RunConfig::default();
+        config.optimizer.lr_schedule = toml::from_str::<RunConfig>(
+            "[optimizer]\nlr_schedule = [[0.0, 1.0], [0.5, 0.3], [0.4, 0.2], [1.0, 0.0]]\n",
+        )
+        .unwrap()
+        .optimizer
+        .lr_schedule;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("optimizer.lr_schedule") && err.contains("rise strictly"),
+            "{err}"
+        );
         let mut config = RunConfig::default();
         config.learner.kl_target = -1.0;
         let err = config.validate().unwrap_err().to_string();

@@ -161,7 +161,7 @@ impl<'a> Learner<'a> {
         let mut scale = self.kl_control.scale();
         if self.config.anneal_minutes > 0.0 {
             let spent = self.started.elapsed().as_secs_f64() / (self.config.anneal_minutes * 60.0);
-            scale *= 1.0 - spent;
+            scale *= self.trainer.lr_schedule().factor(spent);
         }
         self.trainer.set_lr_scale(scale);
     }

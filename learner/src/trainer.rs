@@ -60,6 +60,11 @@ impl Trainer {
         }
     }
 
+    /// The learning rate's shape over a budget (the optimizer config's).
+    pub fn lr_schedule(&self) -> &rally_agent::LrSchedule {
+        &self.base.lr_schedule
+    }
+
     pub fn lr_scale(&self) -> f64 {
         self.lr_scale
     }

@@ -285,7 +285,12 @@ impl ActorCritic {
 
     /// Policy outputs `[N, P]` and values `[N]` from LSTM outputs `[N, lstm_size]`.
     pub fn heads(&self, h: &Tensor) -> (Tensor, Tensor) {
-        (self.policy.forward(h), self.value.forward(h).squeeze_dim(1))
+        (self.policy.forward(h), self.values(h))
+    }
+
+    /// Values `[N]` from LSTM outputs `[N, lstm_size]` (the value head alone).
+    pub fn values(&self, h: &Tensor) -> Tensor {
+        self.value.forward(h).squeeze_dim(1)
     }
 
     /// Runs the network over consecutive steps of one episode from `state` (with gradients
