@@ -7,7 +7,7 @@
 
 use crate::ClusterError;
 use rally_actor::ActorConfig;
-use rally_agent::{A3cConfig, EncoderKind, HeadKind, ModelConfig, RmsPropConfig};
+use rally_agent::{A3cConfig, EncoderKind, HeadKind, LrSchedule, ModelConfig, RmsPropConfig};
 use rally_bus::{BusConfig, Keys};
 use rally_learner::LearnerConfig;
 use serde::{Deserialize, Serialize};
@@ -52,8 +52,15 @@ impl Default for RunConfig {
             // with the same step length whatever its signal, and the policy learned to stop
             // (issue 12; 3.9x the distance at 430 k env steps, docs/training.md). `eps = 0.1`
             // is the paper's plain A3C.
+            // The rate falls to a fifth of itself over the first quarter of the budget, then
+            // linearly to 0: with the linear fall alone the policy still moved fast (KL on the
+            // probes 0.02 nats a second) in minutes 6-15 of 30, where every deep dip of the
+            // runs came (issue 12, docs/training.md, "A learning rate that falls early").
+            // `lr_schedule = [[0.0, 1.0], [1.0, 0.0]]` is the plain linear annealing.
             optimizer: RmsPropConfig {
                 eps: 1e-5,
+                lr_schedule: LrSchedule::new(vec![[0.0, 1.0], [0.25, 0.2], [1.0, 0.0]])
+                    .expect("a valid schedule"),
                 ..RmsPropConfig::default()
             },
             learner: LearnerConfig::default(),
