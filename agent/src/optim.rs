@@ -69,7 +69,10 @@ impl LrSchedule {
                 points[points.len() - 1][0]
             ));
         }
-        if let Some(w) = points.windows(2).find(|w| !(w[1][0] > w[0][0])) {
+        if let Some(w) = points.windows(2).find(|w| {
+            // A NaN fraction compares as nothing: refused like a fall.
+            w[1][0].partial_cmp(&w[0][0]) != Some(std::cmp::Ordering::Greater)
+        }) {
             return Err(format!(
                 "its fractions must rise strictly, got {} then {}",
                 w[0][0], w[1][0]
@@ -87,10 +90,6 @@ impl LrSchedule {
     /// Checks a schedule read from a file (serde does not call [`LrSchedule::new`]).
     pub fn validate(&self) -> Result<(), String> {
         Self::new(self.0.clone()).map(|_| ())
-    }
-
-    pub fn points(&self) -> &[[f64; 2]] {
-        &self.0
     }
 
     /// The factor at `fraction` of the budget (clamped to 0..1; a NaN counts as the start).

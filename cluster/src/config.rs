@@ -255,7 +255,7 @@ impl RunConfig {
         self.optimizer
             .lr_schedule
             .validate()
-            .map_err(|err| ClusterError::Config(format!("optimizer.lr_schedule {err}")))?;
+            .map_err(|err| ClusterError::Config(format!("optimizer.lr_schedule: {err}")))?;
         let kl = self.learner.kl_target;
         if !(kl.is_finite() && kl >= 0.0) {
             return Err(ClusterError::Config(format!(
