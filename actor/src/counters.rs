@@ -94,6 +94,7 @@ impl ActorCounters {
             gradients_sent: self.gradients_sent.load(Ordering::Relaxed),
             runs: self.runs.load(Ordering::Relaxed),
             game_reconnects: self.game_reconnects.load(Ordering::Relaxed),
+            learner_incarnations: self.learner_incarnations.load(Ordering::Relaxed),
             weights_refused: self.weights_refused(),
         }
     }
@@ -106,6 +107,8 @@ pub struct ActorReport {
     pub gradients_sent: u64,
     pub runs: u64,
     pub game_reconnects: u64,
+    /// Learner incarnations whose weights the actor adopted (2 after one learner restart).
+    pub learner_incarnations: u64,
     /// Weights messages refused, by reason.
     pub weights_refused: BTreeMap<String, u64>,
     /// Whether the learner counted the last gradients before the actor left the bus.

@@ -245,7 +245,7 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
     // Checkpoints every 3 s, so a checkpoint exists and the run has gone on past it.
     let learner_flags = ["--checkpoint-minutes", "0.05"];
     let mut learner = run.start_learner("learner", &learner_flags);
-    let actor = run.start_actor("actor", "e2e", 2);
+    let mut actor = run.start_actor("actor", "e2e", 2);
     let session = zenoh_session(&run.endpoint);
     let feed = StatusFeed::subscribe(&session, &run.run);
     feed.wait("both workers training", PATIENCE, |s| {
@@ -306,6 +306,10 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
     // A learner that died and came back is not a stuck session (actor/src/link.rs).
     let said = actor.output();
     assert!(!said.contains("opening a fresh session"), "{said}");
+    // It followed the restarted learner as a second incarnation, and says so when it stops.
+    actor.stop(PATIENCE);
+    let said = actor.output();
+    assert!(said.contains("2 learner incarnations followed"), "{said}");
 }
 
 /// Actor host b's packets are dropped both ways (the links stay up): the learner declares b

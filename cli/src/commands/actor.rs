@@ -91,12 +91,14 @@ pub fn run(args: Args) -> Result<()> {
     };
     drop(local_servers);
     println!(
-        "actor stopped: {} env steps, {} gradients sent ({}), {} runs, {} game reconnects",
+        "actor stopped: {} env steps, {} gradients sent ({}), {} runs, {} game reconnects, \
+         {} learner incarnations followed",
         report.env_steps,
         report.gradients_sent,
         report.drained,
         report.runs,
-        report.game_reconnects
+        report.game_reconnects,
+        report.learner_incarnations
     );
     Ok(())
 }
