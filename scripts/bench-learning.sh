@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The learning benchmark (not a CI test): trains with the defaults on `coast` for MINUTES minutes
 # (default 30), then evaluates the untrained network (same architecture, fresh weights) and the
-# final checkpoint over the same evaluation runs, and prints both with the targets of issue 6:
-# final mean distance per run >= 4x the untrained one's, and final mean speed >= 30 km/h.
+# final checkpoint over the same evaluation runs, and prints both with the targets of issue 12:
+# final mean distance per run >= 4x the untrained one's, and final mean speed >= 50 km/h (the
+# collapse rule and the mean over seeds are scripts/bench-seeds.sh's).
 #
 #   scripts/bench-learning.sh [MINUTES] [extra rally train flags...]
 #
@@ -47,8 +48,8 @@ show("untrained", u)
 show("final", f)
 ratio = f["mean_distance_m"] / u["mean_distance_m"] if u["mean_distance_m"] > 0 else float("inf")
 print(f'distance ratio final/untrained: {ratio:.2f} (target >= 4): {"PASS" if ratio >= 4 else "FAIL"}')
-print(f'final mean speed {f["mean_speed_kmh"]:.1f} km/h (target >= 30): '
-      f'{"PASS" if f["mean_speed_kmh"] >= 30 else "FAIL"}')
+print(f'final mean speed {f["mean_speed_kmh"]:.1f} km/h (target >= 50): '
+      f'{"PASS" if f["mean_speed_kmh"] >= 50 else "FAIL"}')
 rows = list(csv.DictReader(open(f"{run}/metrics.csv")))
 rates = [float(r["env_steps_per_s"]) for r in rows[len(rows) // 2:]]
 if rates:

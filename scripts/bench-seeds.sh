@@ -3,11 +3,11 @@
 # of $SEEDS (0 1 2), scripts/bench-learning.sh MINUTES (default 30) with --seed S and the
 # variant's flags, one run after another on this machine; then one table: per run and per
 # variant (mean and worst over the seeds) the final evaluation (distance per run, speed, hits per
-# km, the ratio to the untrained network's distance), the training rate, the collapse figure
-# (after the first quarter of the budget, the lowest training distance, the mean of the
-# learner's last 50 runs, as a share of its best so far; issue 12's rule: never below 0.5) and
-# the share of the last quarter's training runs that ended stuck (scripts/seeds-summary.py,
-# which also summarises any set of such run folders afterwards).
+# km, the ratio to the untrained network's distance), the training rate, the collapse figures
+# (after the first quarter of the budget, the lowest rolling training distance as a share of its
+# best so far, over the last 50, 100 and 200 runs; issue 12's rule, never below 0.5, judged on
+# the 100-run window) and the share of the last quarter's training runs that ended stuck
+# (scripts/seeds-summary.py, which also summarises any set of such run folders afterwards).
 # The curves of every run go on one picture per figure (`rally plot RUN RUN ... --out`).
 #
 #   scripts/bench-seeds.sh [MINUTES] [extra rally train flags for every run...]

@@ -6,12 +6,17 @@
 Each folder is named ...-<variant>-seed<N> and holds metrics.csv, runs.csv and the evaluations
 eval/untrained and eval/final (scripts/bench-learning.sh). Per run and per variant (mean and
 worst over its seeds): the final evaluation (distance per run, speed, hits per km, the ratio to
-the untrained network's distance), the training rate, the collapse figure (after the first
-quarter of MINUTES, the lowest training distance, the mean of the learner's last 50 runs, as a
-share of its best so far; issue 12's rule: never below 0.5, with the longest stretch it stayed
-below half; and the same figure over a 200-run window, computed from runs.csv, whose noise a
-policy that stopped changing does not bring below 0.5: scripts/rule-noise.py) and the share of
+the untrained network's distance), the training rate, the collapse figures and the share of
 the training runs of the last quarter that ended stuck. Writes OUT_DIR/summary.md and prints it.
+
+The collapse figures: after the first quarter of MINUTES, the lowest rolling training distance
+as a share of its best so far, over three windows: the learner's own (metrics.csv, the mean of
+its last 50 runs, with the longest stretch below half) and the means of the last 100 and 200
+finished runs (runs.csv, taken once a second as the learner takes its own). Issue 12's rule,
+never below half, is judged on the 100-run window (the `collapse` column): the shortest window
+whose own noise does not break it. A policy frozen at a run's late level breaks the rule on the
+50-run window in 1 to 4 of 40 runs by chance alone, on 100 runs in none (lowest 0.58-0.61 at
+worst; scripts/rule-noise.py, docs/training.md "The rule's noise floor").
 """
 import csv
 import json
@@ -41,7 +46,10 @@ def worst_share(rows, minutes):
     return worst, (longest if worst is not None else None)
 
 
-def worst_share_of_window(folder, minutes, window=200):
+RULE_WINDOW = 100  # runs: the window issue 12's rule is judged on (see the module comment)
+
+
+def worst_share_of_window(folder, minutes, window):
     """The collapse figure over the mean of the last `window` finished runs (runs.csv, in the
     order they finished), taken once a second as the learner's status takes its own: after the
     first quarter, the lowest mean / best so far."""
@@ -85,34 +93,39 @@ def main():
             steps=int(rows[-1]["env_steps"]),
             rate=sum(float(r["env_steps_per_s"]) for r in half) / max(len(half), 1),
             share=worst_share(rows, minutes)[0], below=worst_share(rows, minutes)[1],
-            share200=worst_share_of_window(folder, minutes),
+            share100=worst_share_of_window(folder, minutes, RULE_WINDOW),
+            share200=worst_share_of_window(folder, minutes, 200),
             stuck=stuck_share(folder, minutes)))
 
     opt = lambda x, fmt: "n/a" if x is None else format(x, fmt)
+    verdict = lambda x: "n/a" if x is None else ("no" if x >= 0.5 else "COLLAPSE")
     lines = ["| variant | seed | final distance/run (m) | speed (km/h) | hits/km | x untrained | "
-             "lowest/best training distance after 1/4 | longest below half (s) | "
-             "lowest/best, 200-run window | stuck, last 1/4 | env steps | env steps/s |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "lowest/best after 1/4, 50 runs | longest below half (s) | "
+             f"lowest/best, {RULE_WINDOW} runs | lowest/best, 200 runs | collapse | "
+             "stuck, last 1/4 | env steps | env steps/s |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |"]
     for v, rs in by_variant.items():
         for r in sorted(rs, key=lambda r: r["seed"]):
             lines.append(
                 f"| {v} | {r['seed']} | {r['distance']:.1f} | {r['speed']:.1f} | {r['hits']:.2f} | "
                 f"{r['ratio']:.2f} | {opt(r['share'], '.2f')} | {opt(r['below'], '.0f')} | "
-                f"{opt(r['share200'], '.2f')} | {opt(r['stuck'], '.0%')} | "
+                f"{opt(r['share100'], '.2f')} | {opt(r['share200'], '.2f')} | "
+                f"{verdict(r['share100'])} | {opt(r['stuck'], '.0%')} | "
                 f"{r['steps']} | {r['rate']:.0f} |")
     lines += ["", "| variant | seeds | distance/run: mean (worst) | x untrained: mean (worst) | "
-              "speed: mean (worst) | lowest/best: worst | lowest/best, 200 runs: worst | env steps/s: mean |",
-              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+              f"speed: mean (worst) | lowest/best, 50 runs: worst | lowest/best, {RULE_WINDOW} runs: worst | "
+              "lowest/best, 200 runs: worst | seeds that collapse | env steps/s: mean |",
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for v, rs in by_variant.items():
         mean = lambda k: sum(r[k] for r in rs) / len(rs)
         worst = lambda k: min(r[k] for r in rs)
-        shares = [r["share"] for r in rs if r["share"] is not None]
-        shares200 = [r["share200"] for r in rs if r["share200"] is not None]
+        lowest = lambda k: min((r[k] for r in rs if r[k] is not None), default=None)
+        collapsed = sum(r["share100"] is not None and r["share100"] < 0.5 for r in rs)
         lines.append(
             f"| {v} | {len(rs)} | {mean('distance'):.1f} ({worst('distance'):.1f}) | "
             f"{mean('ratio'):.2f} ({worst('ratio'):.2f}) | {mean('speed'):.1f} ({worst('speed'):.1f}) | "
-            f"{opt(min(shares) if shares else None, '.2f')} | "
-            f"{opt(min(shares200) if shares200 else None, '.2f')} | {mean('rate'):.0f} |")
+            f"{opt(lowest('share'), '.2f')} | {opt(lowest('share100'), '.2f')} | "
+            f"{opt(lowest('share200'), '.2f')} | {collapsed} of {len(rs)} | {mean('rate'):.0f} |")
     text = "\n".join(lines)
     open(f"{out}/summary.md", "w").write(text + "\n")
     print(text)
