@@ -49,11 +49,10 @@ def worst_share(rows, minutes):
 RULE_WINDOW = 100  # runs: the window issue 12's rule is judged on (see the module comment)
 
 
-def worst_share_of_window(folder, minutes, window):
-    """The collapse figure over the mean of the last `window` finished runs (runs.csv, in the
-    order they finished), taken once a second as the learner's status takes its own: after the
-    first quarter, the lowest mean / best so far."""
-    runs = list(csv.DictReader(open(f"{folder}/runs.csv")))
+def worst_share_of_window(runs, minutes, window):
+    """The collapse figure over the mean of the last `window` finished runs (runs.csv's rows, in
+    the order they finished), taken once a second as the learner's status takes its own: after
+    the first quarter, the lowest mean / best so far."""
     best, worst, total, second = 0.0, None, 0.0, None
     for i, r in enumerate(runs):
         total += float(r["distance_m"])
@@ -70,9 +69,8 @@ def worst_share_of_window(folder, minutes, window):
     return worst
 
 
-def stuck_share(folder, minutes):
-    """Share of the training runs of the budget's last quarter that ended stuck."""
-    runs = list(csv.DictReader(open(f"{folder}/runs.csv")))
+def stuck_share(runs, minutes):
+    """Share of the training runs (runs.csv's rows) of the budget's last quarter that ended stuck."""
     late = [r for r in runs if float(r["uptime_s"]) >= minutes * 60 * 3 / 4]
     return sum(r["end_reason"] == "stuck" for r in late) / len(late) if late else None
 
@@ -85,6 +83,8 @@ def main():
         fig = lambda which: json.load(open(f"{folder}/eval/{which}/summary.json"))["figures"]
         u, f = fig("untrained"), fig("final")
         rows = list(csv.DictReader(open(f"{folder}/metrics.csv")))
+        runs = list(csv.DictReader(open(f"{folder}/runs.csv")))
+        share, below = worst_share(rows, minutes)
         half = rows[len(rows) // 2:]
         by_variant[variant].append(dict(
             seed=int(seed), distance=f["mean_distance_m"], speed=f["mean_speed_kmh"],
@@ -92,10 +92,10 @@ def main():
             ratio=f["mean_distance_m"] / max(u["mean_distance_m"], 1e-9),
             steps=int(rows[-1]["env_steps"]),
             rate=sum(float(r["env_steps_per_s"]) for r in half) / max(len(half), 1),
-            share=worst_share(rows, minutes)[0], below=worst_share(rows, minutes)[1],
-            share100=worst_share_of_window(folder, minutes, RULE_WINDOW),
-            share200=worst_share_of_window(folder, minutes, 200),
-            stuck=stuck_share(folder, minutes)))
+            share=share, below=below,
+            share100=worst_share_of_window(runs, minutes, RULE_WINDOW),
+            share200=worst_share_of_window(runs, minutes, 200),
+            stuck=stuck_share(runs, minutes)))
 
     opt = lambda x, fmt: "n/a" if x is None else format(x, fmt)
     verdict = lambda x: "n/a" if x is None else ("no" if x >= 0.5 else "COLLAPSE")
