@@ -122,7 +122,7 @@ fn untrained_eval_and_a_bad_speed_limit_are_told_apart() {
     let message = String::from_utf8_lossy(&bad.stderr);
     assert!(message.contains("\"fast\""), "{message}");
     let out = dir.path().join("untrained");
-    rally(&[
+    let printed = rally(&[
         "eval",
         "--checkpoint",
         run.to_str().unwrap(),
@@ -135,6 +135,12 @@ fn untrained_eval_and_a_bad_speed_limit_are_told_apart() {
         out.to_str().unwrap(),
     ]);
     assert_eq!(read_json(&out.join("summary.json"))["figures"]["runs"], 1);
+    // The checkpoint only shapes the fresh network; the first line must not read as if its
+    // weights were evaluated.
+    assert!(
+        printed.contains("evaluating an untrained network shaped as"),
+        "{printed}"
+    );
 }
 
 #[test]

@@ -109,12 +109,7 @@ pub fn run(args: Args) -> Result<()> {
         let stage =
             Arc::new(Stage::load(name).with_context(|| format!("cannot load stage {name:?}"))?);
         let driver = match &policy {
-            Some(policy) => format!(
-                "{} ({label}, {}, action repeat {})",
-                policy.file.display(),
-                policy.model.id(),
-                config.action_repeat
-            ),
+            Some(policy) => describe(policy, &label, args.untrained, config.action_repeat),
             None => "the expert driver".to_string(),
         };
         println!(
@@ -150,6 +145,28 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The network an evaluation drives, as its first line names it: with `--untrained` a fresh
+/// network of the checkpoint's architecture, not the checkpoint's weights.
+fn describe(
+    policy: &rally_cluster::policy::Policy,
+    label: &str,
+    untrained: bool,
+    action_repeat: u32,
+) -> String {
+    let model = policy.model.id();
+    if untrained {
+        format!(
+            "an untrained network shaped as {} ({model}, action repeat {action_repeat})",
+            policy.file.display()
+        )
+    } else {
+        format!(
+            "{} ({label}, {model}, action repeat {action_repeat})",
+            policy.file.display()
+        )
+    }
+}
+
 /// `rally eval --game`: each server, on each stage the track names (or its default one).
 fn on_game_servers(
     args: &Args,
@@ -171,10 +188,8 @@ fn on_game_servers(
                 stage
             };
             println!(
-                "evaluating {} ({label}, {}, action repeat {}) on the game server {addr}, {shown}: {} runs, start {:?}",
-                policy.file.display(),
-                policy.model.id(),
-                config.action_repeat,
+                "evaluating {} on the game server {addr}, {shown}: {} runs, start {:?}",
+                describe(policy, label, args.untrained, config.action_repeat),
                 config.runs,
                 args.respawn,
             );
