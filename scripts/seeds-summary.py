@@ -47,6 +47,12 @@ def worst_share(rows, minutes):
 
 
 RULE_WINDOW = 100  # runs: the window issue 12's rule is judged on (see the module comment)
+RULE_SHARE = 0.5  # the rule: never below this share of the best so far
+
+
+def collapses(share):
+    """Whether a run's lowest share on the rule's window breaks issue 12's rule."""
+    return share is not None and share < RULE_SHARE
 
 
 def worst_share_of_window(runs, minutes, window):
@@ -98,7 +104,7 @@ def main():
             stuck=stuck_share(runs, minutes)))
 
     opt = lambda x, fmt: "n/a" if x is None else format(x, fmt)
-    verdict = lambda x: "n/a" if x is None else ("no" if x >= 0.5 else "COLLAPSE")
+    verdict = lambda x: "n/a" if x is None else ("COLLAPSE" if collapses(x) else "no")
     lines = ["| variant | seed | final distance/run (m) | speed (km/h) | hits/km | x untrained | "
              "lowest/best after 1/4, 50 runs | longest below half (s) | "
              f"lowest/best, {RULE_WINDOW} runs | lowest/best, 200 runs | collapse | "
@@ -120,7 +126,7 @@ def main():
         mean = lambda k: sum(r[k] for r in rs) / len(rs)
         worst = lambda k: min(r[k] for r in rs)
         lowest = lambda k: min((r[k] for r in rs if r[k] is not None), default=None)
-        collapsed = sum(r["share100"] is not None and r["share100"] < 0.5 for r in rs)
+        collapsed = sum(collapses(r["share100"]) for r in rs)
         lines.append(
             f"| {v} | {len(rs)} | {mean('distance'):.1f} ({worst('distance'):.1f}) | "
             f"{mean('ratio'):.2f} ({worst('ratio'):.2f}) | {mean('speed'):.1f} ({worst('speed'):.1f}) | "
