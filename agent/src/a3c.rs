@@ -32,7 +32,7 @@
 //! Sums over steps, not means (as in Mnih et al.'s accumulated gradients): every env step weighs
 //! the same whatever the rollout's length. The gradient of `total` is then clipped to a global
 //! L2 norm of `max_grad_norm` (PyTorch's `clip_grad_norm_`: scaled by
-//! `max_norm / (norm + 1e-6)` when that is below 1).
+//! `max_norm / (norm + 1e-6)` when that is below 1); `max_grad_norm` 0 leaves it as it is.
 
 use tch::{Kind, Tensor};
 
@@ -50,7 +50,8 @@ pub struct A3cConfig {
     pub t_max: usize,
     pub entropy_beta: f64,
     pub value_loss_coef: f64,
-    /// Global L2 norm the gradients are clipped to.
+    /// Global L2 norm the gradients are clipped to; 0: not clipped, so a gradient's size
+    /// reaches the optimizer (RMSProp divides each parameter's by its own running RMS).
     pub max_grad_norm: f64,
     /// A run cut short by a clock (the game's time limit) bootstraps its last rollout from
     /// V(s_T) like any other rollout: the state was not terminal. Off: every end of a run
@@ -391,7 +392,12 @@ pub fn compute_batch_gradients(
             })
             .collect(),
     };
-    let grad_norm = grads.clip_global_norm_(config.max_grad_norm);
+    let clips = config.max_grad_norm > 0.0;
+    let grad_norm = if clips {
+        grads.clip_global_norm_(config.max_grad_norm)
+    } else {
+        grads.global_norm()
+    };
     if !grad_norm.is_finite() {
         return Err(AgentError::NonFinite {
             what: "gradient norm",
@@ -407,7 +413,7 @@ pub fn compute_batch_gradients(
         total: total_value as f32,
         grad_norm: grad_norm as f32,
         // The same test as `clip_global_norm_`'s.
-        clipped: config.max_grad_norm / (grad_norm + 1e-6) < 1.0,
+        clipped: clips && config.max_grad_norm / (grad_norm + 1e-6) < 1.0,
         steps: n as u32,
         return_sum: sum(&returns),
         return_sq_sum: sum(&returns.square()),

@@ -225,6 +225,14 @@ fn clipping_and_errors() {
     let (mut sum, _, _) = compute_gradients(&mut model, &rollout, &loose).unwrap();
     let norm = sum.global_norm();
     assert!((norm - stats.grad_norm as f64).abs() < 1e-3 * norm);
+    // max_grad_norm 0: not clipped at all (not scaled to nothing).
+    let off = A3cConfig {
+        max_grad_norm: 0.0,
+        ..Default::default()
+    };
+    let (whole, whole_stats, _) = compute_gradients(&mut model, &rollout, &off).unwrap();
+    assert!((whole.global_norm() - norm).abs() < 1e-3 * norm);
+    assert!(!whole_stats.clipped && stats.clipped);
     sum.add_(&grads).unwrap();
     assert!(sum.global_norm() > norm);
 

@@ -240,6 +240,12 @@ impl RunConfig {
                 "a3c.reward_scale must be a positive number, got {scale}"
             )));
         }
+        let clip = self.a3c.max_grad_norm;
+        if !(clip.is_finite() && clip >= 0.0) {
+            return Err(ClusterError::Config(format!(
+                "a3c.max_grad_norm must be 0 (not clipped) or a positive L2 norm, got {clip}"
+            )));
+        }
         let lambda = self.a3c.gae_lambda;
         if !(0.0..=1.0).contains(&lambda) {
             return Err(ClusterError::Config(format!(
@@ -428,6 +434,10 @@ mod tests {
         config.a3c.gae_lambda = 1.5;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("a3c.gae_lambda"), "{err}");
+        config.a3c.gae_lambda = 1.0;
+        config.a3c.max_grad_norm = -40.0;
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("a3c.max_grad_norm"), "{err}");
         let mut config = RunConfig::default();
         config.actor.crash_penalty = -1.0;
         let err = config.validate().unwrap_err().to_string();
