@@ -45,6 +45,13 @@ impl Default for RunConfig {
                 t_max: 20,
                 // A clock is not a crash: bootstrap there (issue 12; the game's limit is 20 min).
                 bootstrap_at_time_limit: true,
+                // The critic's loss at a fifth of the paper's weight (0.1, not 0.5). RMSProp
+                // divides each parameter's gradient by its own running RMS, so the value head
+                // learns as before; what the weight sets is the critic's share of the gradient
+                // on the features both heads share, and with 0.5 the runs' deep dips began with
+                // both heads failing at once (issue 12, docs/training.md, "A lighter critic").
+                // `value_loss_coef = 0.5` is the paper's plain A3C.
+                value_loss_coef: 0.1,
                 ..A3cConfig::default()
             },
             // RMSProp's eps 1e-5 instead of Mnih et al.'s 0.1 (inside the square root): with 0.1
@@ -234,28 +241,45 @@ impl RunConfig {
         if self.a3c.t_max == 0 {
             return Err(ClusterError::Config("a3c.t_max must be at least 1".into()));
         }
-        let scale = self.a3c.reward_scale;
-        if !(scale.is_finite() && scale > 0.0) {
-            return Err(ClusterError::Config(format!(
-                "a3c.reward_scale must be a positive number, got {scale}"
-            )));
-        }
-        let clip = self.a3c.max_grad_norm;
-        if !(clip.is_finite() && clip >= 0.0) {
-            return Err(ClusterError::Config(format!(
-                "a3c.max_grad_norm must be 0 (not clipped) or a positive L2 norm, got {clip}"
-            )));
+        // The A3C weights and scales: finite, positive, or 0 where 0 means "off".
+        let a3c = &self.a3c;
+        for (key, value, zero_is_off, meaning) in [
+            ("reward_scale", a3c.reward_scale, false, "a positive number"),
+            (
+                "max_grad_norm",
+                a3c.max_grad_norm,
+                true,
+                "0 (not clipped) or a positive L2 norm",
+            ),
+            (
+                "value_loss_coef",
+                a3c.value_loss_coef,
+                false,
+                "a positive weight on the critic's loss",
+            ),
+            (
+                "entropy_beta",
+                a3c.entropy_beta,
+                true,
+                "0 (no bonus) or a positive weight",
+            ),
+            (
+                "huber_delta",
+                a3c.huber_delta,
+                false,
+                "a positive number of return units",
+            ),
+        ] {
+            if !(value.is_finite() && (value > 0.0 || (zero_is_off && value == 0.0))) {
+                return Err(ClusterError::Config(format!(
+                    "a3c.{key} must be {meaning}, got {value}"
+                )));
+            }
         }
         let lambda = self.a3c.gae_lambda;
         if !(0.0..=1.0).contains(&lambda) {
             return Err(ClusterError::Config(format!(
                 "a3c.gae_lambda must be 0 to 1 (1: the paper's n-step returns), got {lambda}"
-            )));
-        }
-        let delta = self.a3c.huber_delta;
-        if !(delta.is_finite() && delta > 0.0) {
-            return Err(ClusterError::Config(format!(
-                "a3c.huber_delta must be a positive number of return units, got {delta}"
             )));
         }
         self.optimizer
@@ -370,6 +394,7 @@ mod tests {
         );
         assert_eq!(config.a3c.gamma, 0.9);
         assert_eq!(config.a3c.t_max, 20, "not the crate's 5");
+        assert_eq!(config.a3c.value_loss_coef, 0.1, "not the crate's 0.5");
         assert_eq!(config.actor, defaults.actor);
     }
 
@@ -406,6 +431,17 @@ mod tests {
         config.a3c.reward_scale = 0.0;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("a3c.reward_scale"), "{err}");
+        for (coef, beta) in [(0.0, 0.01), (f64::NAN, 0.01), (0.1, -0.01)] {
+            let mut config = RunConfig::default();
+            (config.a3c.value_loss_coef, config.a3c.entropy_beta) = (coef, beta);
+            let err = config.validate().unwrap_err().to_string();
+            let key = if beta < 0.0 {
+                "a3c.entropy_beta"
+            } else {
+                "a3c.value_loss_coef"
+            };
+            assert!(err.contains(key), "{err}");
+        }
         let mut config = RunConfig::default();
         config.a3c.huber_delta = f64::NAN;
         let err = config.validate().unwrap_err().to_string();
