@@ -46,8 +46,8 @@ impl Default for RunConfig {
                 // A clock is not a crash: bootstrap there (issue 12; the game's limit is 20 min).
                 bootstrap_at_time_limit: true,
                 // The critic's loss at a fifth of the paper's weight (0.1, not 0.5). RMSProp
-                // divides each parameter's gradient by its own running RMS, so the value head
-                // learns as before; what the weight sets is the critic's share of the gradient
+                // divides each parameter's gradient by its own running RMS (the value head's is far
+                // above eps), so the head's own step does not depend on the weight; what the weight sets is the critic's share of the gradient
                 // on the features both heads share, and with 0.5 the runs' deep dips began with
                 // both heads failing at once (issue 12, docs/training.md, "A lighter critic").
                 // `value_loss_coef = 0.5` is the paper's plain A3C.
