@@ -17,7 +17,8 @@ Usage: deploy/remote-actor.sh --learner HOST[:PORT] [options] [-- more rally act
   --config FILE          the run's config.toml (the model must match the learner's)
   --zenoh-config FILE    zenoh json5 config (TLS certificates, user/password: docs/deploy.md)
   --first-port PORT      loopback port of the first game server (default 9000)
-  --track NAME           stage the games serve (default coast)
+  --track SPEC           stages the workers drive (a track spec: coast, training, ...;
+                         default: the config's [actor] stage, else coast)
   --log-dir DIR          where the game servers' logs go (default: a new folder in /tmp)
 
 The rally binary is $RALLY if set, else `rally` on PATH, else target/release/rally.
@@ -28,7 +29,7 @@ USAGE
 die() { echo "remote-actor: $*" >&2; exit 1; }
 
 learner="" workers="" name="" run="" config="" zenoh_config=""
-first_port=9000 track=coast log_dir=""
+first_port=9000 track="" log_dir=""
 extra=()
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -76,8 +77,15 @@ else
 fi
 host=${address%:*} port=${address##*:}
 host=${host#[} host=${host%]}
-timeout 5 bash -c "exec 3<>/dev/tcp/$host/$port" 2>/dev/null ||
-    die "cannot reach the learner at $host:$port (is it running with --listen tcp/0.0.0.0:$port, is the port open?)"
+# Only a TCP endpoint can be probed from bash; QUIC (and UDP) run over UDP, where nothing
+# answers a probe: the actor itself says when it cannot join (rally actor's endpoint errors).
+case "$endpoint" in
+    tcp/*)
+        timeout 5 bash -c "exec 3<>/dev/tcp/$host/$port" 2>/dev/null ||
+            die "cannot reach the learner at $host:$port (is it running with --listen tcp/0.0.0.0:$port, is the port open?)"
+        ;;
+    *) echo "remote-actor: not probing $endpoint (only tcp/ endpoints can be probed); the actor reports if it cannot join" ;;
+esac
 
 port_answers() { timeout 1 bash -c "exec 3<>/dev/tcp/127.0.0.1/$1" 2>/dev/null; }
 for ((i = 0; i < workers; i++)); do
@@ -101,7 +109,9 @@ trap cleanup EXIT INT TERM
 games=()
 for ((i = 0; i < workers; i++)); do
     addr=127.0.0.1:$((first_port + i))
-    "$rally" game --listen "$addr" --track "$track" >"$log_dir/game-$i.log" 2>&1 &
+    # Each session names its stage (the actor's track spec), so the server's own default
+    # stage only matters to clients that name none.
+    "$rally" game --listen "$addr" >"$log_dir/game-$i.log" 2>&1 &
     pids+=($!)
     games+=(--game "$addr")
 done
@@ -115,7 +125,9 @@ for ((i = 0; i < workers; i++)); do
 done
 echo "remote-actor: $workers game servers on 127.0.0.1:$first_port.. (logs in $log_dir); actor -> $endpoint"
 
-args=(actor --connect "$endpoint" --workers "$workers" --name "${name:-$(hostname)}" --track "$track")
+args=(actor --connect "$endpoint" --workers "$workers" --name "${name:-$(hostname)}")
+# Without --track the config's [actor] stage decides (coast without a config).
+[ -z "$track" ] || args+=(--track "$track")
 [ -z "$run" ] || args+=(--run "$run")
 [ -z "$config" ] || args+=(--config "$config")
 [ -z "$zenoh_config" ] || args+=(--zenoh-config "$zenoh_config")
