@@ -11,9 +11,11 @@ use crate::ActorError;
 use rally_agent::ModelConfig;
 use rally_bus::zenoh::handlers::{RingChannel, RingChannelHandler};
 use rally_bus::zenoh::pubsub::Subscriber;
-use rally_bus::zenoh::sample::{Sample, SampleKind};
+use rally_bus::zenoh::sample::Sample;
 use rally_bus::zenoh::Wait;
-use rally_bus::{query_latest_weights, zenoh_error, DropLog, Incarnation, Keys, Session};
+use rally_bus::{
+    query_latest_weights, zenoh_error, DropLog, Incarnation, Keys, LiveLearners, Session,
+};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -39,24 +41,30 @@ pub fn spawn(
         .wait()
         .map_err(|err| zenoh_error("declare_subscriber", &weights_key, err))?;
     // A learner (re)appearing is asked for its weights at once, instead of waiting for its next
-    // put, which it makes only when its version moves. The link watchdog learns whether one is
+    // put, which it makes only when its version moves. The tokens are also the guard's
+    // evidence of which learners are alive, and the link watchdog learns whether one is
     // present (`history`: a token declared before this subscriber counts as appearing).
     let learner_appeared = Arc::new(AtomicBool::new(false));
     let appeared = learner_appeared.clone();
     let watched = receipts.clone();
-    let learner_watch = session
-        .liveliness()
-        .declare_subscriber(keys.alive_learner())
-        .history(true)
-        .callback(move |sample| {
-            let present = sample.kind() == SampleKind::Put;
-            watched.link.learner_present(present, Instant::now());
-            if present {
-                appeared.store(true, Ordering::Relaxed);
-            }
-        })
-        .wait()
-        .map_err(|err| zenoh_error("declare liveliness subscriber", &keys.alive_learner(), err))?;
+    let run = keys.prefix().to_string();
+    let (learners_alive, learner_watch) = LiveLearners::watch(session, keys, move |change| {
+        watched
+            .link
+            .learner_present(!change.live.is_empty(), Instant::now());
+        if change.alive {
+            appeared.store(true, Ordering::Relaxed);
+        }
+        if change.alive && change.live.len() > 1 {
+            let live: Vec<String> = change.live.iter().map(|id| format!("{id:016x}")).collect();
+            tracing::error!(
+                "{} learners are alive under {run} (incarnations {}): one run name, one \
+                 learner; this actor keeps the one it follows and refuses the others' weights",
+                live.len(),
+                live.join(", ")
+            );
+        }
+    })?;
     let receiver = Receiver {
         session: session.clone(),
         keys: keys.clone(),
@@ -67,6 +75,7 @@ pub fn spawn(
         shutdown: shutdown.clone(),
         subscriber,
         _learner_watch: learner_watch,
+        learners_alive,
         learner_appeared,
     };
     std::thread::Builder::new()
@@ -89,6 +98,7 @@ struct Receiver {
     shutdown: CancellationToken,
     subscriber: Subscriber<RingChannelHandler<Sample>>,
     _learner_watch: Subscriber<()>,
+    learners_alive: LiveLearners,
     learner_appeared: Arc<AtomicBool>,
 }
 
@@ -165,7 +175,7 @@ impl Receiver {
         held: &mut Option<Held>,
         drops: &mut DropLog<WeightsRefusal>,
     ) {
-        match guard.check(bytes, *held, source) {
+        match guard.check(bytes, *held, source, &self.learners_alive) {
             Ok(Verdict::Adopt(weights)) => {
                 let Some(incarnation) = Incarnation::of_weights(&weights) else {
                     return; // the guard refuses these

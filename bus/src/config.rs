@@ -49,11 +49,20 @@ impl BusConfig {
     /// Opens a zenoh session with this configuration (blocking; callable from any thread).
     pub fn open(&self) -> Result<zenoh::Session, BusError> {
         let config = self.to_zenoh()?;
-        zenoh::open(config).wait().map_err(|err| BusError::Open {
+        let session = zenoh::open(config).wait().map_err(|err| BusError::Open {
             listen: self.listen.clone(),
             connect: self.connect.clone(),
             reason: one_line(&err),
-        })
+        })?;
+        // The bound endpoints, so that a listener on port 0 (the OS's choice, never a probed
+        // port that another process may take meanwhile) can be found: tests and scripts read
+        // this line.
+        tracing::info!(
+            "zenoh session {} listening on {}",
+            session.info().zid().wait(),
+            crate::listen_locators(&session).join(" ")
+        );
+        Ok(session)
     }
 }
 

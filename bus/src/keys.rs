@@ -1,6 +1,6 @@
 //! The key space of one run: everything lives under `rally/<run>/`.
 
-use crate::BusError;
+use crate::{BusError, Incarnation};
 
 /// The keys of one run (docs/bus.md lists them with their payloads and QoS).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -83,9 +83,27 @@ impl Keys {
         format!("{}/status", self.prefix)
     }
 
-    /// Liveliness token of the learner.
-    pub fn alive_learner(&self) -> String {
-        format!("{}/alive/learner", self.prefix)
+    /// Liveliness token of one learner process, named by its incarnation (16 hex digits): an
+    /// actor follows weights of an incarnation only while this token is alive.
+    pub fn alive_learner(&self, incarnation: Incarnation) -> String {
+        format!("{}/alive/learner/{incarnation}", self.prefix)
+    }
+
+    /// Every learner's liveliness token (actors watch it; a learner watches it for a second
+    /// learner under the same run name).
+    pub fn all_alive_learners(&self) -> String {
+        format!("{}/alive/learner/*", self.prefix)
+    }
+
+    /// The incarnation id in an `alive/learner/<incarnation>` key of this run.
+    pub fn learner_of_alive_key(&self, key: &str) -> Option<u64> {
+        let hex = key
+            .strip_prefix(&self.prefix)?
+            .strip_prefix("/alive/learner/")?;
+        (hex.len() == 16)
+            .then(|| u64::from_str_radix(hex, 16).ok())
+            .flatten()
+            .filter(|&id| id != 0)
     }
 
     /// Liveliness token of one actor process.
@@ -151,6 +169,22 @@ mod tests {
         );
         assert_eq!(keys.actor_of_alive_key("rally/other/alive/actor/x"), None);
         assert_eq!(keys.actor_of_alive_key("rally/coast-1/alive/learner"), None);
+        let learner = Incarnation {
+            id: 0xab,
+            started_unix_ns: 1,
+        };
+        let token = keys.alive_learner(learner);
+        assert_eq!(token, "rally/coast-1/alive/learner/00000000000000ab");
+        assert_eq!(keys.learner_of_alive_key(&token), Some(0xab));
+        for bad in [
+            "rally/coast-1/alive/learner",
+            "rally/coast-1/alive/learner/ab",
+            "rally/coast-1/alive/learner/000000000000000g",
+            "rally/coast-1/alive/learner/0000000000000000",
+            "rally/other/alive/learner/00000000000000ab",
+        ] {
+            assert_eq!(keys.learner_of_alive_key(bad), None, "{bad}");
+        }
     }
 
     #[test]

@@ -8,6 +8,7 @@ mod drops;
 mod error;
 mod incarnation;
 mod keys;
+mod learners;
 mod publish;
 mod status;
 
@@ -16,6 +17,7 @@ pub use drops::{DropLog, DropReason};
 pub use error::{one_line, zenoh_error, BusError};
 pub use incarnation::{unix_ns, Incarnation};
 pub use keys::{is_key_chunk, Keys};
+pub use learners::{listen_locators, LearnerChange, LiveLearners};
 pub use publish::{put_lossy, put_reliable, put_urgent, query_latest_weights};
 /// Averages over a window of finished runs: one definition, in the records crate.
 pub use rally_records::{DrivingFigures, LearningFigures, LearningSums};

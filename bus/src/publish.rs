@@ -91,15 +91,15 @@ mod tests {
 
     #[test]
     fn two_peers_exchange_a_reliable_put() {
-        let port = free_port();
+        // Port 0: the OS picks, and the session says which (no probe-and-release race).
         let learner = BusConfig {
-            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            listen: vec!["tcp/127.0.0.1:0".into()],
             ..Default::default()
         }
         .open()
         .unwrap();
         let actor = BusConfig {
-            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            connect: crate::listen_locators(&learner),
             ..Default::default()
         }
         .open()
@@ -118,13 +118,5 @@ mod tests {
         };
         assert_eq!(received.key_expr().as_str(), "rally/t/grads/a/0");
         assert_eq!(received.payload().to_bytes().as_ref(), payload.as_slice());
-    }
-
-    fn free_port() -> u16 {
-        std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port()
     }
 }

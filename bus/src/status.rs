@@ -43,7 +43,8 @@ pub struct Status {
     /// The same by stage, generated stages as one family (`generated`): the most recent runs
     /// of each.
     pub by_stage: BTreeMap<String, DrivingFigures>,
-    /// Seconds since this learner process started.
+    /// Seconds of training, the run's sessions together (a resumed learner goes on from its
+    /// checkpoint's): the clock of the time budget.
     pub uptime_s: f64,
     /// The learning diagnostics of the gradients applied in the last interval (losses, entropy,
     /// gradient norms, the critic's explained variance); none when none carried them.
@@ -68,6 +69,16 @@ pub struct Status {
     pub update_norm_max: f64,
     /// The share of the last interval's updates whose step `max_update_norm` shortened.
     pub update_capped_share: f64,
+    /// Workers (`<actor>/<worker>`) whose latest gradients were computed on another learner
+    /// incarnation's weights and so dropped (`other_incarnation`), with that incarnation (16
+    /// hex digits); a worker leaves the map with its next applied gradient. Empty in a healthy
+    /// run except for a moment after a learner restart: an entry that stays means actors follow
+    /// another learner (docs/reliability.md).
+    pub following_other_incarnation: BTreeMap<String, String>,
+    /// Other learner incarnations whose liveliness token is alive under this run name: two
+    /// learners on one run is a mistake (each drops the other's actors' gradients); empty when
+    /// this is the only one.
+    pub other_learners_alive: Vec<String>,
 }
 
 /// The sequence numbers (`Gradients.sequence`) of one worker's messages as one learner process

@@ -15,6 +15,9 @@ pub struct Dropped {
     pub detail: String,
     /// The message's `Gradients.sequence` (0 when it did not decode).
     pub sequence: u64,
+    /// The learner incarnation whose weights the message was computed on (0: none, or it did
+    /// not decode): the status names it for `other_incarnation` drops.
+    pub incarnation: u64,
 }
 
 impl Dropped {
@@ -23,6 +26,7 @@ impl Dropped {
             reason,
             detail: detail.into(),
             sequence: 0,
+            incarnation: 0,
         }
     }
 }
@@ -47,9 +51,10 @@ pub fn check_and_apply(
 ) -> Result<Applied, Dropped> {
     let grads = Gradients::decode(bytes)
         .map_err(|err| Dropped::new(DropReason::Malformed, err.to_string()))?;
-    let sequence = grads.sequence;
+    let (sequence, computed_on) = (grads.sequence, grads.incarnation);
     check_decoded(trainer, incarnation, grads, max_staleness).map_err(|dropped| Dropped {
         sequence,
+        incarnation: computed_on,
         ..dropped
     })
 }

@@ -11,7 +11,7 @@ use rally_bus::zenoh::pubsub::Subscriber;
 use rally_bus::zenoh::query::Queryable;
 use rally_bus::zenoh::sample::{Sample, SampleKind};
 use rally_bus::zenoh::Wait;
-use rally_bus::{zenoh_error, Keys, RunStats, Session};
+use rally_bus::{zenoh_error, Incarnation, Keys, LiveLearners, RunStats, Session};
 use std::collections::BTreeSet;
 use std::sync::{Arc, Mutex};
 
@@ -26,6 +26,9 @@ pub struct Listeners {
     pub grads: Subscriber<FifoChannelHandler<Sample>>,
     pub actors_alive: Arc<Mutex<BTreeSet<String>>>,
     pub recent_runs: Arc<Mutex<RecentRuns>>,
+    /// Every learner token of the run, this one's included.
+    pub learners_alive: LiveLearners,
+    _learners: Subscriber<()>,
     _queryable: Queryable<()>,
     _alive: Subscriber<()>,
     _stats: Subscriber<()>,
@@ -36,8 +39,10 @@ impl Listeners {
         session: &Session,
         keys: &Keys,
         config: &LearnerConfig,
+        incarnation: Incarnation,
         latest: LatestWeights,
     ) -> Result<Listeners, LearnerError> {
+        let (learners_alive, learners) = watch_learners(session, keys, incarnation)?;
         let queryable = answer_weights_queries(session, keys, latest)?;
         let actors_alive: Arc<Mutex<BTreeSet<String>>> = Arc::default();
         let alive = track_actors(session, keys, actors_alive.clone())?;
@@ -48,21 +53,52 @@ impl Listeners {
             .with(FifoChannel::new(config.gradient_queue.max(1)))
             .wait()
             .map_err(|err| zenoh_error("declare_subscriber", &keys.all_grads(), err))?;
+        // The token names the incarnation: actors follow weights of an incarnation only while its
+        // token is alive (actor/src/guard.rs).
+        let token_key = keys.alive_learner(incarnation);
         let token = session
             .liveliness()
-            .declare_token(keys.alive_learner())
+            .declare_token(&token_key)
             .wait()
-            .map_err(|err| zenoh_error("declare liveliness token", &keys.alive_learner(), err))?;
+            .map_err(|err| zenoh_error("declare liveliness token", &token_key, err))?;
         Ok(Listeners {
             _token: token,
             grads,
             actors_alive,
             recent_runs,
+            learners_alive,
+            _learners: learners,
             _queryable: queryable,
             _alive: alive,
             _stats: stats,
         })
     }
+}
+
+/// Watches the run's learner tokens and says so, as an error, when another learner than this
+/// one is alive: two learners under one run name each drop the gradients of the actors that
+/// follow the other.
+fn watch_learners(
+    session: &Session,
+    keys: &Keys,
+    me: Incarnation,
+) -> Result<(LiveLearners, Subscriber<()>), LearnerError> {
+    let run = keys.prefix().to_string();
+    Ok(LiveLearners::watch(session, keys, move |change| {
+        if change.id == me.id {
+            return;
+        }
+        let other = format!("{:016x}", change.id);
+        if change.alive {
+            tracing::error!(
+                "another learner is alive under {run}: incarnation {other} (this one is {me}); \
+                 two learners on one run name each drop the gradients of the actors following \
+                 the other: stop one of them"
+            );
+        } else {
+            tracing::info!("the other learner {other} under {run} is gone");
+        }
+    })?)
 }
 
 /// Answers `weights` queries with the newest published bytes.

@@ -27,6 +27,10 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use tokio_util::sync::CancellationToken;
 
+/// How long a worker stays in the status's `following_other_incarnation` after its last
+/// gradient of another incarnation.
+const FOLLOWING_OTHER_FOR: Duration = Duration::from_secs(30);
+
 /// What a learner did, returned when it stops.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LearnerReport {
@@ -39,6 +43,9 @@ pub struct LearnerReport {
     pub checkpoint: Option<PathBuf>,
     /// This process's incarnation (in its weights and status).
     pub incarnation: Incarnation,
+    /// Whether it stopped because the run's budget was spent (`stop_at_budget`), not because
+    /// it was told to.
+    pub budget_spent: bool,
 }
 
 /// Runs the learner until `shutdown` is cancelled, on the calling thread (which then owns the
@@ -63,10 +70,15 @@ pub fn run(
         }
     };
     let mut learner = Learner::start(session, keys, trainer, config, run_dir)?;
-    while !shutdown.is_cancelled() {
+    let mut budget_spent = false;
+    while !shutdown.is_cancelled() && !budget_spent {
         learner.step()?;
+        budget_spent = config.stop_at_budget && learner.budget_spent();
     }
-    learner.finish()
+    if budget_spent {
+        tracing::info!("the run's budget is spent");
+    }
+    learner.finish(budget_spent)
 }
 
 /// The learner between start and shutdown.
@@ -84,7 +96,12 @@ struct Learner<'a> {
     sequences: Sequences,
     totals: Totals,
     window: Window,
+    /// Workers whose latest gradients were of another incarnation: which, and when the last
+    /// came (the status's `following_other_incarnation`).
+    following_other: BTreeMap<String, (u64, Instant)>,
     started: Instant,
+    /// Training time of the run's earlier sessions (from the checkpoint resumed), ms.
+    earlier_train_ms: u64,
     last_status: Instant,
     /// The learning rate's scale from the workers' probes (off unless `kl_target` is set).
     kl_control: KlControl,
@@ -103,7 +120,7 @@ impl<'a> Learner<'a> {
         let incarnation = Incarnation::draw();
         let weights_interval = Duration::from_millis(config.weights_interval_ms);
         let weights = WeightsPublisher::new(keys, incarnation, weights_interval, &trainer);
-        let listeners = Listeners::declare(session, keys, config, weights.latest())?;
+        let listeners = Listeners::declare(session, keys, config, incarnation, weights.latest())?;
         let records = Records::open(run_dir)?;
         tracing::info!(
             model = trainer.model_id(),
@@ -120,6 +137,7 @@ impl<'a> Learner<'a> {
             incarnation,
             window: Window::new(&trainer),
             last_checkpoint: (Instant::now(), trainer.version()),
+            earlier_train_ms: trainer.train_ms(),
             trainer,
             listeners,
             weights,
@@ -127,6 +145,7 @@ impl<'a> Learner<'a> {
             drops: DropLog::new("gradients", Duration::from_secs(5)),
             sequences: Sequences::default(),
             totals: Totals::default(),
+            following_other: BTreeMap::new(),
             started: Instant::now(),
             last_status: Instant::now(),
             kl_control: KlControl::new(config.kl_target),
@@ -155,15 +174,29 @@ impl<'a> Learner<'a> {
         self.checkpoint_if_due()
     }
 
-    /// Time-based learning-rate annealing over `anneal_minutes` of this process, times the KL
+    /// Time-based learning-rate annealing over `anneal_minutes` of training, times the KL
     /// control's scale.
     fn anneal(&mut self) {
         let mut scale = self.kl_control.scale();
         if self.config.anneal_minutes > 0.0 {
-            let spent = self.started.elapsed().as_secs_f64() / (self.config.anneal_minutes * 60.0);
+            let spent = self.train_seconds() / (self.config.anneal_minutes * 60.0);
             scale *= self.trainer.lr_schedule().factor(spent);
         }
         self.trainer.set_lr_scale(scale);
+    }
+
+    /// Whether the budget the learning rate is annealed over (`anneal_minutes` of training,
+    /// the optimizer's `anneal_env_steps`) is spent; never without one.
+    fn budget_spent(&self) -> bool {
+        let minutes = self.config.anneal_minutes;
+        let steps = self.trainer.step_budget();
+        (minutes > 0.0 && self.train_seconds() >= minutes * 60.0)
+            || (steps > 0 && self.trainer.env_steps() >= steps)
+    }
+
+    /// Seconds trained over the run's sessions: this one's and those before a resume.
+    fn train_seconds(&self) -> f64 {
+        self.earlier_train_ms as f64 / 1000.0 + self.started.elapsed().as_secs_f64()
     }
 
     fn take_gradients(&mut self, sample: &Sample) {
@@ -191,6 +224,7 @@ impl<'a> Learner<'a> {
         self.acknowledge(source, sequence);
         match result {
             Ok(applied) => {
+                self.following_other.remove(worker);
                 self.totals.updates_applied += 1;
                 *self
                     .totals
@@ -203,6 +237,18 @@ impl<'a> Learner<'a> {
                 if dropped.reason == DropReason::OtherIncarnation {
                     // The sender has not seen our weights yet: send them again.
                     self.weights.want();
+                    let first = self
+                        .following_other
+                        .insert(worker.to_string(), (dropped.incarnation, Instant::now()))
+                        .is_none_or(|(before, _)| before != dropped.incarnation);
+                    if first {
+                        tracing::warn!(
+                            "{worker} follows learner incarnation {:016x}, not this one ({}): \
+                             its gradients are dropped until it takes this learner's weights",
+                            dropped.incarnation,
+                            self.incarnation
+                        );
+                    }
                 }
                 self.drops.record(dropped.reason, source, &dropped.detail);
             }
@@ -263,7 +309,7 @@ impl<'a> Learner<'a> {
                 .lock()
                 .map(|runs| runs.figures_by_stage())
                 .unwrap_or_default(),
-            uptime_s: self.started.elapsed().as_secs_f64(),
+            uptime_s: self.train_seconds(),
             learning: self.window.learning(self.trainer.action_classes()),
             learning_rate: self.trainer.learning_rate(),
             max_staleness: rates.max_staleness,
@@ -273,11 +319,27 @@ impl<'a> Learner<'a> {
             update_norm_mean: rates.update_norm_mean,
             update_norm_max: rates.update_norm_max,
             update_capped_share: rates.update_capped_share,
+            following_other_incarnation: self
+                .following_other
+                .iter()
+                .map(|(worker, (id, _))| (worker.clone(), format!("{id:016x}")))
+                .collect(),
+            other_learners_alive: self
+                .listeners
+                .learners_alive
+                .ids()
+                .into_iter()
+                .filter(|&id| id != self.incarnation.id)
+                .map(|id| format!("{id:016x}"))
+                .collect(),
         }
     }
 
     /// The status on the bus, and the run folder's records of the interval.
     fn publish_status(&mut self) {
+        // A worker that went quiet (its actor stopped) follows nobody any more.
+        self.following_other
+            .retain(|_, (_, last)| last.elapsed() < FOLLOWING_OTHER_FOR);
         let status = self.status();
         self.kl_control
             .observe(status.learning.as_ref().and_then(|l| l.probe_kl_mean));
@@ -309,7 +371,9 @@ impl<'a> Learner<'a> {
         Ok(())
     }
 
-    fn checkpoint(&self) -> Result<PathBuf, LearnerError> {
+    fn checkpoint(&mut self) -> Result<PathBuf, LearnerError> {
+        self.trainer
+            .set_train_ms((self.train_seconds() * 1000.0) as u64);
         let saved = checkpoints::save(&self.trainer, self.run_dir, self.config.keep_checkpoints)?;
         tracing::info!(
             version = saved.version,
@@ -323,7 +387,7 @@ impl<'a> Learner<'a> {
 
     /// The last checkpoint and, after it, the last weights, so actors and a restarted learner
     /// agree on where this one stopped.
-    fn finish(mut self) -> Result<LearnerReport, LearnerError> {
+    fn finish(mut self, budget_spent: bool) -> Result<LearnerReport, LearnerError> {
         let checkpoint = self.checkpoint()?;
         self.weights.publish_last(self.session, &self.trainer)?;
         tracing::info!(
@@ -340,6 +404,7 @@ impl<'a> Learner<'a> {
             dropped: self.drops.counts(),
             checkpoint: Some(checkpoint),
             incarnation: self.incarnation,
+            budget_spent,
         })
     }
 }
