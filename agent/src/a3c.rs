@@ -40,8 +40,8 @@ use crate::actions::Action;
 use crate::error::AgentError;
 use crate::model::{ActorCritic, LstmState, PolicyInput, Unrolled};
 
-/// A3C hyper-parameters; defaults after Mnih et al. 2016 and common practice (the plain A3C of
-/// the paper: `reward_scale` 1, no advantage normalisation).
+/// A3C hyper-parameters. The defaults are `rally train`'s; where they differ from the paper's
+/// plain A3C (configs/paper.toml), docs/training.md, "Why these defaults", says why.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct A3cConfig {
@@ -90,11 +90,14 @@ impl Default for A3cConfig {
     fn default() -> Self {
         Self {
             gamma: 0.99,
-            t_max: 5,
+            // The paper's 5: docs/training.md, "Why these defaults".
+            t_max: 20,
             entropy_beta: 0.01,
-            value_loss_coef: 0.5,
+            // The paper's 0.5: docs/training.md, "Why these defaults".
+            value_loss_coef: 0.1,
             max_grad_norm: 40.0,
-            bootstrap_at_time_limit: false,
+            // A clock is not a crash (the paper's plain A3C: false).
+            bootstrap_at_time_limit: true,
             reward_scale: 1.0,
             normalize_advantages: false,
             gae_lambda: 1.0,

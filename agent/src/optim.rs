@@ -28,8 +28,8 @@ pub struct RmsPropConfig {
     pub lr: f64,
     pub alpha: f64,
     pub eps: f64,
-    /// Env steps over which the learning rate falls linearly to 0 (the run's length); 0 keeps it
-    /// constant.
+    /// Env steps over which the learning rate follows `lr_schedule` (the run's length); 0 keeps
+    /// it constant.
     pub anneal_env_steps: u64,
     /// The largest L2 norm of one update's parameter step; a longer step is scaled down to it
     /// (a trust region on the step rather than on the gradient). 0: no cap (plain RMSProp).
@@ -46,9 +46,10 @@ pub struct RmsPropConfig {
 pub struct LrSchedule(Vec<[f64; 2]>);
 
 impl Default for LrSchedule {
-    /// Linear from the full rate to 0 (Mnih et al.'s annealing).
+    /// To a fifth by the first quarter, then to 0 (Mnih et al.'s straight line to 0,
+    /// `[[0.0, 1.0], [1.0, 0.0]]`, is the paper's: docs/training.md, "Why these defaults").
     fn default() -> Self {
-        Self(vec![[0.0, 1.0], [1.0, 0.0]])
+        Self(vec![[0.0, 1.0], [0.25, 0.2], [1.0, 0.0]])
     }
 }
 
@@ -116,7 +117,8 @@ impl Default for RmsPropConfig {
         Self {
             lr: 7e-4,
             alpha: 0.99,
-            eps: 0.1,
+            // Inside the square root; the paper's 0.1: docs/training.md, "Why these defaults".
+            eps: 1e-5,
             anneal_env_steps: 0,
             max_update_norm: 0.0,
             lr_schedule: LrSchedule::default(),
@@ -408,10 +410,12 @@ mod tests {
             &ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
             Device::Cpu,
         );
+        let linear = LrSchedule::new(vec![[0.0, 1.0], [1.0, 0.0]]).unwrap();
         let mut o = RmsProp::new(
             &m,
             RmsPropConfig {
                 anneal_env_steps: 1000,
+                lr_schedule: linear,
                 ..Default::default()
             },
         );
@@ -421,8 +425,12 @@ mod tests {
         o.set_config(RmsPropConfig::default());
         assert_eq!(o.lr_at(u64::MAX), 7e-4);
 
-        // A shaped schedule: a quarter of the budget down to 0.2, then linear to 0.
-        let shaped = LrSchedule::new(vec![[0.0, 1.0], [0.25, 0.2], [1.0, 0.0]]).unwrap();
+        // The default: a quarter of the budget down to 0.2, then linear to 0.
+        let shaped = LrSchedule::default();
+        assert_eq!(
+            shaped,
+            LrSchedule::new(vec![[0.0, 1.0], [0.25, 0.2], [1.0, 0.0]]).unwrap()
+        );
         o.set_config(RmsPropConfig {
             anneal_env_steps: 1000,
             lr_schedule: shaped,
@@ -455,7 +463,7 @@ mod tests {
         );
         bad(vec![[0.0, 1.5], [1.0, 0.0]], "factors must be 0 to 1");
         bad(vec![[0.0, 1.0], [1.0, -0.1]], "factors must be 0 to 1");
-        let linear = LrSchedule::default();
+        let linear = LrSchedule::new(vec![[0.0, 1.0], [1.0, 0.0]]).unwrap();
         assert_eq!(linear.factor(0.5), 0.5);
         assert_eq!(linear.factor(f64::NAN), 1.0);
         assert_eq!(linear.factor(-1.0), 1.0);
@@ -473,6 +481,7 @@ mod tests {
             &m,
             RmsPropConfig {
                 lr: 0.01,
+                eps: 0.1, // the paper's: eps then weighs in the formula below
                 ..Default::default()
             },
         );

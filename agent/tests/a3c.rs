@@ -268,6 +268,7 @@ fn learns_a_bandit() {
         &model,
         RmsPropConfig {
             lr: 0.03,
+            eps: 0.1, // the paper's (configs/paper.toml): steps of a size this test was tuned for
             ..Default::default()
         },
     );

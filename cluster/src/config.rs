@@ -3,11 +3,11 @@
 //! TOML file (the run folder's `config.toml`), then [`Overrides`] (the command-line flags).
 //!
 //! Layers merge key by key, so a file section that names one key keeps the other keys of the
-//! layer below (not its crate's defaults): `[a3c] gamma = 0.9` keeps `t_max = 20`.
+//! layer below: `[a3c] gamma = 0.9` keeps the other keys of `[a3c]`.
 
 use crate::ClusterError;
 use rally_actor::ActorConfig;
-use rally_agent::{A3cConfig, EncoderKind, HeadKind, LrSchedule, ModelConfig, RmsPropConfig};
+use rally_agent::{A3cConfig, EncoderKind, HeadKind, ModelConfig, RmsPropConfig};
 use rally_bus::{BusConfig, Keys};
 use rally_learner::LearnerConfig;
 use serde::{Deserialize, Serialize};
@@ -29,47 +29,17 @@ pub struct RunConfig {
 }
 
 impl Default for RunConfig {
-    /// The `rally train` defaults: each section's crate defaults except where noted.
+    /// The `rally train` defaults: each section's crate defaults, the encoder excepted. Why each
+    /// differs from the paper's plain A3C (configs/paper.toml): docs/training.md, "Why these
+    /// defaults".
     fn default() -> Self {
         RunConfig {
             run: "default".into(),
             bus: BusConfig::default(),
-            // Mnih et al.'s encoder by default: on a 2-core machine it trains ~3.7x faster than
-            // the paper's (522 vs 142 env steps/s), which decides what a short run can learn.
-            // `--encoder paper` (or `[model] encoder = "paper"`) is the paper's network.
+            // Mnih et al.'s encoder, not the crate's (the paper's): ~3.7x the env steps/s on a CPU.
             model: ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
-            // 20-step rollouts rather than A3C's usual 5: a quarter of the updates, so the one
-            // learner thread of a 2-core machine keeps up (with 5, the mean staleness reached 20-25
-            // versions and training collapsed and recovered by turns; docs/training.md).
-            a3c: A3cConfig {
-                t_max: 20,
-                // A clock is not a crash: bootstrap there (issue 12; the game's limit is 20 min).
-                bootstrap_at_time_limit: true,
-                // The critic's loss at a fifth of the paper's weight (0.1, not 0.5). RMSProp
-                // divides each parameter's gradient by its own running RMS (the value head's is far
-                // above eps), so the head's own step does not depend on the weight; what the weight sets is the critic's share of the gradient
-                // on the features both heads share, and with 0.5 the runs' deep dips began with
-                // both heads failing at once (issue 12, docs/training.md, "A lighter critic").
-                // `value_loss_coef = 0.5` is the paper's plain A3C.
-                value_loss_coef: 0.1,
-                ..A3cConfig::default()
-            },
-            // RMSProp's eps 1e-5 instead of Mnih et al.'s 0.1 (inside the square root): with 0.1
-            // every clipped gradient's mean square stayed far below eps, so each update was SGD
-            // with the same step length whatever its signal, and the policy learned to stop
-            // (issue 12; 3.9x the distance at 430 k env steps, docs/training.md). `eps = 0.1`
-            // is the paper's plain A3C.
-            // The rate falls to a fifth of itself over the first quarter of the budget, then
-            // linearly to 0: with the linear fall alone the policy still moved fast (KL on the
-            // probes 0.02 nats a second) in minutes 6-15 of 30, where every deep dip of the
-            // runs came (issue 12, docs/training.md, "A learning rate that falls early").
-            // `lr_schedule = [[0.0, 1.0], [1.0, 0.0]]` is the plain linear annealing.
-            optimizer: RmsPropConfig {
-                eps: 1e-5,
-                lr_schedule: LrSchedule::new(vec![[0.0, 1.0], [0.25, 0.2], [1.0, 0.0]])
-                    .expect("a valid schedule"),
-                ..RmsPropConfig::default()
-            },
+            a3c: A3cConfig::default(),
+            optimizer: RmsPropConfig::default(),
             learner: LearnerConfig::default(),
             actor: ActorConfig::default(),
             train: TrainLimits::default(),
@@ -393,8 +363,8 @@ mod tests {
             "not the crate's paper encoder"
         );
         assert_eq!(config.a3c.gamma, 0.9);
-        assert_eq!(config.a3c.t_max, 20, "not the crate's 5");
-        assert_eq!(config.a3c.value_loss_coef, 0.1, "not the crate's 0.5");
+        assert_eq!(config.a3c.t_max, 20, "not the paper's 5");
+        assert_eq!(config.a3c.value_loss_coef, 0.1, "not the paper's 0.5");
         assert_eq!(config.actor, defaults.actor);
     }
 
