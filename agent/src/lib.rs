@@ -7,7 +7,7 @@
 //! - [`model`]: the state encoders (the paper's, Mnih et al.'s, IMPALA's), the discrete and
 //!   continuous policy heads, the value head, [`ActorCritic::act`] for stepping a game.
 //! - [`a3c`]: the A3C loss over one rollout and its clipped gradients.
-//! - [`optim`]: RMSProp with shared statistics and a linearly annealed learning rate.
+//! - [`optim`]: RMSProp with shared statistics and a learning rate that follows a schedule.
 //! - [`codec`]: weights and gradients to and from the bus messages (f32 or bf16).
 //! - [`checkpoint`]: safetensors checkpoints that PyTorch loads.
 //! - [`device`]: [`DeviceChoice`], CPU or CUDA.
