@@ -9,7 +9,7 @@
 #   scripts/bench-gpu.sh [MINUTES]
 #
 # RALLY_BIN picks the binary (default: target/release/rally, built first); ENCODER (mnih).
-# Put the figures in docs/training.md with the card named (nvidia-smi's first line is printed).
+# Put the figures in docs/results.md ("Throughput") with the card named (nvidia-smi's first line is printed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 minutes="${1:-2}"

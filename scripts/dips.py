@@ -12,7 +12,7 @@ For each dip: when it began (uptime, env steps), how long it stayed below half, 
 (lowest distance / best so far), and, 3 s before it began and at its lowest, the critic's mean
 value, the entropy relative to ln 32, the mean and max gradient norm before clipping and the
 mean staleness. A dip whose value and entropy move before the distance does is the critic and
-the policy failing together (docs/training.md, "Learning, measured"); the probe's figures
+the policy failing together (docs/log/2026-12-training.md, "Learning, diagnosed"); the probe's figures
 (where the run has them) say whether the network changed on states that did not.
 """
 import csv

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The noise floor of issue 12's collapse rule (docs/training.md, "The rule's noise floor").
+"""The noise floor of issue 12's collapse rule (docs/log/2026-12-training.md, "The rule's noise floor").
 
     scripts/rule-noise.py RUN_FOLDER [FROM_S TO_S] [--windows 50,100,200] [--trials 40]
 

@@ -16,7 +16,7 @@ finished runs (runs.csv, taken once a second as the learner takes its own). Issu
 never below half, is judged on the 100-run window (the `collapse` column): the shortest window
 whose own noise does not break it. A policy frozen at a run's late level breaks the rule on the
 50-run window in up to 4 of 40 runs by chance alone, on 100 runs in none (lowest 0.57-0.61 at
-worst; scripts/rule-noise.py, docs/training.md "The rule's noise floor").
+worst; scripts/rule-noise.py, docs/log/2026-12-training.md "The rule's noise floor").
 """
 import csv
 import json
