@@ -35,6 +35,8 @@ x-game: &game
 services:
   learner:
     <<: *rally
+    # A learner whose budget is spent exits 0 and stays down (the others restart).
+    restart: on-failure
     command:
       - learner
       - --config=/etc/rally/run.toml

@@ -15,7 +15,7 @@ mod config;
 mod counters;
 mod credit;
 mod drain;
-mod guard;
+pub mod guard;
 mod link;
 mod receiver;
 mod run_stats;

@@ -4,7 +4,8 @@
 //! - the RMSProp mean squares as `rmsprop.<name>`, f32 (when an optimizer is saved);
 //! - the counters as int64 scalars `counters.version`, `counters.env_steps`, `counters.updates`;
 //! - metadata (strings): `format` = `rally-agent/1`, `model` = the model id, `config` = the
-//!   [`ModelConfig`] as JSON, `optimizer` = the [`RmsPropConfig`] as JSON, and the counters again.
+//!   [`ModelConfig`] as JSON, `optimizer` = the [`RmsPropConfig`] as JSON, the counters again,
+//!   and `train_ms` (the learner's training time over the run's sessions).
 //!
 //! [`save`] writes a temporary file beside the target, syncs it and renames it over the target,
 //! so a reader never sees half a checkpoint.
@@ -32,6 +33,10 @@ pub struct Counters {
     pub env_steps: u64,
     /// Optimizer updates (equal to `version` unless the run was restarted differently).
     pub updates: u64,
+    /// Milliseconds the learner trained, over every session of the run: a resumed run's
+    /// time budget and its learning-rate schedule go on from here. Metadata only (`train_ms`);
+    /// 0 in checkpoints written before it was kept.
+    pub train_ms: u64,
 }
 
 fn err(path: &Path, message: impl Into<String>) -> AgentError {
@@ -116,6 +121,7 @@ pub fn save(
     metadata.insert("version".to_string(), counters.version.to_string());
     metadata.insert("env_steps".to_string(), counters.env_steps.to_string());
     metadata.insert("updates".to_string(), counters.updates.to_string());
+    metadata.insert("train_ms".to_string(), counters.train_ms.to_string());
 
     let views = entries
         .iter()
@@ -205,6 +211,12 @@ fn read_info(
         version: counter("version")?,
         env_steps: counter("env_steps")?,
         updates: counter("updates")?,
+        train_ms: match meta.get("train_ms") {
+            None => 0,
+            Some(ms) => ms
+                .parse()
+                .map_err(|_| err(path, format!("train_ms {ms:?} is not a whole number")))?,
+        },
     };
     Ok(CheckpointInfo {
         config,

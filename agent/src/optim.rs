@@ -22,7 +22,8 @@ use crate::error::AgentError;
 use crate::model::ActorCritic;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+// Unknown keys are errors: a typo in a config file (`gama`) must not train with the default.
+#[serde(default, deny_unknown_fields)]
 pub struct RmsPropConfig {
     /// Initial learning rate.
     pub lr: f64,
@@ -86,6 +87,11 @@ impl LrSchedule {
             ));
         }
         Ok(Self(points))
+    }
+
+    /// The `[fraction, factor]` points, in order.
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.0
     }
 
     /// Checks a schedule read from a file (serde does not call [`LrSchedule::new`]).

@@ -279,6 +279,7 @@ fn checkpoints_round_trip_and_load_in_pytorch() {
         version: 1,
         env_steps: 10,
         updates: 1,
+        train_ms: 61_500,
     };
     checkpoint::save(&path, &model, Some(&opt), counters).unwrap();
     // Only the checkpoint is left: the temporary file was renamed.

@@ -7,8 +7,9 @@
 
 use crate::ClusterError;
 use rally_actor::ActorConfig;
-use rally_agent::{A3cConfig, EncoderKind, HeadKind, ModelConfig, RmsPropConfig};
+use rally_agent::{A3cConfig, EncoderKind, HeadKind, LrSchedule, ModelConfig, RmsPropConfig};
 use rally_bus::{BusConfig, Keys};
+use rally_evaluator::EvaluatorConfig;
 use rally_learner::LearnerConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -26,6 +27,9 @@ pub struct RunConfig {
     pub learner: LearnerConfig,
     pub actor: ActorConfig,
     pub train: TrainLimits,
+    /// The evaluation during training on held-out and training stages (`rally evaluator`,
+    /// embedded in `rally train`).
+    pub evaluator: EvaluatorConfig,
 }
 
 impl Default for RunConfig {
@@ -43,18 +47,29 @@ impl Default for RunConfig {
             learner: LearnerConfig::default(),
             actor: ActorConfig::default(),
             train: TrainLimits::default(),
+            evaluator: EvaluatorConfig::default(),
         }
     }
 }
 
-/// When `rally train` stops by itself (neither set: at Ctrl-C).
+/// `rally train`'s budget when neither `train.minutes` nor `train.steps` is set (nor
+/// `train.forever`): the budget every figure of the docs was made with.
+pub const DEFAULT_BUDGET_MINUTES: f64 = 30.0;
+
+/// When `rally train` stops by itself: at the first of `minutes` and `steps` that is spent,
+/// [`DEFAULT_BUDGET_MINUTES`] when neither is set, or only at Ctrl-C with `forever`. The
+/// budget is also the learning rate's horizon (`optimizer.lr_schedule`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainLimits {
-    /// Environment steps of the whole run (also the learning-rate annealing horizon).
+    /// Environment steps of the whole run.
     pub steps: Option<u64>,
-    /// Wall-clock minutes of this invocation.
+    /// Wall-clock minutes of training, over every session of the run (a resumed run goes on
+    /// with what is left).
     pub minutes: Option<f64>,
+    /// No budget: train until stopped, at the constant rate `optimizer.lr` (a schedule needs
+    /// a horizon).
+    pub forever: bool,
 }
 
 impl TrainLimits {
@@ -70,8 +85,73 @@ impl TrainLimits {
                 "the time budget (--minutes, train.minutes) must be a positive number of minutes, got {minutes}"
             )));
         }
+        if self.forever && (self.steps.is_some() || self.minutes.is_some()) {
+            return Err(ClusterError::Config(
+                "train.forever (--forever) trains without a budget: drop train.minutes and train.steps, or forever".into(),
+            ));
+        }
         Ok(())
     }
+
+    /// These limits with the default budget filled in where none is set (and not `forever`).
+    pub fn with_default_budget(mut self) -> TrainLimits {
+        if !self.forever && self.steps.is_none() && self.minutes.is_none() {
+            self.minutes = Some(DEFAULT_BUDGET_MINUTES);
+        }
+        self
+    }
+
+    /// Whether the run has a budget at all.
+    pub fn bounded(&self) -> bool {
+        self.steps.is_some() || self.minutes.is_some()
+    }
+
+    /// The budget and the learning rate it drives, in words (printed when training starts):
+    /// e.g. `budget 30 min; learning rate 7.0e-4, 1.4e-4 at 7.5 min, 0 at 30 min`.
+    pub fn describe(&self, lr: f64, schedule: &LrSchedule) -> String {
+        let (budget, at): (String, Box<dyn Fn(f64) -> String>) = match (self.minutes, self.steps) {
+            (None, None) => {
+                return format!(
+                    "no budget (train until Ctrl-C); learning rate constant at {lr:.1e} (a schedule needs a budget)"
+                )
+            }
+            (Some(minutes), steps) => (
+                match steps {
+                    Some(steps) => format!("budget {} min or {steps} env steps, whichever ends first", fmt_num(minutes)),
+                    None => format!("budget {} min", fmt_num(minutes)),
+                },
+                Box::new(move |f| format!("{} min", fmt_num(f * minutes))),
+            ),
+            (None, Some(steps)) => (
+                format!("budget {steps} env steps"),
+                Box::new(move |f| format!("{} env steps", (f * steps as f64).round() as u64)),
+            ),
+        };
+        let points: Vec<String> = schedule
+            .points()
+            .iter()
+            .enumerate()
+            .map(|(i, [fraction, factor])| {
+                let rate = if *factor == 0.0 {
+                    "0".to_string()
+                } else {
+                    format!("{:.1e}", lr * factor)
+                };
+                if i == 0 && *fraction == 0.0 {
+                    rate
+                } else {
+                    format!("{rate} at {}", at(*fraction))
+                }
+            })
+            .collect();
+        format!("{budget}; learning rate {}", points.join(", "))
+    }
+}
+
+/// A number of minutes without trailing zeros (`30`, `7.5`, `0.25`).
+fn fmt_num(x: f64) -> String {
+    let text = format!("{x:.2}");
+    text.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
 /// Values set by dotted key (`"model.encoder"`), laid over a configuration as one layer.
@@ -182,6 +262,22 @@ impl RunConfig {
         std::fs::write(path, text).map_err(ClusterError::io("cannot write", path))
     }
 
+    /// Fills in the default budget where none is set and makes the budget the learning rate's
+    /// horizon and the learner's stop: over the env steps of `train.steps` and the training
+    /// minutes of `train.minutes`, whichever ends first.
+    pub fn apply_budget(&mut self) {
+        self.train = self.train.clone().with_default_budget();
+        self.optimizer.anneal_env_steps = self.train.steps.unwrap_or(0);
+        self.learner.anneal_minutes = self.train.minutes.unwrap_or(0.0);
+        self.learner.stop_at_budget = self.train.bounded();
+    }
+
+    /// The budget and the learning rate it drives, in words.
+    pub fn budget_line(&self) -> String {
+        self.train
+            .describe(self.optimizer.lr, &self.optimizer.lr_schedule)
+    }
+
     pub fn keys(&self) -> Result<Keys, ClusterError> {
         Keys::new(&self.run).map_err(|err| ClusterError::Config(format!("run name: {err}")))
     }
@@ -282,6 +378,9 @@ impl RunConfig {
         self.actor
             .track()
             .map_err(|err| ClusterError::Config(format!("actor.stage (--track): {err}")))?;
+        self.evaluator
+            .validate()
+            .map_err(|err| ClusterError::Config(err.to_string()))?;
         self.train.validate()
     }
 }
@@ -292,14 +391,35 @@ fn read_file(path: &Path) -> Result<toml::Table, ClusterError> {
     let text = std::fs::read_to_string(path)
         .map_err(ClusterError::io("cannot read the config file", path))?;
     let bad = |err: toml::de::Error| {
+        let section = err
+            .span()
+            .map_or(String::new(), |at| section_at(&text, at.start));
         ClusterError::Config(format!(
-            "config file {}: {}",
+            "config file {}{section}: {}",
             path.display(),
             one_line(&err)
         ))
     };
     toml::from_str::<RunConfig>(&text).map_err(bad)?;
     text.parse::<toml::Table>().map_err(bad)
+}
+
+/// `, section [a3c]` for the table the byte `at` of a config file is in (toml's messages give
+/// only the line, and `gama` reads the same in every section); `, top level` above the first.
+fn section_at(text: &str, at: usize) -> String {
+    let before = text.get(..at).unwrap_or(text);
+    match before
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|line| line.starts_with('['))
+    {
+        Some(header) => format!(
+            ", section {}",
+            header.split('#').next().unwrap_or(header).trim()
+        ),
+        None => ", top level".to_string(),
+    }
 }
 
 /// toml's multi-line messages (with a caret under the spot) on one line.
@@ -448,6 +568,52 @@ mod tests {
         config.actor.crash_penalty = -1.0;
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("actor.crash_penalty"), "{err}");
+    }
+
+    #[test]
+    fn rally_train_has_a_default_budget_that_is_the_schedules_horizon() {
+        let mut config = RunConfig::default();
+        config.apply_budget();
+        assert_eq!(config.train.minutes, Some(DEFAULT_BUDGET_MINUTES));
+        assert_eq!(config.learner.anneal_minutes, DEFAULT_BUDGET_MINUTES);
+        assert!(config.learner.stop_at_budget);
+        assert_eq!(
+            config.budget_line(),
+            "budget 30 min; learning rate 7.0e-4, 1.4e-4 at 7.5 min, 0 at 30 min"
+        );
+
+        // A step budget alone is not also cut short by the default minutes.
+        let mut steps = RunConfig::default();
+        steps.train.steps = Some(1000);
+        steps.apply_budget();
+        assert_eq!(steps.train.minutes, None);
+        assert_eq!(steps.optimizer.anneal_env_steps, 1000);
+        assert!(steps.budget_line().starts_with("budget 1000 env steps;"));
+
+        let mut forever = RunConfig::default();
+        forever.train.forever = true;
+        forever.apply_budget();
+        assert!(!forever.learner.stop_at_budget);
+        assert_eq!(forever.learner.anneal_minutes, 0.0);
+        assert!(forever.budget_line().contains("constant at 7.0e-4"));
+        forever.train.minutes = Some(5.0);
+        let err = forever.validate().unwrap_err().to_string();
+        assert!(err.contains("train.forever"), "{err}");
+    }
+
+    #[test]
+    fn the_evaluator_section_is_checked_by_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, "[evaluator]\nevery_minute = 3\n").unwrap();
+        let err = RunConfig::load(Some(&path)).unwrap_err().to_string();
+        assert!(err.contains("every_minute"), "{err}");
+        std::fs::write(&path, "[evaluator]\nruns = 0\n").unwrap();
+        let err = RunConfig::load(Some(&path))
+            .unwrap()
+            .validate()
+            .unwrap_err();
+        assert!(err.to_string().contains("evaluator.runs"), "{err}");
     }
 
     #[test]

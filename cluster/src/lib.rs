@@ -3,6 +3,7 @@
 //!
 //! - [`config`]: [`RunConfig`] = `rally train` defaults, then a TOML file, then [`Overrides`].
 //! - [`local`]: one process running a learner, an actor and its game servers on loopback.
+//! - [`embedded_eval`]: the evaluator thread of `rally train` and its final evaluation.
 //! - [`policy`]: a checkpoint (or a run folder's newest) as a network, with its action repeat.
 //! - [`experiment`]: trains variants of one factor and compares them; the speed-limit study.
 //! - [`explain`]: guided backpropagation pictures along one run of a policy.
@@ -15,6 +16,7 @@
 pub mod bench;
 pub mod config;
 pub mod drive;
+pub mod embedded_eval;
 mod error;
 pub mod experiment;
 pub mod explain;
@@ -22,6 +24,7 @@ pub mod local;
 pub mod pictures;
 pub mod policy;
 pub mod predict;
+pub mod preflight;
 pub mod signals;
 pub mod time;
 

@@ -7,12 +7,15 @@
 //! is removed again when the run fails before its services start, so `--resume` never picks
 //! the leftovers of a failed start.
 
+use crate::embedded_eval::EmbeddedEvaluator;
 use crate::time::utc_timestamp;
-use crate::{ClusterError, Overrides, RunConfig};
+use crate::{ClusterError, Overrides, RunConfig, TrainLimits};
 use rally_actor::{ActorCounters, ActorReport};
+use rally_agent::checkpoint::Counters;
 use rally_bus::zenoh::handlers::RingChannel;
 use rally_bus::zenoh::Wait;
 use rally_bus::{BusConfig, Status};
+use rally_evaluator::EvalStatus;
 use rally_game_bridge::{ServerConfig, ServerHandle};
 use rally_learner::LearnerReport;
 use rally_sim::{Stage, TrackSpec};
@@ -35,6 +38,8 @@ pub struct TrainRequest {
     pub resume: bool,
     pub steps: Option<u64>,
     pub minutes: Option<f64>,
+    /// No budget: train until Ctrl-C (`--forever`).
+    pub forever: bool,
     pub workers: Option<usize>,
     /// Game servers to train on (`host:port`, `--game`); empty: start rally game servers here.
     /// With some, the default track is empty (each server's default stage), and the stages
@@ -75,6 +80,8 @@ fn check_game_addresses(games: &[String]) -> Result<(), ClusterError> {
 pub struct PreparedRun {
     pub run_dir: PathBuf,
     pub config: RunConfig,
+    /// Where a resumed run goes on from: its newest checkpoint's counters.
+    pub resumed: Option<Counters>,
     /// Whether `run_dir` was made for this run (and is removed if it fails to start).
     fresh: bool,
 }
@@ -89,8 +96,9 @@ impl Drop for PreparedRun {
 
 /// The run folder and the configuration: fresh, or the one saved in the folder for `resume`.
 pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> {
+    let asked = asked_name(request)?;
     let (name, mut config) = if request.resume {
-        let name = match &request.name {
+        let name = match &asked {
             Some(name) => name.clone(),
             None => newest_run(&request.runs_dir)?,
         };
@@ -113,10 +121,7 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
         let track = Some(track)
             .filter(|s| rally_bus::is_key_chunk(s))
             .unwrap_or_else(|| "run".into());
-        let name = request
-            .name
-            .clone()
-            .unwrap_or_else(|| format!("{track}-{}", utc_timestamp()));
+        let name = asked.unwrap_or_else(|| format!("{track}-{}", utc_timestamp()));
         (name, config)
     };
     if !rally_bus::is_key_chunk(&name) {
@@ -135,16 +140,16 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
     if let Some(workers) = request.workers {
         config.actor.workers = workers;
     }
-    if let Some(steps) = request.steps {
-        config.train.steps = Some(steps);
+    if request.steps.is_some() || request.minutes.is_some() || request.forever {
+        // A budget given here replaces the file's whole budget: `--steps` alone is not also
+        // cut short by a default or saved number of minutes.
+        config.train = TrainLimits {
+            steps: request.steps,
+            minutes: request.minutes,
+            forever: request.forever,
+        };
     }
-    if let Some(minutes) = request.minutes {
-        config.train.minutes = Some(minutes);
-    }
-    // The learning rate falls linearly to 0 over the budget (A3C's schedule): over the env
-    // steps of --steps, and over the minutes of --minutes, whichever ends first.
-    config.optimizer.anneal_env_steps = config.train.steps.unwrap_or(0);
-    config.learner.anneal_minutes = config.train.minutes.unwrap_or(0.0);
+    config.apply_budget();
     // The game servers are the ones given, or this process's; addresses from an earlier
     // session mean nothing.
     check_game_addresses(&request.games)?;
@@ -159,6 +164,21 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
             Stage::load(&stage).map_err(|err| ClusterError::stage(&stage, err))?;
         }
     }
+    if crate::embedded_eval::evaluating(&config, !request.games.is_empty()) {
+        crate::embedded_eval::check_stages(&config)?;
+    }
+    // Before the folder exists: an endpoint nobody answers leaves nothing to `--resume`.
+    crate::preflight::check_endpoints(
+        &config.bus.connect,
+        &config.actor.games,
+        crate::preflight::ANSWER_WITHIN,
+    )?;
+
+    let resumed = if request.resume {
+        Some(resume_point(&run_dir, &config)?)
+    } else {
+        None
+    };
 
     let fresh = !run_dir.exists();
     std::fs::create_dir_all(&run_dir)
@@ -166,12 +186,53 @@ pub fn prepare_run(request: &TrainRequest) -> Result<PreparedRun, ClusterError> 
     let prepared = PreparedRun {
         run_dir,
         config,
+        resumed,
         fresh,
     };
     prepared
         .config
         .save(&prepared.run_dir.join("config.toml"))?;
     Ok(prepared)
+}
+
+/// The counters of the newest checkpoint of `run_dir` (zero when it has none yet), checked
+/// against the budget: a run whose budget is spent says so instead of stopping at once.
+pub fn resume_point(run_dir: &Path, config: &RunConfig) -> Result<Counters, ClusterError> {
+    let Some((_, path)) = rally_learner::latest_checkpoint(run_dir) else {
+        return Ok(Counters::default());
+    };
+    let counters = rally_agent::checkpoint::info(&path)
+        .map_err(|err| {
+            ClusterError::Config(format!("cannot resume from {}: {err}", path.display()))
+        })?
+        .counters;
+    let trained_min = counters.train_ms as f64 / 60_000.0;
+    let spent = config.train.minutes.is_some_and(|m| trained_min >= m)
+        || config.train.steps.is_some_and(|s| counters.env_steps >= s);
+    if spent {
+        return Err(ClusterError::Config(format!(
+            "{} has spent its budget ({}; it trained {trained_min:.1} min, {} env steps): \
+             give a larger --minutes or --steps (the whole run's), or --forever",
+            run_dir.display(),
+            config.budget_line(),
+            counters.env_steps
+        )));
+    }
+    Ok(counters)
+}
+
+/// The run name asked for: `--name`, or `--run`, which names the same thing in `rally train`
+/// (the run folder is the bus run); both, naming two runs, are an error.
+fn asked_name(request: &TrainRequest) -> Result<Option<String>, ClusterError> {
+    let flags = RunConfig::resolve_over(request.base_config(), None, &request.overrides)?;
+    let run = (flags.run != RunConfig::default().run).then_some(flags.run);
+    match (&request.name, run) {
+        (Some(name), Some(run)) if *name != run => Err(ClusterError::Config(format!(
+            "--name {name} and --run {run} name two runs; in rally train they are the same, give one"
+        ))),
+        (Some(name), _) => Ok(Some(name.clone())),
+        (None, run) => Ok(run),
+    }
 }
 
 /// The run's track spec (`actor.stage`), which a local run needs non-empty.
@@ -248,6 +309,10 @@ pub struct Started {
 pub trait TrainObserver {
     fn started(&mut self, started: &Started);
     fn status(&mut self, status: &Status);
+    /// An evaluation on the held-out and training stages ended.
+    fn evaluated(&mut self, status: &EvalStatus);
+    /// The budget is spent and the last checkpoint is being evaluated.
+    fn final_evaluation(&mut self, stages: &str);
 }
 
 /// How a run ended.
@@ -262,6 +327,8 @@ pub struct TrainReport {
     pub mean_weights_latency_ms: Option<f64>,
     pub max_weights_latency_ms: f64,
     pub last_status: Option<Status>,
+    /// The evaluation of the last checkpoint, when the budget was spent.
+    pub final_evaluation: Option<EvalStatus>,
 }
 
 impl TrainReport {
@@ -273,13 +340,18 @@ impl TrainReport {
             .as_deref()
             .map(|p| p.display().to_string())
             .unwrap_or_default();
+        let ended = if self.learner.budget_spent {
+            "budget spent"
+        } else {
+            "stopped before the end of its budget"
+        };
         format!(
-            "stopped after {:.1} min: version {}, {} env steps in this session ({} runs), dropped {:?}; checkpoint {checkpoint}",
+            "{ended} after {:.1} min: version {}, {} env steps in this session ({} runs), {} gradients; checkpoint {checkpoint}",
             self.minutes,
             self.learner.version,
             self.actor.env_steps,
             self.actor.runs,
-            self.learner.dropped
+            dropped_words(&self.learner.dropped)
         )
     }
 
@@ -297,29 +369,58 @@ impl TrainReport {
     }
 }
 
-/// A status in one line (the progress bar's message and train.log's lines).
+/// What the status lines' abbreviations mean, said once (`rally monitor` prints it first).
+pub const STATUS_LEGEND: &str = "status: v = weights version (updates applied); steps/s = decisions (env steps) a second; \
+the driving figures are means over the last N finished training runs; \
+learning: H = policy entropy relative to a uniform policy's, EV = the critic's explained variance (1 is perfect), \
+|g| = mean gradient norm before clipping; stale = mean versions a gradient is behind";
+
+/// A status in one line of at most 80 columns (the progress bar's message, train.log's and
+/// `rally monitor`'s first line): version, speed of training, the recent runs' figures.
 pub fn status_line(status: &Status) -> String {
     let r = &status.recent;
+    let runs = match r.runs {
+        1 => "1 run".to_string(),
+        n => format!("{n} runs"),
+    };
     format!(
-        "{:.0} steps/s | v{} ({:.1} upd/s) | last {} runs: {:.0} m/run {:.1} km/h {:.1} hits/km return {:.1}",
-        status.env_steps_per_s,
+        "v{} {:.0} steps/s | {runs}: {:.0} m/run {:.1} km/h {:.2} hits/km return {:.1}",
         status.version,
-        status.updates_per_s,
-        r.runs,
+        status.env_steps_per_s,
         r.mean_distance_m,
         r.mean_speed_kmh,
         r.hits_per_km,
         // The one figure a foreign game (`--game`, `--reward game`) has: its telemetry is 0.
         r.mean_reward
-    ) + &stages_part(status)
-        + &status
-            .learning
-            .as_ref()
-            .map(|l| format!(" | {l}"))
-            .unwrap_or_default()
+    )
 }
 
-/// ` | coast 120 m 31 km/h, snow 60 m 20 km/h` where the runs drive several stages.
+/// The status as `rally monitor` prints it: [`status_line`], then (indented) the learning
+/// diagnostics with the rate and staleness, the figures by stage where the runs drive
+/// several, and the dropped gradients where there are any.
+pub fn status_lines(status: &Status) -> Vec<String> {
+    let mut lines = vec![status_line(status)];
+    let learning = status
+        .learning
+        .as_ref()
+        .map(|l| format!("{l} | "))
+        .unwrap_or_default();
+    lines.push(format!(
+        "  {learning}lr {:.2e} | stale {:.1} | {} actors | {} env steps | {}",
+        status.learning_rate,
+        status.mean_staleness,
+        status.actors_alive.len(),
+        status.env_steps,
+        dropped_words(&status.dropped)
+    ));
+    let stages = stages_part(status);
+    if !stages.is_empty() {
+        lines.push(format!("  by stage: {stages}"));
+    }
+    lines
+}
+
+/// `coast 120 m 31 km/h, snow 60 m 20 km/h` where the runs drive several stages; empty else.
 pub fn stages_part(status: &Status) -> String {
     if status.by_stage.len() < 2 {
         return String::new();
@@ -334,7 +435,21 @@ pub fn stages_part(status: &Status) -> String {
             )
         })
         .collect();
-    format!(" | {}", stages.join(", "))
+    stages.join(", ")
+}
+
+/// Dropped gradients in words: `none dropped`, `3 dropped (stale 2, malformed 1)`.
+pub fn dropped_words(dropped: &std::collections::BTreeMap<String, u64>) -> String {
+    let total: u64 = dropped.values().sum();
+    if total == 0 {
+        return "none dropped".into();
+    }
+    let reasons: Vec<String> = dropped
+        .iter()
+        .filter(|(_, &n)| n > 0)
+        .map(|(reason, n)| format!("{reason} {n}"))
+        .collect();
+    format!("{total} dropped ({})", reasons.join(", "))
 }
 
 /// Runs the prepared run until its budget is spent or `shutdown` is cancelled.
@@ -348,15 +463,15 @@ pub fn train(
     let keys = config.keys()?;
     let mut log = RunLog::open(&run_dir.join("train.log"))?;
     log.line(&format!(
-        "start: run {} model {} workers {} x {} games track {:?} steps {:?} minutes {:?}",
+        "start: run {} model {} workers {} x {} games track {:?}; {}",
         config.run,
         config.model.id(),
         config.actor.workers,
         config.actor.envs_per_worker,
         config.actor.stage,
-        config.train.steps,
-        config.train.minutes
+        config.budget_line()
     ));
+    let games_given = !config.actor.games.is_empty();
     let games = if config.actor.games.is_empty() {
         let games = start_local_games(
             config.actor.workers,
@@ -373,15 +488,22 @@ pub fn train(
 
     // The learner listens on a loopback port (plus any --listen, so remote actors can join);
     // the embedded actor connects to it: the same path over TCP as across machines.
-    let loopback = format!("tcp/127.0.0.1:{}", free_port()?);
+    // Port 0: the OS picks it as zenoh binds, and the session says which (a port probed free
+    // and released first could be taken meanwhile).
     let mut learner_bus = config.bus.clone();
-    learner_bus.listen.push(loopback.clone());
+    learner_bus.listen.push("tcp/127.0.0.1:0".into());
+    let learner_session = learner_bus.open()?;
+    let loopback = rally_bus::listen_locators(&learner_session)
+        .into_iter()
+        .find(|locator| locator.starts_with("tcp/127.0.0.1:"))
+        .ok_or_else(|| {
+            ClusterError::Process("the learner's session reports no loopback endpoint".into())
+        })?;
     let actor_bus = BusConfig {
         listen: vec!["tcp/127.0.0.1:0".into()],
         connect: vec![loopback.clone()],
         ..config.bus.clone()
     };
-    let learner_session = learner_bus.open()?;
     let actor_session = actor_bus.open()?;
     let status_sub = actor_session
         .declare_subscriber(keys.status())
@@ -447,43 +569,47 @@ pub fn train(
             })
             .map_err(spawn_error)?
     };
+    let evaluating = crate::embedded_eval::evaluating(&config, games_given);
+    let evaluator = if evaluating {
+        Some(EmbeddedEvaluator::spawn(
+            &config, &keys, &loopback, &run_dir, shutdown,
+        )?)
+    } else {
+        None
+    };
     observer.started(&Started {
         run_dir: run_dir.clone(),
         run: config.run.clone(),
         learner_endpoint: loopback,
     });
 
+    // The learner stops itself when the budget is spent (`stop_at_budget`) and its thread
+    // then cancels the rest: one clock and one step count, resumed runs included.
     let started = Instant::now();
-    let deadline = config
-        .train
-        .minutes
-        .map(|minutes| started + Duration::from_secs_f64(minutes.max(0.0) * 60.0));
     let mut last_status: Option<Status> = None;
     while !shutdown.is_cancelled() {
         if let Ok(Some(sample)) = status_sub.recv_timeout(Duration::from_millis(200)) {
             if let Some(status) = Status::from_json(&sample.payload().to_bytes()) {
                 observer.status(&status);
                 log.line(&status_line(&status));
-                let budget_spent = config
-                    .train
-                    .steps
-                    .is_some_and(|steps| status.env_steps >= steps);
                 last_status = Some(status);
-                if budget_spent {
-                    log.line("step budget reached");
-                    break;
-                }
             }
         }
-        if deadline.is_some_and(|at| Instant::now() >= at) {
-            log.line("time budget reached");
-            break;
+        for evaluated in evaluator.iter().flat_map(EmbeddedEvaluator::evaluated) {
+            log.line(&evaluated.line());
+            observer.evaluated(&evaluated);
         }
     }
     shutdown.cancel();
 
     let actor_result = actor_thread.join();
     let learner_result = learner_thread.join();
+    if let Some(evaluator) = evaluator {
+        for evaluated in evaluator.finish() {
+            log.line(&evaluated.line());
+            observer.evaluated(&evaluated);
+        }
+    }
     drop(games);
     for session in [actor_session, learner_session] {
         if let Err(err) = session.close().wait() {
@@ -494,6 +620,25 @@ pub fn train(
         actor_result.map_err(|_| ClusterError::Process("the actor thread panicked".into()))??;
     let learner = learner_result
         .map_err(|_| ClusterError::Process("the learner thread panicked".into()))??;
+    // The last checkpoint's figures, once the budget is spent (not after Ctrl-C: whoever
+    // stops a run wants it stopped).
+    let mut final_status = None;
+    if let (true, true, Some(checkpoint)) = (
+        evaluating,
+        learner.budget_spent,
+        learner.checkpoint.as_ref(),
+    ) {
+        observer.final_evaluation(&config.evaluator.held_out.join(", "));
+        match crate::embedded_eval::final_evaluation(&config, &run_dir, checkpoint) {
+            Ok(Some(status)) => {
+                log.line(&format!("final {}", status.line()));
+                observer.evaluated(&status);
+                final_status = Some(status);
+            }
+            Ok(None) => {}
+            Err(err) => tracing::warn!("{err}"),
+        }
+    }
     let report = TrainReport {
         run_dir,
         run: config.run.clone(),
@@ -505,17 +650,11 @@ pub fn train(
         max_weights_latency_ms: counters.weights_latency_us_max.load(Ordering::Relaxed) as f64
             / 1000.0,
         last_status,
+        final_evaluation: final_status,
     };
     log.line(&report.end_line());
     log.line(&report.bus_line());
     Ok(report)
-}
-
-fn free_port() -> Result<u16, ClusterError> {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|listener| listener.local_addr())
-        .map(|addr| addr.port())
-        .map_err(ClusterError::io("cannot find a free port on", "127.0.0.1"))
 }
 
 /// The run's own log: what started, each status, how it ended (one line each, timestamped).

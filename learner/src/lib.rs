@@ -48,9 +48,13 @@ pub struct LearnerConfig {
     pub gradient_queue: usize,
     /// Finished runs over which the status's driving figures are averaged.
     pub stats_window: usize,
-    /// Anneal the learning rate linearly to 0 over this many minutes of this learner process
-    /// (0: off). `rally train --minutes M` sets it to M, as `--steps` sets the env-step horizon.
+    /// Anneal the learning rate (along `optimizer.lr_schedule`) over this many minutes of
+    /// training, the run's sessions together (0: off). `--minutes M` sets it to M, as
+    /// `--steps` sets the optimizer's env-step horizon.
     pub anneal_minutes: f64,
+    /// Stop once that budget (minutes or the optimizer's env steps) is spent: `rally train`
+    /// and `rally learner` with a budget set it.
+    pub stop_at_budget: bool,
     /// KL per probe measurement (nats, the workers' probes about a second apart) that the
     /// learning rate is scaled to hold ([`kl_control`]; 0: off, the paper's schedule alone).
     pub kl_target: f64,
@@ -71,6 +75,7 @@ impl Default for LearnerConfig {
             gradient_queue: 32,
             stats_window: 50,
             anneal_minutes: 0.0,
+            stop_at_budget: false,
             kl_target: 0.0,
             seed: 0,
             device: DeviceChoice::default(),

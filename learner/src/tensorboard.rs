@@ -37,8 +37,24 @@ struct SummaryValue {
     tag: String,
     #[prost(float, optional, tag = "2")]
     simple_value: Option<f32>,
+    #[prost(message, optional, tag = "4")]
+    image: Option<Image>,
     #[prost(message, optional, tag = "5")]
     histo: Option<HistogramProto>,
+}
+
+/// An encoded picture (PNG, or an animated GIF, which TensorBoard's images tab plays).
+#[derive(Clone, PartialEq, prost::Message)]
+struct Image {
+    #[prost(int32, tag = "1")]
+    height: i32,
+    #[prost(int32, tag = "2")]
+    width: i32,
+    /// 3: RGB.
+    #[prost(int32, tag = "3")]
+    colorspace: i32,
+    #[prost(bytes = "vec", tag = "4")]
+    encoded_image_string: Vec<u8>,
 }
 
 /// `bucket[i]` counts the values in `(bucket_limit[i-1], bucket_limit[i]]` (the first bucket:
@@ -129,6 +145,7 @@ impl EventWriter {
             .map(|(tag, v)| SummaryValue {
                 tag: (*tag).to_string(),
                 simple_value: Some(*v as f32),
+                image: None,
                 histo: None,
             })
             .collect();
@@ -143,7 +160,31 @@ impl EventWriter {
         let value = vec![SummaryValue {
             tag: tag.to_string(),
             simple_value: None,
+            image: None,
             histo: Some(HistogramProto::of_counts(values)),
+        }];
+        self.summary(step, value)
+    }
+
+    /// Writes one picture at `step`: `encoded` PNG or GIF bytes of a `width` x `height` RGB
+    /// image (TensorBoard's images tab; a GIF plays there).
+    pub fn image(
+        &mut self,
+        step: u64,
+        tag: &str,
+        (width, height): (u32, u32),
+        encoded: Vec<u8>,
+    ) -> std::io::Result<()> {
+        let value = vec![SummaryValue {
+            tag: tag.to_string(),
+            simple_value: None,
+            image: Some(Image {
+                height: i32::try_from(height).unwrap_or(i32::MAX),
+                width: i32::try_from(width).unwrap_or(i32::MAX),
+                colorspace: 3,
+                encoded_image_string: encoded,
+            }),
+            histo: None,
         }];
         self.summary(step, value)
     }

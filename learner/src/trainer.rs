@@ -60,6 +60,11 @@ impl Trainer {
         }
     }
 
+    /// The env steps the learning rate is annealed over (0: none).
+    pub fn step_budget(&self) -> u64 {
+        self.base.anneal_env_steps
+    }
+
     /// The learning rate's shape over a budget (the optimizer config's).
     pub fn lr_schedule(&self) -> &rally_agent::LrSchedule {
         &self.base.lr_schedule
@@ -102,6 +107,17 @@ impl Trainer {
 
     pub fn env_steps(&self) -> u64 {
         self.counters.env_steps
+    }
+
+    /// Milliseconds trained over the run's sessions, as of the last [`Trainer::set_train_ms`]
+    /// (or the checkpoint resumed from).
+    pub fn train_ms(&self) -> u64 {
+        self.counters.train_ms
+    }
+
+    /// Records the run's training time so far (saved with the next checkpoint).
+    pub fn set_train_ms(&mut self, ms: u64) {
+        self.counters.train_ms = ms;
     }
 
     /// Decodes and applies one gradient message, bumping the version. Validation of the

@@ -10,6 +10,7 @@
 pub mod end;
 mod error;
 pub mod eval;
+pub mod evaluations;
 pub mod figures;
 mod fixed;
 pub mod learning;
@@ -22,6 +23,7 @@ pub mod training;
 pub use end::{is_crash, RunEnd};
 pub use error::RecordsError;
 pub use eval::{EvalFigures, EvalRun, EvalSummary};
+pub use evaluations::{EvalCsv, EvalRow};
 pub use figures::{DrivenRun, DrivingFigures};
 pub use learning::{LearningFigures, LearningSums};
 pub use metrics::{MetricsCsv, MetricsRow, Rolling};
@@ -38,6 +40,8 @@ pub mod files {
     pub const METRICS: &str = "metrics.csv";
     /// One row per stage (or family of generated stages) per learner status.
     pub const STAGES: &str = "stages.csv";
+    /// One row per stage per evaluation during training (written by the evaluator).
+    pub const EVAL: &str = "eval.csv";
     /// An evaluation's whole report (in `eval/<stage>-v<version>/`, beside its own `runs.csv`).
     pub const EVAL_SUMMARY: &str = "summary.json";
 }

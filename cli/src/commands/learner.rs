@@ -1,6 +1,6 @@
 //! `rally learner`: the learner service alone (for a cluster across machines).
 
-use super::shared::CommonArgs;
+use super::shared::{positive_minutes, CommonArgs};
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
 use rally_bus::zenoh::Wait;
@@ -20,19 +20,33 @@ pub struct Args {
     /// Minutes between checkpoints (0: only at shutdown).
     #[arg(long)]
     pub checkpoint_minutes: Option<f64>,
-    /// Environment steps of the whole run: the learning rate falls linearly to 0 over them.
+    /// Stop after this many environment steps in total (also the learning-rate horizon).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub steps: Option<u64>,
+    /// Stop after this many minutes of training, the run's sessions together (default: the
+    /// config's train.minutes, else 30 when no budget is set; also the learning-rate horizon).
+    #[arg(long, value_parser = positive_minutes, allow_negative_numbers = true)]
+    pub minutes: Option<f64>,
+    /// No budget: serve until stopped, at the constant starting learning rate.
+    #[arg(long, conflicts_with_all = ["steps", "minutes"])]
+    pub forever: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
     let mut overrides = args.common.overrides();
     overrides
         .set("learner.max_staleness", args.max_staleness)
-        .set("learner.checkpoint_minutes", args.checkpoint_minutes)
-        .set("train.steps", args.steps);
+        .set("learner.checkpoint_minutes", args.checkpoint_minutes);
     let mut config = rally_cluster::RunConfig::resolve(args.common.config.as_deref(), &overrides)?;
-    config.optimizer.anneal_env_steps = config.train.steps.unwrap_or(0);
+    if args.steps.is_some() || args.minutes.is_some() || args.forever {
+        // A budget given here replaces the file's whole budget, as in `rally train`.
+        config.train = rally_cluster::TrainLimits {
+            steps: args.steps,
+            minutes: args.minutes,
+            forever: args.forever,
+        };
+    }
+    config.apply_budget();
     config.validate()?;
     let keys = config.keys()?;
     std::fs::create_dir_all(&args.run_dir)
@@ -45,6 +59,17 @@ pub fn run(args: Args) -> Result<()> {
     crate::logging::also_to_file(&log_path)
         .with_context(|| format!("cannot open {}", log_path.display()))?;
 
+    println!("{}", config.budget_line());
+    // A run whose budget is spent says so rather than starting and stopping at once.
+    let at = rally_cluster::local::resume_point(&args.run_dir, &config)?;
+    if at.version > 0 {
+        println!(
+            "resuming at version {}, {} env steps, after {:.1} min of training",
+            at.version,
+            at.env_steps,
+            at.train_ms as f64 / 60_000.0
+        );
+    }
     let shutdown = shutdown_on_signals()?;
     let session = config.bus.open().context("cannot join the bus")?;
     tracing::info!(
@@ -68,7 +93,12 @@ pub fn run(args: Args) -> Result<()> {
         tracing::warn!("closing the zenoh session: {err}");
     }
     println!(
-        "learner stopped at version {} ({} updates applied, {} received, dropped {:?}); checkpoint {}",
+        "learner {} at version {} ({} updates applied, {} received, dropped {:?}); checkpoint {}",
+        if report.budget_spent {
+            "stopped (budget spent)"
+        } else {
+            "stopped"
+        },
         report.version,
         report.updates_applied,
         report.gradients_received,

@@ -7,8 +7,11 @@ use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
 use indicatif::{ProgressBar, ProgressStyle};
 use rally_bus::Status;
+use rally_cluster::config::DEFAULT_BUDGET_MINUTES;
 use rally_cluster::local::{self, status_line, Started, TrainObserver, TrainRequest};
 use rally_cluster::signals::shutdown_on_signals;
+use rally_cluster::TrainLimits;
+use rally_evaluator::EvalStatus;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -28,9 +31,13 @@ pub struct Args {
     /// Stop after this many environment steps in total (also the learning-rate horizon).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub steps: Option<u64>,
-    /// Stop after this many minutes (a positive number).
+    /// Stop after this many minutes of training, the run's sessions together (default: 30
+    /// when neither --minutes nor --steps is given; also the learning-rate horizon).
     #[arg(long, value_parser = positive_minutes, allow_negative_numbers = true)]
     pub minutes: Option<f64>,
+    /// No budget: train until Ctrl-C, at the constant starting learning rate.
+    #[arg(long, conflicts_with_all = ["steps", "minutes"])]
+    pub forever: bool,
     /// Workers (and local game servers).
     #[arg(long)]
     pub workers: Option<usize>,
@@ -40,20 +47,27 @@ pub struct Args {
     /// use --reward game for a game's own reward.
     #[arg(long = "game", value_name = "HOST:PORT")]
     pub games: Vec<String>,
+    /// No evaluation during training (by default an evaluator drives the newest policy on
+    /// the held-out and training stages every [evaluator] every_minutes; docs/evaluation.md).
+    #[arg(long)]
+    pub no_eval: bool,
     /// No progress bar; a status line every 10 s instead.
     #[arg(long)]
     pub no_progress: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    let mut overrides = args.common.overrides();
+    overrides.set("evaluator.enabled", args.no_eval.then_some(false));
     let request = TrainRequest {
         config_file: args.common.config.clone(),
-        overrides: args.common.overrides(),
+        overrides,
         name: args.name.clone(),
         runs_dir: args.runs_dir.clone(),
         resume: args.resume,
         steps: args.steps,
         minutes: args.minutes,
+        forever: args.forever,
         workers: args.workers,
         games: args.games.clone(),
     };
@@ -61,14 +75,44 @@ pub fn run(args: Args) -> Result<()> {
     let log_path = prepared.run_dir.join("train.log");
     crate::logging::also_to_file(&log_path)
         .with_context(|| format!("cannot open {}", log_path.display()))?;
+    let default_budget = args.steps.is_none() && args.minutes.is_none() && !args.forever;
+    let train = &prepared.config.train;
+    let note =
+        if default_budget && train.minutes == Some(DEFAULT_BUDGET_MINUTES) && train.steps.is_none()
+        {
+            " (the default; --minutes, --steps or --forever to change)"
+        } else {
+            ""
+        };
+    println!("{}{note}", prepared.config.budget_line());
+    if let Some(at) = prepared.resumed.filter(|at| at.version > 0) {
+        println!(
+            "resuming {} at version {}, {} env steps, after {:.1} min of training",
+            prepared.run_dir.display(),
+            at.version,
+            at.env_steps,
+            at.train_ms as f64 / 60_000.0
+        );
+    }
     let shutdown = shutdown_on_signals()?;
-    let mut progress = Progress::new(prepared.config.train.steps, args.no_progress);
+    let earlier_s = prepared
+        .resumed
+        .map_or(0.0, |at| at.train_ms as f64 / 1000.0);
+    let mut progress = Progress::new(&prepared.config.train, earlier_s, args.no_progress);
     let report = local::train(prepared, &shutdown, &mut progress)?;
     progress.bar.finish_and_clear();
     println!("{}", report.end_line());
     println!("{}", report.bus_line());
     if let Some(status) = &report.last_status {
         println!("last status: {}", status_line(status));
+    }
+    if let Some(best) = progress.last_eval.as_ref().and_then(|e| e.best.as_ref()) {
+        println!(
+            "best checkpoint {}: v{} ({:.0} m/run on the held-out stages; eval.csv has every evaluation)",
+            report.run_dir.join(rally_evaluator::BEST_CHECKPOINT).display(),
+            best.version,
+            best.score_m
+        );
     }
     println!(
         "run folder {} (config.toml, checkpoints/, metrics.csv, tensorboard/, train.log); continue with: rally train --resume --name {}",
@@ -78,23 +122,44 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// The progress bar (or, hidden, a status line every 10 s).
+/// The progress bar (or, hidden, a status line every 10 s): over the time budget when there
+/// is one (with the time left), else over the step budget, else a spinner.
 struct Progress {
     bar: ProgressBar,
+    budget: Budget,
     last_line: Instant,
+    /// The last evaluation's status (its best checkpoint is reported at the end).
+    last_eval: Option<EvalStatus>,
+}
+
+/// What the bar counts.
+enum Budget {
+    /// Seconds of training (the status's `uptime_s`, the run's sessions together).
+    Seconds(f64),
+    Steps,
+    None,
 }
 
 impl Progress {
-    fn new(steps: Option<u64>, hidden: bool) -> Progress {
+    fn new(limits: &TrainLimits, earlier_s: f64, hidden: bool) -> Progress {
+        let budget = match (limits.minutes, limits.steps) {
+            (Some(minutes), _) => Budget::Seconds(minutes * 60.0),
+            (None, Some(_)) => Budget::Steps,
+            (None, None) => Budget::None,
+        };
         let bar = if hidden {
             ProgressBar::hidden()
         } else {
-            let (bar, template) = match steps {
-                Some(steps) => (
+            let (bar, template) = match (&budget, limits.steps) {
+                (Budget::Seconds(total), _) => (
+                    ProgressBar::new(total.round() as u64),
+                    "[{elapsed_precise}] {bar:25} {prefix} | {msg}",
+                ),
+                (_, Some(steps)) => (
                     ProgressBar::new(steps),
                     "[{elapsed_precise}] {bar:25} {human_pos}/{human_len} steps | {msg}",
                 ),
-                None => (
+                _ => (
                     ProgressBar::new_spinner(),
                     "[{elapsed_precise}] {spinner} {human_pos} steps | {msg}",
                 ),
@@ -102,14 +167,29 @@ impl Progress {
             if let Ok(style) = ProgressStyle::with_template(template) {
                 bar.set_style(style);
             }
+            if let Budget::Seconds(total) = budget {
+                bar.set_position(earlier_s as u64);
+                bar.set_prefix(time_left(total - earlier_s));
+            }
             bar.enable_steady_tick(Duration::from_millis(250));
             bar.set_message("waiting for the first status...");
             bar
         };
         Progress {
             bar,
+            budget,
             last_line: Instant::now(),
+            last_eval: None,
         }
+    }
+}
+
+/// `12:34 left` (minutes and seconds; hours when there are any).
+fn time_left(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s / 3600 {
+        0 => format!("{}:{:02} left", s / 60, s % 60),
+        h => format!("{h}:{:02}:{:02} left", s / 60 % 60, s % 60),
     }
 }
 
@@ -122,8 +202,25 @@ impl TrainObserver for Progress {
         );
     }
 
+    fn evaluated(&mut self, status: &EvalStatus) {
+        self.bar.suspend(|| println!("{}", status.line()));
+        self.last_eval = Some(status.clone());
+    }
+
+    fn final_evaluation(&mut self, stages: &str) {
+        self.bar.suspend(|| {
+            println!("budget spent; evaluating the last checkpoint on {stages} and the training stages (Ctrl-C to skip)")
+        });
+    }
+
     fn status(&mut self, status: &Status) {
-        self.bar.set_position(status.env_steps);
+        match self.budget {
+            Budget::Seconds(total) => {
+                self.bar.set_position(status.uptime_s as u64);
+                self.bar.set_prefix(time_left(total - status.uptime_s));
+            }
+            Budget::Steps | Budget::None => self.bar.set_position(status.env_steps),
+        }
         self.bar.set_message(status_line(status));
         if self.bar.is_hidden() && self.last_line.elapsed() >= Duration::from_secs(10) {
             eprintln!("{} steps | {}", status.env_steps, status_line(status));
