@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
 # CI's docker compose check (issue 7), after `make test`: builds the image from the debug binary
 # the tests ran, brings deploy/docker-compose.yml up, waits for gradients from both actor
-# containers, takes it down. Without a Docker engine it says so and does nothing. Installs what
+# containers, takes it down. Without a Docker engine it fails in CI (CI=true, or RALLY_REQUIRE
+# naming docker) and elsewhere says so and does nothing. Installs what
 # the image build needs (patchelf; debootstrap for the base image where no registry answers).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! docker info >/dev/null 2>&1; then
+    # In CI (or wherever RALLY_REQUIRE names docker) a missing engine is a failure, not a pass.
+    if [ "${CI:-}" = true ] || [[ ",${RALLY_REQUIRE:-}," == *,docker,* ]]; then
+        echo "ci-compose: FAILED: Docker is required (CI=${CI:-}, RALLY_REQUIRE=${RALLY_REQUIRE:-}) but docker info fails" >&2
+        exit 1
+    fi
     echo "ci-compose: skipped: no Docker engine here (docker info fails)"
     exit 0
 fi

@@ -3,10 +3,15 @@
 # single-node swarm (initialised by the test, and left, when the engine is in none), scales the
 # actors 1 -> 3 -> 1 and checks the learner's status after each step. It reuses the image the
 # compose step built from the same debug binary, so CI builds it once. Without a Docker engine
-# it says so and does nothing.
+# it fails in CI (CI=true, or RALLY_REQUIRE naming docker) and elsewhere says so and does nothing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! docker info >/dev/null 2>&1; then
+    # In CI (or wherever RALLY_REQUIRE names docker) a missing engine is a failure, not a pass.
+    if [ "${CI:-}" = true ] || [[ ",${RALLY_REQUIRE:-}," == *,docker,* ]]; then
+        echo "ci-swarm: FAILED: Docker is required (CI=${CI:-}, RALLY_REQUIRE=${RALLY_REQUIRE:-}) but docker info fails" >&2
+        exit 1
+    fi
     echo "ci-swarm: skipped: no Docker engine here (docker info fails)"
     exit 0
 fi

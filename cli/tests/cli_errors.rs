@@ -18,10 +18,15 @@ fn text(output: &Output) -> String {
     )
 }
 
-/// A port nothing listens on (bound once by us, then released).
-fn free_port() -> u16 {
+/// A loopback TCP port nobody listens on while the returned connection lives: its client's
+/// local port, bound by that connection (so no other socket gets it) and with no listener (so
+/// a connection there is refused at once). Not a port probed and released, which another
+/// process could take meanwhile.
+fn nobody_port() -> (u16, [std::net::TcpStream; 2]) {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    listener.local_addr().unwrap().port()
+    let client = std::net::TcpStream::connect(listener.local_addr().unwrap()).unwrap();
+    let (server, _) = listener.accept().unwrap();
+    (client.local_addr().unwrap().port(), [client, server])
 }
 
 #[test]
@@ -50,16 +55,17 @@ fn a_closed_pipe_ends_quietly_instead_of_panicking() {
 
 #[test]
 fn monitor_with_a_wrong_endpoint_fails_soon_and_names_it() {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let (port, _held) = nobody_port();
+    let endpoint = &format!("tcp/127.0.0.1:{port}");
     let start = Instant::now();
     let output = rally()
-        .args(["monitor", "--run", "nobody", "--connect", &endpoint])
+        .args(["monitor", "--run", "nobody", "--connect", endpoint])
         .output()
         .unwrap();
     let said = text(&output);
     assert!(!output.status.success(), "monitor succeeded:\n{said}");
     assert!(
-        said.contains(&endpoint),
+        said.contains(endpoint),
         "the error does not name {endpoint}:\n{said}"
     );
     assert!(

@@ -1,44 +1,70 @@
 //! Starting the parts of a cluster as real `rally` processes: game servers, a learner and
 //! actors on loopback, or an actor "host" in a network namespace.
 
-use crate::{free_port, Service};
+use crate::Service;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 /// Small images and the small encoder keep the networks fast.
 pub const SMALL_MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
 
 /// A run on loopback: its bus endpoint (the learner listens there), game addresses, run folder
-/// and the folder of the processes' logs.
+/// and the folder of the processes' logs. Ports come from the OS: the first learner and each
+/// game server's first process listen on port 0 and report the port they got; a restart takes
+/// the same one again (what the actors connect to), as a restarted service would.
 pub struct LoopbackRun {
     pub run: String,
-    pub endpoint: String,
-    pub games: Vec<String>,
+    /// The learner's zenoh link protocol: `tcp` unless a test sets another (`quic`).
+    pub bus_protocol: &'static str,
+    endpoint: OnceLock<String>,
+    games: Vec<OnceLock<String>>,
     pub run_dir: PathBuf,
     pub logs: PathBuf,
 }
 
 impl LoopbackRun {
-    /// Ports for the bus and `games` game servers (none started yet); logs and the run folder
-    /// in `dir`.
+    /// A run with `games` game servers (none started yet); logs and the run folder in `dir`.
     pub fn new(dir: &Path, run: &str, games: usize) -> LoopbackRun {
         LoopbackRun {
             run: run.into(),
-            endpoint: format!("tcp/127.0.0.1:{}", free_port()),
-            games: (0..games)
-                .map(|_| format!("127.0.0.1:{}", free_port()))
-                .collect(),
+            bus_protocol: "tcp",
+            endpoint: OnceLock::new(),
+            games: (0..games).map(|_| OnceLock::new()).collect(),
             run_dir: dir.join("run"),
             logs: dir.to_path_buf(),
         }
     }
 
+    /// The learner's endpoint; panics before the first learner started.
+    pub fn endpoint(&self) -> &str {
+        self.endpoint
+            .get()
+            .expect("start the learner first: its port comes from the OS")
+    }
+
+    /// The address of game `index`; panics before that server first started.
+    pub fn game(&self, index: usize) -> &str {
+        self.games[index]
+            .get()
+            .expect("start the game server first: its port comes from the OS")
+    }
+
     /// `rally game` on game address `index` (track coast); `name` names its log.
     pub fn start_game(&self, index: usize, name: &str) -> Service {
-        Service::start(
+        let listen = self.games[index]
+            .get()
+            .map_or("127.0.0.1:0", String::as_str)
+            .to_string();
+        let mut game = Service::start(
             name,
             &self.logs,
-            &["game", "--listen", &self.games[index], "--track", "coast"],
-        )
+            &["game", "--listen", &listen, "--track", "coast"],
+        );
+        if self.games[index].get().is_none() {
+            let addr = game.game_addr();
+            let _ = self.games[index].set(addr);
+        }
+        game
     }
 
     /// Every game server, named game-0, game-1, ...
@@ -50,6 +76,11 @@ impl LoopbackRun {
 
     /// `rally learner` listening on the run's endpoint, with the small model and `extra` flags.
     pub fn start_learner(&self, name: &str, extra: &[&str]) -> Service {
+        let listen = self
+            .endpoint
+            .get()
+            .cloned()
+            .unwrap_or_else(|| format!("{}/127.0.0.1:0", self.bus_protocol));
         let mut args = vec![
             "learner",
             "--run",
@@ -57,11 +88,16 @@ impl LoopbackRun {
             "--run-dir",
             self.run_dir.to_str().expect("a UTF-8 path"),
             "--listen",
-            &self.endpoint,
+            &listen,
         ];
         args.extend(SMALL_MODEL);
         args.extend(extra);
-        Service::start(name, &self.logs, &args)
+        let mut learner = Service::start(name, &self.logs, &args);
+        if self.endpoint.get().is_none() {
+            let endpoint = learner.bus_endpoint(self.bus_protocol);
+            let _ = self.endpoint.set(endpoint);
+        }
+        learner
     }
 
     /// `rally actor` named `actor` with `workers` workers on all the run's games (worker i on
@@ -84,7 +120,7 @@ impl LoopbackRun {
             "--run",
             &self.run,
             "--connect",
-            &self.endpoint,
+            self.endpoint(),
             "--name",
             actor,
             "--workers",
@@ -94,8 +130,8 @@ impl LoopbackRun {
             "--seed",
             "7",
         ];
-        for game in &self.games {
-            args.extend(["--game", game.as_str()]);
+        for index in 0..self.games.len() {
+            args.extend(["--game", self.game(index)]);
         }
         // One game per worker unless the test says otherwise: the fault tests count games.
         if !extra.contains(&"--envs-per-worker") {

@@ -1,4 +1,4 @@
-//! What the Docker tests (compose, swarm) share: the engine check, commands that must succeed,
+//! What the Docker tests (compose, swarm) share: commands that must succeed,
 //! and the image they run.
 
 use std::path::{Path, PathBuf};
@@ -35,14 +35,6 @@ pub fn checked(command: &mut Command) -> String {
 /// `docker ARGS`, checked.
 pub fn docker(args: &[&str]) -> String {
     checked(Command::new("docker").args(args))
-}
-
-/// Whether a Docker engine answers (`docker info` succeeds).
-pub fn engine_available() -> bool {
-    Command::new("docker")
-        .arg("info")
-        .output()
-        .is_ok_and(|out| out.status.success())
 }
 
 /// The rally image to run. `RALLY_IMAGE` names one that is already there (CI's swarm step

@@ -5,6 +5,7 @@ pub mod cluster;
 pub mod docker;
 pub mod netlab;
 pub mod python;
+pub mod require;
 pub mod status;
 pub mod tls;
 
@@ -60,27 +61,58 @@ pub fn rally_fails(args: &[&str]) -> String {
     text
 }
 
-/// The rows of a CSV file as maps from column name to value (no quoted fields).
+/// The rows of a CSV file as maps from column name to value, read with the csv crate (as the
+/// run folder's files are written): quoted fields and commas inside them stay whole.
 pub fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    lines
-        .filter(|l| !l.trim().is_empty())
-        .map(|line| {
-            let values = line.split(',').map(str::to_string);
-            header.iter().map(|h| h.to_string()).zip(values).collect()
+    let mut reader =
+        csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let header = reader
+        .headers()
+        .unwrap_or_else(|e| panic!("{}: no header: {e}", path.display()))
+        .clone();
+    reader
+        .records()
+        .map(|record| {
+            let record = record.unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            header
+                .iter()
+                .map(str::to_string)
+                .zip(record.iter().map(str::to_string))
+                .collect()
         })
         .collect()
 }
 
-/// A loopback port that was free a moment ago (bind port 0, read it, release it).
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free loopback port")
-        .port()
+/// The width and height of the PNG at `path`, decoded (not just there: a truncated or empty
+/// file fails here).
+pub fn png_size(path: &Path) -> (u32, u32) {
+    let image = image::open(path).unwrap_or_else(|e| panic!("{}: not a PNG: {e}", path.display()));
+    (image.width(), image.height())
 }
+
+/// A loopback TCP port nobody listens on while this process runs: the local end of a
+/// connection this process holds (and never closes), so the OS gives it to no other socket, and
+/// a connection attempt there is refused at once (no listener). Not a port probed and released,
+/// which another process could take meanwhile. For a port to listen on, listen on port 0 and
+/// read the port back ([`Service::bus_endpoint`], [`Service::game_addr`]).
+pub fn nobody_port() -> u16 {
+    static HELD: std::sync::Mutex<Vec<(std::net::TcpStream, std::net::TcpStream)>> =
+        std::sync::Mutex::new(Vec::new());
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback listener");
+    let client = std::net::TcpStream::connect(listener.local_addr().expect("its address"))
+        .expect("a loopback connection");
+    let (server, _) = listener.accept().expect("the connection accepted");
+    let port = client.local_addr().expect("the client's address").port();
+    // The listener closes here; the connection keeps the client's port bound.
+    HELD.lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .push((client, server));
+    port
+}
+
+/// The old name of [`nobody_port`], kept for tests that ask by it for "a port nobody answers
+/// on" (it no longer probes and releases a port).
+pub use self::nobody_port as free_port;
 
 /// Polls `check` every 50 ms until it returns `Some`, or panics after `timeout` saying `what`.
 pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Option<T>) -> T {
@@ -96,6 +128,10 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Opt
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+/// How long a service may take to start and report where it listens (a debug build on a
+/// shared 2-core machine).
+const STARTUP: Duration = Duration::from_secs(60);
 
 /// A child process killed when dropped; its output goes to a log file that is printed when
 /// the test fails, so a failure says what the service said.
@@ -146,7 +182,8 @@ impl Service {
         let err = out.try_clone().expect("a log file handle");
         // RALLY_TEST_LOG replaces the filter, e.g. to see zenoh's routing while debugging.
         let filter = std::env::var("RALLY_TEST_LOG").unwrap_or_else(|_| {
-            "warn,rally=info,rally_learner=info,rally_actor=info,rally_game_bridge=info".into()
+            "warn,rally=info,rally_bus=info,rally_learner=info,rally_actor=info,rally_game_bridge=info"
+                .into()
         });
         let child = command
             .env("RUST_LOG", filter)
@@ -165,6 +202,55 @@ impl Service {
     /// The service's output so far.
     pub fn output(&self) -> String {
         std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// The first `protocol` endpoint (`tcp`, `quic`) its zenoh session says it listens on,
+    /// once it says so: a service told to listen on port 0 gets its port from the OS (no probed
+    /// port that another process can take meanwhile) and reports it (rally_bus's session log).
+    pub fn bus_endpoint(&mut self, protocol: &str) -> String {
+        let prefix = format!("{protocol}/");
+        self.wait_in_log(&format!("its {protocol} bus endpoint"), |line| {
+            let (_, endpoints) = line.split_once("listening on ")?;
+            endpoints
+                .split_whitespace()
+                .find(|endpoint| endpoint.starts_with(&prefix))
+                .map(str::to_string)
+        })
+    }
+
+    /// The address after a "listening on " that the process printed at the start of a line (the
+    /// Python game server's), once it did.
+    pub fn printed_address(&mut self) -> String {
+        self.wait_in_log("its address", |line| {
+            line.strip_prefix("listening on ")
+                .map(|addr| addr.trim().to_string())
+        })
+    }
+
+    /// The address a `rally game` server listens on, once it says so (`--listen 127.0.0.1:0`
+    /// gets its port from the OS).
+    pub fn game_addr(&mut self) -> String {
+        self.wait_in_log("its game address", |line| {
+            if !line.contains("game server listening") {
+                return None;
+            }
+            line.split_whitespace()
+                .find_map(|field| field.strip_prefix("addr="))
+                .map(str::to_string)
+        })
+    }
+
+    /// Waits for the first log line `parse` takes; panics with the log if the process ends or
+    /// a minute goes by first.
+    fn wait_in_log(&mut self, what: &str, parse: impl Fn(&str) -> Option<String>) -> String {
+        let name = self.name.clone();
+        wait_for(&format!("{name} to report {what}"), STARTUP, || {
+            let found = self.output().lines().find_map(&parse);
+            if found.is_none() && !self.is_running() {
+                panic!("{name} ended before reporting {what}:\n{}", self.output());
+            }
+            found
+        })
     }
 
     /// Whether the process is still running.
@@ -237,7 +323,23 @@ impl Drop for Service {
     }
 }
 
-/// A zenoh peer session connected to `endpoint`, with scouting off (test isolation).
+/// The learner's current weights, asked for with a query (as a late-joining actor does);
+/// `None` when no valid reply came within a second.
+pub fn query_weights(session: &zenoh::Session, run: &str) -> Option<rally_proto::bus::Weights> {
+    use prost::Message;
+    use zenoh::Wait;
+    let replies = session
+        .get(format!("rally/{run}/weights"))
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .ok()?;
+    let reply = replies.recv().ok()?;
+    let sample = reply.result().ok()?;
+    rally_proto::bus::Weights::decode(sample.payload().to_bytes().as_ref()).ok()
+}
+
+/// A zenoh peer session connected to `endpoint`, with scouting off (test isolation); it listens
+/// on a loopback port the OS picks.
 pub fn zenoh_session(endpoint: &str) -> zenoh::Session {
     use zenoh::Wait;
     let mut config = zenoh::Config::default();

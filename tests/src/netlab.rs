@@ -1,5 +1,5 @@
 //! Linux network namespaces as "hosts", joined by veth pairs, for tests of a cluster across
-//! machines over real TCP. Needs root (or CAP_NET_ADMIN); [`lab_or_skip`] says so otherwise.
+//! machines over real TCP. Needs root (or CAP_NET_ADMIN): tests check with `require::need(Need::Netns)`.
 
 use std::process::Command;
 
@@ -146,17 +146,6 @@ impl Drop for NetLab {
             if let Err(err) = ip(&["netns", "del", netns]) {
                 eprintln!("cleanup: {err}");
             }
-        }
-    }
-}
-
-/// The lab, or `None` after saying why the test is skipped.
-pub fn lab_or_skip(names: &[&str], base: u32) -> Option<NetLab> {
-    match NetLab::new(names, base) {
-        Ok(lab) => Some(lab),
-        Err(why) => {
-            eprintln!("skipped: cannot make network namespaces (needs root): {why}");
-            None
         }
     }
 }

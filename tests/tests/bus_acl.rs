@@ -5,9 +5,10 @@
 //! anywhere, while it still reads the status.
 
 use rally_tests::cluster::LoopbackRun;
+use rally_tests::require::{need, Need};
 use rally_tests::status::{applied, dropped, StatusFeed};
 use rally_tests::tls::make_certificates;
-use rally_tests::{free_port, wait_for, Service};
+use rally_tests::{wait_for, Service};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
@@ -102,14 +103,16 @@ fn received(
 }
 
 #[test]
+#[cfg_attr(
+    not(rally_require_openssl),
+    ignore = "needs openssl for the test certificates: RALLY_REQUIRE=openssl runs it"
+)]
 fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
+    need(Need::Openssl);
     let dir = tempfile::tempdir().unwrap();
     let dir = dir.path();
     std::fs::create_dir_all(dir.join("tls")).unwrap();
-    if make_certificates(&dir.join("tls")).is_none() {
-        eprintln!("skipped: openssl is not installed (needed to make the test certificates)");
-        return;
-    }
+    make_certificates(&dir.join("tls")).expect("the test certificates (openssl)");
     std::fs::write(
         dir.join("users.txt"),
         "learner:learner-secret\nactor:actor-secret\nmonitor:monitor-secret\n",
@@ -117,8 +120,10 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
     .unwrap();
 
     // A real learner and actor, each with its role's file: training as usual.
+    // QUIC runs over UDP: its port comes from the OS for UDP (a port probed free for TCP, as
+    // this test once took, may be another process's UDP port: the learner then cannot listen).
     let mut run = LoopbackRun::new(dir, RUN, 1);
-    run.endpoint = format!("quic/127.0.0.1:{}", free_port());
+    run.bus_protocol = "quic";
     let _games = run.start_games();
     let learner_config = role_config(dir, "learner");
     let actor_config = role_config(dir, "actor");
@@ -135,7 +140,7 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
 
     // A monitor reads the status...
     let monitor = wait_for("a monitor's session with the learner", PATIENCE, || {
-        let session = peer(dir, "monitor", None, Some(&run.endpoint));
+        let session = peer(dir, "monitor", None, Some(run.endpoint()));
         connected(&session).then_some(session)
     });
     let feed = StatusFeed::subscribe(&monitor, RUN);
@@ -150,7 +155,7 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
         "not gradients",
     );
     let actor_peer = wait_for("an actor peer's session with the learner", PATIENCE, || {
-        let session = peer(dir, "actor", None, Some(&run.endpoint));
+        let session = peer(dir, "actor", None, Some(run.endpoint()));
         connected(&session).then_some(session)
     });
     put_when_matched(
@@ -171,8 +176,14 @@ fn acl_refuses_an_actors_weights_and_a_monitors_puts_while_training_goes_on() {
 
     // A subscriber to everything of the run (as an actor is to the weights), protected by its
     // own copy of the file; peers with each role's credentials connect to it.
-    let endpoint = format!("quic/127.0.0.1:{}", free_port());
-    let listener = peer(dir, "actor", Some(&endpoint), None);
+    let listener = peer(dir, "actor", Some("quic/127.0.0.1:0"), None);
+    let endpoint = listener
+        .info()
+        .locators()
+        .wait()
+        .first()
+        .map(ToString::to_string)
+        .expect("the listener's endpoint");
     let everything = listener
         .declare_subscriber(format!("rally/{RUN}/**"))
         .wait()

@@ -3,8 +3,9 @@
 //! A peer with the right credentials sees the status and its gradients reach the learner;
 //! peers with no or wrong credentials get no session, and what they publish is never received.
 
+use rally_tests::require::{need, Need};
 use rally_tests::tls::make_certificates;
-use rally_tests::{free_port, wait_for, Service};
+use rally_tests::{wait_for, Service};
 use serde_json::Value;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -74,13 +75,15 @@ fn count(status: &Value, section: &str, key: &str) -> u64 {
 }
 
 #[test]
+#[cfg_attr(
+    not(rally_require_openssl),
+    ignore = "needs openssl for the test certificates: RALLY_REQUIRE=openssl runs it"
+)]
 fn only_peers_with_credentials_reach_a_protected_learner() {
+    need(Need::Openssl);
     let dir = tempfile::tempdir().unwrap();
     let dir = dir.path();
-    if make_certificates(dir).is_none() {
-        eprintln!("skipped: openssl is not installed (needed to make the test certificates)");
-        return;
-    }
+    make_certificates(dir).expect("the test certificates (openssl)");
     std::fs::write(
         dir.join("users.txt"),
         "learner:learner-secret\nactor:actor-secret\n",
@@ -95,8 +98,8 @@ fn only_peers_with_credentials_reach_a_protected_learner() {
         ),
     )
     .unwrap();
-    let endpoint = format!("quic/127.0.0.1:{}", free_port());
-    let _learner = Service::start(
+    // Port 0 for UDP: the OS's choice, reported by the learner.
+    let mut learner = Service::start(
         "learner",
         dir,
         &[
@@ -106,7 +109,7 @@ fn only_peers_with_credentials_reach_a_protected_learner() {
             "--run-dir",
             dir.join("run").to_str().unwrap(),
             "--listen",
-            &endpoint,
+            "quic/127.0.0.1:0",
             "--zenoh-config",
             learner_config.to_str().unwrap(),
             "--encoder",
@@ -115,6 +118,8 @@ fn only_peers_with_credentials_reach_a_protected_learner() {
             "32",
         ],
     );
+
+    let endpoint = learner.bus_endpoint("quic");
 
     // The right credentials: a session, and the learner's status.
     let started = Instant::now();

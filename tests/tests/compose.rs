@@ -6,9 +6,10 @@
 //! Ignored by default: building the image and starting 12 containers takes minutes. Run it
 //! where a Docker engine is available with
 //! `cargo nextest run --workspace --run-ignored ignored-only -E 'test(compose)'`;
-//! without an engine it says so and is skipped.
+//! without an engine it fails naming it (it is ignored by `make test`; scripts/ci-compose.sh runs it).
 
-use rally_tests::docker::{engine_available, output, rally_image, repo_root};
+use rally_tests::docker::{output, rally_image, repo_root};
+use rally_tests::require::{need, Need};
 use rally_tests::status::applied_by_actor as applied_by;
 use serde_json::Value;
 use std::process::{Command, Output};
@@ -102,14 +103,9 @@ impl Drop for Cluster {
 #[test]
 #[ignore = "builds the Docker image and starts 12 containers: minutes"]
 fn compose_cluster_trains_with_both_actor_machines() {
-    if !engine_available() {
-        eprintln!("skipped: no Docker engine here (`docker info` fails)");
-        return;
-    }
-    let Some(program) = compose_program() else {
-        eprintln!("skipped: neither `docker compose` nor `docker-compose` is installed");
-        return;
-    };
+    need(Need::Docker);
+    let program = compose_program()
+        .expect("missing prerequisite: neither `docker compose` nor `docker-compose` is installed");
     let started = Instant::now();
     // The image takes the binary these tests run (RALLY_BINARY, if set, wins): no release
     // build just for this test. The compose file runs RALLY_IMAGE, or rally:latest.

@@ -1,7 +1,7 @@
 //! `rally eval`, `rally experiment ...` and `rally bench compute` on tiny budgets, as a user
 //! runs them: real processes, their files checked for sane values.
 
-use rally_tests::{csv_rows, rally, rally_binary, rally_fails};
+use rally_tests::{csv_rows, png_size, rally, rally_binary, rally_fails};
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
@@ -37,7 +37,11 @@ fn tiny_run(runs_dir: &Path) -> std::path::PathBuf {
 fn eval_and_speed_limit_study_report_consistent_figures() {
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path());
-    assert!(run.join("runs.csv").is_file(), "training runs are logged");
+    // Training runs are logged: a table with its header (a tiny run may finish none).
+    let header = csv::Reader::from_path(run.join("runs.csv"))
+        .and_then(|mut reader| reader.headers().cloned())
+        .expect("runs.csv with a header");
+    assert!(header.iter().any(|h| h == "stage"), "{header:?}");
 
     let out = dir.path().join("eval");
     let printed = rally(&[
@@ -77,8 +81,8 @@ fn eval_and_speed_limit_study_report_consistent_figures() {
         assert!((1..=120).contains(&steps), "{r}");
         assert!(r["distance_m"].as_f64().unwrap() >= 0.0);
     }
-    let csv = std::fs::read_to_string(out.join("runs.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 4, "{csv}");
+    let rows = csv_rows(&out.join("runs.csv"));
+    assert_eq!(rows.len(), 3, "one row per evaluation run: {rows:?}");
 
     let study = dir.path().join("limits");
     rally(&[
@@ -97,15 +101,23 @@ fn eval_and_speed_limit_study_report_consistent_figures() {
         "--out",
         study.to_str().unwrap(),
     ]);
-    let csv = std::fs::read_to_string(study.join("speed-limit.csv")).unwrap();
-    let rows: Vec<&str> = csv.lines().collect();
-    assert_eq!(rows.len(), 4, "header + 2 caps + design:\n{csv}");
-    assert!(rows[1].starts_with("coast,20,1,") && rows[3].starts_with("coast,design,1,"));
+    let rows = csv_rows(&study.join("speed-limit.csv"));
+    let limits: Vec<(&str, &str, &str)> = rows
+        .iter()
+        .map(|r| (r["stage"].as_str(), r["limit"].as_str(), r["runs"].as_str()))
+        .collect();
+    assert_eq!(
+        limits,
+        [
+            ("coast", "20", "1"),
+            ("coast", "60", "1"),
+            ("coast", "design", "1")
+        ],
+        "2 caps + design: {rows:?}"
+    );
     for png in ["speed-limit.png", "design-speed.png"] {
-        assert!(
-            std::fs::metadata(study.join(png)).unwrap().len() > 1000,
-            "{png}"
-        );
+        let (width, height) = png_size(&study.join(png));
+        assert!(width >= 600 && height >= 400, "{png}: {width}x{height}");
     }
 }
 
@@ -173,9 +185,13 @@ fn experiment_trains_each_variant_and_writes_a_report() {
     for variant in ["| start | coast |", "| random-checkpoint | coast |"] {
         assert!(report.contains(variant), "{report}");
     }
-    assert!(experiment.join("eval-distance.png").is_file());
+    let (width, height) = png_size(&experiment.join("eval-distance.png"));
+    assert!(width >= 600 && height >= 400, "{width}x{height}");
     // Training curves need finished runs; a tiny budget may have none, and the report says so.
     let curves = experiment.join("training-speed.png").is_file();
+    if curves {
+        png_size(&experiment.join("training-speed.png"));
+    }
     assert_eq!(
         curves,
         !report.contains("No variant finished a training run")
@@ -348,7 +364,8 @@ fn a_run_over_two_stages_reports_each_stage_and_they_add_up() {
         "--out",
         plots.to_str().unwrap(),
     ]);
-    assert!(std::fs::metadata(plots.join("stages.png")).unwrap().len() > 1000);
+    let (width, height) = png_size(&plots.join("stages.png"));
+    assert!(width >= 600 && height >= 400, "{width}x{height}");
 }
 
 #[test]

@@ -4,17 +4,21 @@
 //! healing, and an actor's session that hears nothing from a live learner (reopened). Each case prints how long the cluster took to recover (the first gradient applied
 //! from the part that failed), the updates lost and whether learning went on, and asserts them.
 //!
-//! The network case needs root for `ip netns` and iptables (it skips itself, saying so,
-//! without). Each test takes 15-30 s (debug build, 2 cores).
+//! The network case needs root for `ip netns` and iptables: it runs when RALLY_REQUIRE names
+//! `netns` (.ci/run does) and is skipped otherwise (tests/src/require.rs). Each test takes 15-30 s (debug build, 2 cores).
 
+use prost::Message;
+use rally_proto::bus::Weights;
 use rally_tests::cluster::{start_actor_host, LoopbackRun};
-use rally_tests::netlab::lab_or_skip;
+use rally_tests::netlab::NetLab;
+use rally_tests::require::{need, Need};
 use rally_tests::status::{
     alive, applied, dropped, dropped_total, updates_applied, version, StatusFeed,
 };
-use rally_tests::{wait_for, zenoh_session, Service};
+use rally_tests::{query_weights, wait_for, zenoh_session, Service};
 use serde_json::Value;
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 const PATIENCE: Duration = Duration::from_secs(60);
 /// How long a killed game server or actor may take to be working again after its restart
@@ -78,17 +82,21 @@ fn fault_killed_game_and_killed_actor_are_restarted_and_training_goes_on() {
     let mut games = run.start_games();
     let _learner = run.start_learner("learner", &[]);
     let mut actor = run.start_actor("actor", "e2e", 2);
-    let session = zenoh_session(&run.endpoint);
+    let session = zenoh_session(run.endpoint());
     let feed = StatusFeed::subscribe(&session, &run.run);
     feed.wait("both workers training", PATIENCE, |s| {
         applied(s, "e2e/0") >= 2 && applied(s, "e2e/1") >= 2
     });
 
     // kill -9 the game of worker 1; its worker loses the connection and retries.
+    let before_kill = feed.wait("a status before the kill", PATIENCE, |_| true);
     games[1].kill();
     let killed_at = Instant::now();
-    std::thread::sleep(Duration::from_millis(1500));
-    let at_kill = feed.latest(Duration::from_millis(1200)).unwrap();
+    // The outage is under way once worker 0 has finished two more rollouts: anything worker 1
+    // sent before the kill has been applied by then.
+    let at_kill = feed.wait("worker 0 training on during the outage", PATIENCE, |s| {
+        applied(s, "e2e/0") >= applied(&before_kill, "e2e/0") + 2
+    });
     games[1] = run.start_game(1, "game-1-restarted");
     let restarted = Instant::now();
     let back = feed.wait("worker 1 training on the restarted game", PATIENCE, |s| {
@@ -157,29 +165,32 @@ fn fault_a_batched_worker_keeps_driving_its_other_games_while_one_is_down() {
     let mut games = run.start_games();
     let _learner = run.start_learner("learner", &[]);
     let _actor = run.start_actor_with("actor", "e2e", 1, &["--envs-per-worker", "3"]);
-    let session = zenoh_session(&run.endpoint);
+    let session = zenoh_session(run.endpoint());
     let feed = StatusFeed::subscribe(&session, &run.run);
     feed.wait("the batched worker training", PATIENCE, |s| {
         applied(s, "e2e/0") >= 2
     });
-    for (i, game) in games.iter().enumerate() {
-        let log = game.output();
-        assert!(
-            log.contains("client connected"),
-            "game {i} has no session: {log}"
-        );
+    for index in 0..3 {
+        let port = port_of(run.game(index));
+        wait_for(&format!("a session on game {index}"), PATIENCE, || {
+            (established_to(port) > 0).then_some(())
+        });
     }
 
+    let before_kill = feed.wait("a status before the kill", PATIENCE, |_| true);
     games[1].kill();
-    std::thread::sleep(Duration::from_millis(1500));
-    let at_kill = feed.latest(Duration::from_millis(1200)).unwrap();
+    // The worker has noticed once it finished a rollout after the kill.
+    let at_kill = feed.wait("a rollout after the kill", PATIENCE, |s| {
+        applied(s, "e2e/0") > applied(&before_kill, "e2e/0")
+    });
     let during = feed.wait("gradients from the two games left", PATIENCE, |s| {
         applied(s, "e2e/0") >= applied(&at_kill, "e2e/0") + 3
     });
     games[1] = run.start_game(1, "game-1-restarted");
     let restarted = Instant::now();
+    let port = port_of(run.game(1));
     wait_for("a session on the restarted game", PART_RECOVERY, || {
-        games[1].output().contains("client connected").then_some(())
+        (established_to(port) > 0).then_some(())
     });
     let back = feed.wait("training after the game came back", PATIENCE, |s| {
         applied(s, "e2e/0") > applied(&during, "e2e/0")
@@ -215,7 +226,7 @@ fn fault_services_ignore_sigpipe_so_a_vanished_peer_cannot_kill_them() {
     let mut games = run.start_games();
     let mut learner = run.start_learner("learner", &[]);
     let mut actor = run.start_actor("actor", "e2e", 1);
-    let session = zenoh_session(&run.endpoint);
+    let session = zenoh_session(run.endpoint());
     let feed = StatusFeed::subscribe(&session, &run.run);
     feed.wait("the actor training", PATIENCE, |s| applied(s, "e2e/0") >= 1);
     for (name, service) in [
@@ -226,7 +237,7 @@ fn fault_services_ignore_sigpipe_so_a_vanished_peer_cannot_kill_them() {
         let pid = service.pid().expect("running");
         match ignores_sigpipe(pid) {
             Some(ignored) => assert!(ignored, "rally {name} (pid {pid}) does not ignore SIGPIPE"),
-            None => eprintln!("skipped: no /proc/{pid}/status"),
+            None => panic!("no /proc/{pid}/status to read rally {name}'s signal mask from"),
         }
     }
     actor.stop(PATIENCE);
@@ -245,12 +256,22 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
     // Checkpoints every 3 s, so a checkpoint exists and the run has gone on past it.
     let learner_flags = ["--checkpoint-minutes", "0.05"];
     let mut learner = run.start_learner("learner", &learner_flags);
-    let mut actor = run.start_actor("actor", "e2e", 2);
-    let session = zenoh_session(&run.endpoint);
+    let mut actor = run.start_actor_with("actor", "e2e", 2, &["--listen", "tcp/127.0.0.1:0"]);
+    let actor_endpoint = actor.bus_endpoint("tcp");
+    let session = zenoh_session(run.endpoint());
     let feed = StatusFeed::subscribe(&session, &run.run);
     feed.wait("both workers training", PATIENCE, |s| {
         applied(s, "e2e/0") >= 2 && applied(s, "e2e/1") >= 2
     });
+    // Forged weights on the actor's own session under a new incarnation, starting now and far
+    // in the future: once refused they must not keep the actor from the restarted learner.
+    let forger = zenoh_session(&actor_endpoint);
+    forge_new_incarnations(&forger, &actor, &run.run);
+    let forged_at = feed.wait("a status after the forgeries", PATIENCE, |_| true);
+    let still = feed.wait("training going on after the forgeries", PATIENCE, |s| {
+        updates_applied(s) >= updates_applied(&forged_at) + 3
+    });
+    assert_eq!(dropped(&still, "other_incarnation"), 0, "{still}");
     wait_for("a checkpoint", PATIENCE, || {
         std::fs::read_dir(run.run_dir.join("checkpoints"))
             .ok()?
@@ -261,8 +282,11 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
 
     learner.kill();
     let killed_at = Instant::now();
-    // The actors keep computing on their (newer) weights meanwhile.
-    std::thread::sleep(Duration::from_secs(1));
+    // Restarted once the bus has seen it go (its liveliness token withdrawn); the actors keep
+    // computing on their (newer) weights meanwhile.
+    wait_for("the killed learner's token to go", PATIENCE, || {
+        learner_tokens(&session, &run.run).is_empty().then_some(())
+    });
     while feed.next().is_some() {}
     let _learner = run.start_learner("learner-restarted", &learner_flags);
     let restarted = Instant::now();
@@ -303,24 +327,119 @@ fn fault_killed_learner_restarted_with_the_same_command_trains_within_10_s() {
     let late_applied = updates_applied(&went_on) - updates_applied(&back);
     eprintln!("  afterwards: {late_applied} applied, {late_drops} dropped");
     assert!(late_drops < late_applied, "{went_on}");
+    // Every worker follows the restarted learner: none is listed as following another
+    // incarnation (the forged ones, or the killed learner's).
+    assert_eq!(
+        went_on["following_other_incarnation"],
+        serde_json::json!({}),
+        "{went_on}"
+    );
     // A learner that died and came back is not a stuck session (actor/src/link.rs).
     let said = actor.output();
     assert!(!said.contains("opening a fresh session"), "{said}");
-    // It followed the restarted learner as a second incarnation, and says so when it stops.
     actor.stop(PATIENCE);
-    let said = actor.output();
-    assert!(said.contains("2 learner incarnations followed"), "{said}");
+}
+
+/// The incarnations whose learner token is alive under `run`, asked now.
+fn learner_tokens(session: &zenoh::Session, run: &str) -> Vec<String> {
+    let replies = session
+        .liveliness()
+        .get(format!("rally/{run}/alive/learner/*"))
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .expect("a liveliness query");
+    let mut tokens = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            tokens.push(sample.key_expr().as_str().to_string());
+        }
+    }
+    tokens
+}
+
+/// Puts the learner's weights under two new incarnations (starting now; a year ahead) from
+/// `forger` until the actor has refused each (`not_alive`, `future_start` in its log).
+fn forge_new_incarnations(forger: &zenoh::Session, actor: &Service, run: &str) {
+    let real = wait_for("the learner's weights", PATIENCE, || {
+        query_weights(forger, run)
+    });
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    let year = 365 * 24 * 3600 * 1_000_000_000u64;
+    for (reason, started) in [("not_alive", now), ("future_start", now + year)] {
+        let forged = Weights {
+            version: real.version + 1000,
+            incarnation: real.incarnation ^ started,
+            incarnation_started_unix_ns: started,
+            ..real.clone()
+        };
+        let bytes = forged.encode_to_vec();
+        let quoted = format!("\"{reason}\"");
+        let mut next_put = Instant::now();
+        wait_for(&format!("the actor to refuse {reason}"), PATIENCE, || {
+            if Instant::now() >= next_put {
+                forger
+                    .put(format!("rally/{run}/weights"), bytes.clone())
+                    .wait()
+                    .expect("a put");
+                next_put = Instant::now() + Duration::from_millis(300);
+            }
+            actor
+                .output()
+                .lines()
+                .any(|l| l.contains("dropped weights") && l.contains(&quoted))
+                .then_some(())
+        });
+    }
+}
+
+/// The port of a `host:port` address.
+fn port_of(addr: &str) -> u16 {
+    addr.rsplit_once(':')
+        .and_then(|(_, port)| port.parse().ok())
+        .unwrap_or_else(|| panic!("no port in {addr}"))
+}
+
+/// Established TCP connections whose local port is `port` (the server's side of its
+/// sessions), from /proc/net/tcp: what the game server holds, not what it logs.
+fn established_to(port: u16) -> usize {
+    ["/proc/net/tcp", "/proc/net/tcp6"]
+        .iter()
+        .filter_map(|path| std::fs::read_to_string(path).ok())
+        .flat_map(|table| {
+            table
+                .lines()
+                .skip(1)
+                .filter(|row| {
+                    let fields: Vec<&str> = row.split_whitespace().collect();
+                    let local_port = fields
+                        .get(1)
+                        .and_then(|local| local.rsplit_once(':'))
+                        .and_then(|(_, hex)| u16::from_str_radix(hex, 16).ok());
+                    // State 01 is ESTABLISHED.
+                    local_port == Some(port) && fields.get(3) == Some(&"01")
+                })
+                .map(|_| ())
+                .collect::<Vec<_>>()
+        })
+        .count()
 }
 
 /// Actor host b's packets are dropped both ways (the links stay up): the learner declares b
 /// gone when zenoh's lease expires and trains on with a; once the packets flow again, b's
 /// gradients are applied again.
 #[test]
+#[cfg_attr(
+    not(rally_require_netns),
+    ignore = "needs root for network namespaces: RALLY_REQUIRE=netns runs it"
+)]
 fn fault_silent_network_cut_of_an_actor_host_heals() {
+    need(Need::Netns);
     // Hosts 0 learner, 1 a, 2 b. Links 1: learner-a, 2: learner-b, 3: learner-this test.
-    let Some(mut lab) = lab_or_skip(&["learner", "a", "b"], 200 + std::process::id() % 50) else {
-        return;
-    };
+    let mut lab = NetLab::new(&["learner", "a", "b"], 200 + std::process::id() % 50)
+        .unwrap_or_else(|why| panic!("cannot make the network namespaces: {why}"));
     lab.link(0, Some(1)).unwrap();
     lab.link(0, Some(2)).unwrap();
     lab.link(0, None).unwrap();
@@ -425,7 +544,7 @@ fn fault_a_session_that_hears_no_receipts_is_reopened_and_training_goes_on() {
             config.to_str().unwrap(),
         ],
     );
-    let session = zenoh_session(&run.endpoint);
+    let session = zenoh_session(run.endpoint());
     let feed = StatusFeed::subscribe(&session, &run.run);
     let reopened = |n: usize| actor.output().matches("opening a fresh session").count() >= n;
     wait_for("the actor to reopen its session twice", PATIENCE, || {

@@ -3,12 +3,14 @@
 //! TCP. Each actor host runs its game server on its own loopback. Cutting actor b's link leaves
 //! the learner and actor a training; putting it back makes b rejoin.
 //!
-//! Needs root (or CAP_NET_ADMIN) for `ip netns`; without it the test says so and is skipped.
+//! Needs root (or CAP_NET_ADMIN) for `ip netns`: runs when RALLY_REQUIRE names `netns` (.ci/run
+//! does), skipped otherwise (tests/src/require.rs).
 
 use rally_tests::cluster::{start_actor_host, SMALL_MODEL as MODEL};
-use rally_tests::netlab::lab_or_skip;
+use rally_tests::netlab::NetLab;
+use rally_tests::require::{need, Need};
 use rally_tests::status::{alive, applied, version};
-use rally_tests::{free_port, wait_for, zenoh_session, Service};
+use rally_tests::{wait_for, zenoh_session, Service};
 use serde_json::Value;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -27,12 +29,21 @@ fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
     serde_json::from_slice(&sample.payload().to_bytes()).ok()
 }
 
+/// The namespaces `names`, or a failure saying why they cannot be made.
+fn lab(names: &[&str], base: u32) -> NetLab {
+    need(Need::Netns);
+    NetLab::new(names, base)
+        .unwrap_or_else(|why| panic!("cannot make the network namespaces: {why}"))
+}
+
 #[test]
+#[cfg_attr(
+    not(rally_require_netns),
+    ignore = "needs root for network namespaces: RALLY_REQUIRE=netns runs it"
+)]
 fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
     // Hosts 0 learner, 1 a, 2 b. Links 1: learner-a, 2: learner-b, 3: learner-this test.
-    let Some(mut lab) = lab_or_skip(&["learner", "a", "b"], 100 + std::process::id() % 50) else {
-        return;
-    };
+    let mut lab = lab(&["learner", "a", "b"], 100 + std::process::id() % 50);
     lab.link(0, Some(1)).unwrap();
     lab.link(0, Some(2)).unwrap();
     lab.link(0, None).unwrap();
@@ -113,22 +124,29 @@ fn actors_on_two_hosts_train_and_one_cut_off_rejoins() {
 /// deploy/zenohd.json5's router (here, in this test's namespace) joins a learner and an actor
 /// that have no route to each other: each host is linked to the router's host only.
 #[test]
+#[cfg_attr(
+    not(rally_require_netns),
+    ignore = "needs root for network namespaces: RALLY_REQUIRE=netns runs it"
+)]
 fn a_router_joins_a_learner_and_an_actor_that_cannot_reach_each_other() {
     // Hosts 0 learner, 1 a. Links 1: learner-router, 2: a-router.
-    let Some(mut lab) = lab_or_skip(&["learner", "a"], 150 + std::process::id() % 50) else {
-        return;
-    };
+    let mut lab = lab(&["learner", "a"], 150 + std::process::id() % 50);
     lab.link(0, None).unwrap();
     lab.link(1, None).unwrap();
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenohd.json5");
     let mut config = zenoh::Config::from_file(&file)
         .unwrap_or_else(|e| panic!("{} is not a zenoh config: {e}", file.display()));
-    // The file's port 7447 may be taken on this machine; the rest of it is what is tested.
-    let port = free_port();
+    // The file's port 7447 may be taken on this machine: the OS picks one (the rest of the file
+    // is what is tested), and the router says which.
     config
-        .insert_json5("listen/endpoints", &format!("[\"tcp/0.0.0.0:{port}\"]"))
+        .insert_json5("listen/endpoints", "[\"tcp/0.0.0.0:0\"]")
         .unwrap();
     let router = zenoh::open(config).wait().expect("the router");
+    let locators = router.info().locators().wait();
+    let port: u16 = locators
+        .iter()
+        .find_map(|locator| locator.address().as_str().rsplit_once(':')?.1.parse().ok())
+        .unwrap_or_else(|| panic!("the router reports no port: {locators:?}"));
 
     let dir = tempfile::tempdir().unwrap();
     let logs = dir.path();

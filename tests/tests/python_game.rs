@@ -2,13 +2,13 @@
 //! (`python -m rally_gym.serve`) serves the tiny Gymnasium pixel env `rally_gym/Tiny-v0` over
 //! rally.game.v1 on real TCP, and `rally train --game ADDR --reward game` learns on it a few
 //! rollouts, with the game's own rewards; then `rally eval --game` and `rally plot` take the
-//! run (a stage rally does not know). Skipped, with a line saying so, where the Python package
-//! is not installed. Also: `--reward game` on rally's own game, which sends no reward, stops
+//! run (a stage rally does not know). Runs when RALLY_REQUIRE names `python` (.ci/run does;
+//! the package goes into .venv with `scripts/python-tests.sh install`), skipped otherwise. Also: `--reward game` on rally's own game, which sends no reward, stops
 //! with an error naming the game and the fix.
 
 use rally_tests::docker::repo_root;
-use rally_tests::{csv_rows, free_port, python, rally, run_rally, wait_for, Service};
-use std::time::Duration;
+use rally_tests::require::{need, Need};
+use rally_tests::{csv_rows, png_size, python, rally, run_rally, Service};
 
 /// Small images and the small encoder keep the network fast.
 const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
@@ -20,15 +20,17 @@ fn number_before(text: &str, what: &str) -> Option<u64> {
 }
 
 #[test]
+#[cfg_attr(
+    not(rally_require_python),
+    ignore = "needs the Python package rally_gym: RALLY_REQUIRE=python runs it"
+)]
 fn a_gymnasium_game_served_over_the_protocol_trains_with_rally_train() {
-    let test = "a_gymnasium_game_served_over_the_protocol_trains_with_rally_train";
-    let Some(python) = python::with_rally_gym(test) else {
-        return;
-    };
+    need(Need::Python);
+    let python = python::python();
     let dir = tempfile::tempdir().unwrap();
-    let listen = format!("127.0.0.1:{}", free_port());
-    // One worker of two games, plus the evaluation's session and the readiness probe.
-    let _server = Service::start_program(
+    // One worker of two games, plus the evaluation's session. Port 0: the server prints the
+    // port the OS gave it once it listens.
+    let mut server = Service::start_program(
         &python,
         &repo_root(),
         "serve",
@@ -39,14 +41,12 @@ fn a_gymnasium_game_served_over_the_protocol_trains_with_rally_train() {
             "--env",
             "rally_gym/Tiny-v0",
             "--listen",
-            &listen,
+            "127.0.0.1:0",
             "--max-connections",
             "8",
         ],
     );
-    wait_for("the Python game server", Duration::from_secs(60), || {
-        std::net::TcpStream::connect(&listen).ok()
-    });
+    let listen = server.printed_address();
 
     let runs_dir = dir.path().join("runs");
     let mut args = vec![
@@ -96,8 +96,10 @@ fn a_gymnasium_game_served_over_the_protocol_trains_with_rally_train() {
 
     // The run's pictures and an evaluation on the same server, for a stage rally does not know.
     let plotted = rally(&["plot", run.to_str().unwrap()]);
-    assert!(
-        run.join("plots").join("distance.png").is_file(),
+    // A chart of plot/src/charts.rs's size, decoded.
+    assert_eq!(
+        png_size(&run.join("plots").join("distance.png")),
+        (1200, 700),
         "{plotted}"
     );
     assert!(plotted.contains("not a stage rally can load"), "{plotted}");

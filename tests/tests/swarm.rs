@@ -8,9 +8,10 @@
 //! Ignored by default (minutes). Run it where a Docker engine is available with
 //! `cargo nextest run --workspace --run-ignored ignored-only -E 'binary(swarm)'`;
 //! `RALLY_IMAGE=rally:latest` reuses an image already built (CI's compose step builds it).
-//! Without an engine it says so and is skipped.
+//! Ignored by `make test`; scripts/ci-swarm.sh runs it, and without an engine it fails naming it.
 
-use rally_tests::docker::{docker, engine_available, output, rally_image, repo_root};
+use rally_tests::docker::{docker, output, rally_image, repo_root};
+use rally_tests::require::{need, Need};
 use rally_tests::status::applied_by_actor as applied_by;
 use rally_tests::status::{gradients_sent, sequences_of_actor};
 use serde_json::Value;
@@ -138,8 +139,10 @@ impl Stack {
                 .env("RALLY_ACTORS", actors.to_string())
                 // One game each: three replicas share this machine's two cores.
                 .env("RALLY_ACTOR_WORKERS", "1")
-                // Not 7447: whatever else runs on this machine may hold it.
-                .env("RALLY_BUS_PORT", rally_tests::free_port().to_string()),
+                // Not 7447, which whatever else runs here may hold: 0 lets the node pick a
+                // free UDP port in host mode (the test reaches the learner with docker exec,
+                // not through this port).
+                .env("RALLY_BUS_PORT", "0"),
         );
         assert!(
             out.status.success(),
@@ -218,12 +221,6 @@ impl Stack {
             std::thread::sleep(Duration::from_secs(1));
         }
         panic!("timed out after {timeout:?} waiting for {what}; last status: {last}");
-    }
-
-    /// The learner's status after `window` (what was queued applied by then).
-    fn latest(&self, window: Duration) -> Value {
-        std::thread::sleep(window);
-        self.wait("a status", START, |_| true)
     }
 
     /// Follows the log of replica `slot`'s container into a file (swarm removes the
@@ -343,19 +340,13 @@ fn dropped(status: &Value) -> u64 {
 #[test]
 #[ignore = "deploys a Docker Swarm stack and scales it: minutes"]
 fn swarm_stack_scales_actors_while_training() {
-    if !engine_available() {
-        eprintln!("skipped: no Docker engine here (`docker info` fails)");
-        return;
-    }
+    need(Need::Docker);
     let started = Instant::now();
     let image = rally_image();
     eprintln!("image {image} ready after {:?}", started.elapsed());
     let _swarm = match Swarm::join() {
         Ok(swarm) => swarm,
-        Err(why) => {
-            eprintln!("skipped: {why}");
-            return;
-        }
+        Err(why) => panic!("missing prerequisite: a swarm to deploy on: {why}"),
     };
     let stack = Stack::deploy(&image, 1);
 
@@ -408,7 +399,12 @@ fn swarm_stack_scales_actors_while_training() {
     logs.retain(|(actor, _)| *actor != staying);
     for (actor, log) in logs {
         let sent = log.gradients_sent();
-        let status = stack.latest(LOSS_WINDOW);
+        // Waited for by its sequence: the learner has heard the last one the replica sent.
+        let status = stack.wait(
+            &format!("{actor}'s last gradient counted"),
+            LOSS_WINDOW,
+            |s| sequences_of_actor(s, &actor).last_sum >= sent,
+        );
         let applied = applied_by(&status, &actor);
         let received = sequences_of_actor(&status, &actor);
         eprintln!(

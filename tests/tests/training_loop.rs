@@ -5,7 +5,7 @@
 use prost::Message;
 use rally_proto::bus::{Dtype, Gradients, GradientsAck, RunStats, Tensor, Weights};
 use rally_tests::status::{gradients_sent, sequences_of_actor};
-use rally_tests::{free_port, wait_for, zenoh_session, Service};
+use rally_tests::{query_weights, wait_for, zenoh_session, Service};
 use serde_json::Value;
 use std::path::Path;
 use std::time::Duration;
@@ -19,26 +19,34 @@ use zenoh::Wait;
 const MODEL: [&str; 4] = ["--encoder", "mnih", "--image-size", "32"];
 const PATIENCE: Duration = Duration::from_secs(60);
 
+/// The game servers and, once the learner started, its endpoint: every port from the OS (the
+/// services listen on port 0 and say what they got; a restarted learner takes the same again).
 struct Cluster {
-    endpoint: String,
+    endpoint: std::sync::OnceLock<String>,
     games: Vec<String>,
     _game_servers: Vec<Service>,
+}
+
+impl Cluster {
+    fn endpoint(&self) -> &str {
+        self.endpoint.get().expect("the learner started")
+    }
 }
 
 fn start_games(log_dir: &Path, count: usize) -> Cluster {
     let mut games = Vec::new();
     let mut servers = Vec::new();
     for index in 0..count {
-        let addr = format!("127.0.0.1:{}", free_port());
-        servers.push(Service::start(
+        let mut server = Service::start(
             &format!("game-{index}"),
             log_dir,
-            &["game", "--listen", &addr, "--track", "coast"],
-        ));
-        games.push(addr);
+            &["game", "--listen", "127.0.0.1:0", "--track", "coast"],
+        );
+        games.push(server.game_addr());
+        servers.push(server);
     }
     Cluster {
-        endpoint: format!("tcp/127.0.0.1:{}", free_port()),
+        endpoint: std::sync::OnceLock::new(),
         games,
         _game_servers: servers,
     }
@@ -51,6 +59,11 @@ fn start_learner(
     run: &str,
     run_dir: &Path,
 ) -> Service {
+    let listen = cluster
+        .endpoint
+        .get()
+        .map_or("tcp/127.0.0.1:0", String::as_str)
+        .to_string();
     let mut args = vec![
         "learner",
         "--run",
@@ -58,12 +71,17 @@ fn start_learner(
         "--run-dir",
         run_dir.to_str().unwrap(),
         "--listen",
-        &cluster.endpoint,
+        &listen,
         "--checkpoint-minutes",
         "0.02",
     ];
     args.extend(MODEL);
-    Service::start(name, log_dir, &args)
+    let mut learner = Service::start(name, log_dir, &args);
+    if cluster.endpoint.get().is_none() {
+        let endpoint = learner.bus_endpoint("tcp");
+        let _ = cluster.endpoint.set(endpoint);
+    }
+    learner
 }
 
 fn start_actor(cluster: &Cluster, log_dir: &Path, run: &str, workers: usize) -> Service {
@@ -73,7 +91,7 @@ fn start_actor(cluster: &Cluster, log_dir: &Path, run: &str, workers: usize) -> 
         "--run",
         run,
         "--connect",
-        &cluster.endpoint,
+        cluster.endpoint(),
         "--name",
         "e2e",
         "--workers",
@@ -107,18 +125,6 @@ fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
 
 fn count(status: &Value, section: &str, key: &str) -> u64 {
     status[section][key].as_u64().unwrap_or(0)
-}
-
-/// The learner's current weights, asked for with a query (as a late-joining actor does).
-fn query_weights(session: &zenoh::Session, run: &str) -> Option<Weights> {
-    let replies = session
-        .get(format!("rally/{run}/weights"))
-        .timeout(Duration::from_secs(1))
-        .wait()
-        .ok()?;
-    let reply = replies.recv().ok()?;
-    let sample = reply.result().ok()?;
-    Weights::decode(sample.payload().to_bytes().as_ref()).ok()
 }
 
 /// The learner's learning diagnostics of a short run: in metrics.csv, finite and in range, and
@@ -237,9 +243,15 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     let mut learner = start_learner(&cluster, logs, "learner", "loop", &run_dir);
     let mut actor = start_actor(&cluster, logs, "loop", 2);
 
-    let session = zenoh_session(&cluster.endpoint);
+    let session = zenoh_session(cluster.endpoint());
     let status = subscribe(&session, "rally/loop/status");
     let stats = subscribe(&session, "rally/loop/stats/**");
+    // Declared now, long before the learner's last weights: only the newest sample is kept.
+    let weights = session
+        .declare_subscriber("rally/loop/weights")
+        .with(zenoh::handlers::RingChannel::new(1))
+        .wait()
+        .expect("a subscription");
 
     let trained = wait_for("gradients of both workers applied", PATIENCE, || {
         next_status(&status).filter(|s| {
@@ -307,18 +319,13 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
         "{counted}"
     );
     assert_eq!(counted["gradients_missing"], 0, "{counted}");
-    let weights = subscribe(&session, "rally/loop/weights");
-    // Let the subscription reach the learner before it publishes its last weights.
-    std::thread::sleep(Duration::from_millis(500));
+    // Whatever was pushed while training goes; what comes after the stop is the last word.
+    while let Ok(Some(_)) = weights.try_recv() {}
     learner.stop(Duration::from_secs(20));
-    let mut last_published = None;
-    while let Ok(Some(sample)) = weights.recv_timeout(Duration::from_millis(500)) {
-        last_published = Weights::decode(sample.payload().to_bytes().as_ref()).ok();
-    }
-    let before = match last_published {
-        Some(weights) => weights,
-        None => panic!("the learner published no weights at shutdown"),
-    };
+    let before = wait_for("the learner's last weights", PATIENCE, || {
+        let sample = weights.recv_timeout(Duration::from_millis(200)).ok()??;
+        Weights::decode(sample.payload().to_bytes().as_ref()).ok()
+    });
 
     learning_diagnostics_are_written_and_finite(&run_dir);
 
@@ -343,7 +350,7 @@ fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
     let _learner = start_learner(&cluster, logs, "learner", "bad", &dir.path().join("run"));
     let _actor = start_actor(&cluster, logs, "bad", 1);
 
-    let session = zenoh_session(&cluster.endpoint);
+    let session = zenoh_session(cluster.endpoint());
     let status = subscribe(&session, "rally/bad/status");
     let receipts = subscribe(&session, "rally/bad/acks/evil/*");
     let weights = wait_for("the learner's weights", PATIENCE, || {

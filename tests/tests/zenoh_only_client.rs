@@ -1,7 +1,7 @@
 //! A client written against zenoh alone (no rally crate) sees the learner's status version
 //! advance: the status key is readable by any zenoh tool.
 
-use rally_tests::{free_port, wait_for, zenoh_session, Service};
+use rally_tests::{wait_for, zenoh_session, Service};
 use std::time::Duration;
 use zenoh::Wait;
 
@@ -9,7 +9,6 @@ use zenoh::Wait;
 fn a_plain_zenoh_subscriber_sees_the_version_advance() {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("run");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let model = ["--encoder", "mnih", "--image-size", "32"];
     let run_dir_arg = run_dir.to_str().unwrap();
     let mut learner_args = vec![
@@ -19,10 +18,11 @@ fn a_plain_zenoh_subscriber_sees_the_version_advance() {
         "--run-dir",
         run_dir_arg,
         "--listen",
-        &endpoint,
+        "tcp/127.0.0.1:0",
     ];
     learner_args.extend(model);
-    let _learner = Service::start("learner", dir.path(), &learner_args);
+    let mut learner = Service::start("learner", dir.path(), &learner_args);
+    let endpoint = learner.bus_endpoint("tcp");
     let mut actor_args = vec![
         "actor",
         "--run",
