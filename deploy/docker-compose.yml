@@ -116,6 +116,25 @@ services:
     healthcheck: *actor-health
     stop_grace_period: 30s
 
+  # The newest policy on the held-out stages every [evaluator] every_minutes, as a machine of
+  # its own would: eval.csv, TensorBoard eval/*, checkpoints/best.safetensors and videos/ go
+  # into the run volume beside the learner's records. It only queries the learner's weights.
+  evaluator:
+    <<: *rally
+    hostname: evaluator
+    command:
+      - evaluator
+      - --config=/etc/rally/run.toml
+      - --connect=tcp/learner:7447
+      - --run-dir=/var/lib/rally/run
+    volumes:
+      - ./compose.toml:/etc/rally/run.toml:ro
+      - run:/var/lib/rally
+    networks: [bus]
+    depends_on:
+      learner: {condition: service_healthy}
+    stop_grace_period: 30s
+
   game-a0: {<<: *game, networks: [machine-a]}
   game-a1: {<<: *game, networks: [machine-a]}
   game-a2: {<<: *game, networks: [machine-a]}

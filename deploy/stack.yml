@@ -141,6 +141,33 @@ services:
         parallelism: 1
         order: stop-first
 
+  # The newest policy on the held-out stages every [evaluator] every_minutes, on any node:
+  # eval.csv, TensorBoard eval/*, checkpoints/best.safetensors and videos/ go to its own
+  # volume (the run volume is the learner node's). It joins with the actors' credentials:
+  # it may query the weights and put its own keys, never the learner's.
+  evaluator:
+    <<: *rally
+    hostname: evaluator
+    environment:
+      RUST_LOG: ${RUST_LOG:-warn,rally=info,rally_evaluator=info}
+    command:
+      - evaluator
+      - --config=/etc/rally/run.toml
+      - --connect=quic/learner:7447
+      - --zenoh-config=/run/secrets/zenoh-actor.json5
+      - --run-dir=/var/lib/rally/evaluation
+    volumes:
+      - evaluation:/var/lib/rally
+    secrets:
+      - {<<: *secret, source: ca.pem}
+      - {<<: *secret, source: zenoh-actor.json5}
+    stop_grace_period: 30s
+    deploy:
+      replicas: 1
+      restart_policy:
+        condition: any
+        delay: 5s
+
   # The learner's live status in the service's log, on demand:
   #   docker service scale rally_monitor=1 && docker service logs -f rally_monitor
   monitor:
@@ -169,6 +196,7 @@ networks:
 
 volumes:
   run:
+  evaluation:
 
 configs:
   run:
