@@ -43,7 +43,8 @@ use crate::model::{ActorCritic, LstmState, PolicyInput, Unrolled};
 /// A3C hyper-parameters. The defaults are `rally train`'s; where they differ from the paper's
 /// plain A3C (configs/paper.toml), docs/training.md, "Why these defaults", says why.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+// Unknown keys are errors: a typo in a config file (`gama`) must not train with the default.
+#[serde(default, deny_unknown_fields)]
 pub struct A3cConfig {
     pub gamma: f64,
     /// Steps per rollout (the actors' business; here only for the config file).

@@ -1,5 +1,11 @@
-//! Logs through tracing-subscriber (RUST_LOG, default `info`) to stderr and, once a command
-//! names one, to a log file in the run folder; plus the one-line error report.
+//! Logs through tracing-subscriber to stderr and, once a command names one, to a log file in
+//! the run folder; plus the one-line error report.
+//!
+//! The file gets INFO and up of our crates (RUST_LOG overrides). The terminal gets the same
+//! for the services run alone (`rally learner`, `actor`, `game`: their stderr is their log),
+//! and WARN and up for the commands a person watches (`rally train`, `eval`...), whose INFO
+//! lines (`hello peer=...`, `client closed`) would bury the progress; RUST_LOG overrides
+//! that too. Colour only for a terminal, and never with `NO_COLOR` set (no-color.org).
 
 use std::fs::File;
 use std::io::{self, IsTerminal, Write};
@@ -13,28 +19,47 @@ use tracing_subscriber::{EnvFilter, Layer};
 /// The run's log file, set by [`also_to_file`]; until then the file layer writes nowhere.
 static LOG_FILE: OnceLock<Mutex<File>> = OnceLock::new();
 
-/// Installs the global subscriber: RUST_LOG if set, else `info` for our crates and `warn` for
-/// the libraries (zenoh is chatty at info).
-pub fn init() {
-    let filter = || {
-        EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-            EnvFilter::new("warn,rally=info,rally_sim=info,rally_game_bridge=info,rally_agent=info,rally_bus=info,rally_learner=info,rally_actor=info")
-        })
-    };
-    // Colour only for a person at a terminal: redirected logs stay plain text.
+/// INFO of our crates, WARN of the libraries (zenoh is chatty at info).
+const INFO: &str = "warn,rally=info,rally_sim=info,rally_game_bridge=info,rally_agent=info,rally_bus=info,rally_learner=info,rally_actor=info,rally_cluster=info,rally_eval=info";
+
+/// Who reads the terminal's log lines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Terminal {
+    /// A service's log (INFO and up).
+    Log,
+    /// A person watching a command's own output (WARN and up).
+    Quiet,
+}
+
+/// Installs the global subscriber.
+pub fn init(terminal: Terminal) {
+    let from_env = || EnvFilter::try_from_default_env().ok();
+    let terminal_filter = from_env().unwrap_or_else(|| match terminal {
+        Terminal::Log => EnvFilter::new(INFO),
+        Terminal::Quiet => EnvFilter::new("warn"),
+    });
     let stderr = tracing_subscriber::fmt::layer()
         .with_writer(io::stderr)
-        .with_ansi(io::stderr().is_terminal())
+        .with_ansi(colour(
+            io::stderr().is_terminal(),
+            std::env::var_os("NO_COLOR"),
+        ))
         .with_target(false)
-        .with_filter(filter());
+        .with_filter(terminal_filter);
     let file = tracing_subscriber::fmt::layer()
         .with_writer(RunLogWriter)
         .with_ansi(false)
-        .with_filter(filter());
+        .with_filter(from_env().unwrap_or_else(|| EnvFilter::new(INFO)));
     tracing_subscriber::registry()
         .with(stderr)
         .with(file)
         .init();
+}
+
+/// Whether log lines are coloured: at a terminal, unless `NO_COLOR` is set to anything but
+/// the empty string.
+fn colour(terminal: bool, no_color: Option<std::ffi::OsString>) -> bool {
+    terminal && no_color.is_none_or(|v| v.is_empty())
 }
 
 /// From now on, log lines also go to `path` (appended). Only the first call takes effect: one
@@ -101,8 +126,16 @@ fn error_lines(err: &anyhow::Error) -> Vec<String> {
 
 #[cfg(test)]
 mod tests {
-    use super::error_lines;
+    use super::{colour, error_lines};
     use anyhow::Context;
+
+    #[test]
+    fn no_color_turns_colour_off_at_a_terminal() {
+        assert!(colour(true, None));
+        assert!(colour(true, Some("".into())), "an empty NO_COLOR is unset");
+        assert!(!colour(true, Some("1".into())));
+        assert!(!colour(false, None));
+    }
 
     #[test]
     fn causes_already_in_the_message_are_not_repeated() {

@@ -3,6 +3,7 @@
 
 mod commands;
 mod logging;
+mod output;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -28,6 +29,8 @@ enum Command {
     Learner(commands::learner::Args),
     /// Runs an actor service alone (workers driving games, gradients on the bus).
     Actor(commands::actor::Args),
+    /// Runs the evaluator service alone (the newest policy on held-out stages, every few minutes).
+    Evaluator(commands::evaluator::Args),
     /// Lists the stages or draws a top-down map of one.
     Track(commands::track::Args),
     /// Drives one run of a stage (the expert driver), optionally recorded as a GIF.
@@ -52,10 +55,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if !cli.command.uses_the_network() {
-        restore_default_sigpipe();
-    }
-    logging::init();
+    logging::init(cli.command.terminal());
     let result = match cli.command {
         Command::Doctor(args) => commands::doctor::run(args),
         Command::Track(args) => commands::track::run(args),
@@ -63,6 +63,7 @@ fn main() -> ExitCode {
         Command::Train(args) => commands::train::run(args),
         Command::Learner(args) => commands::learner::run(args),
         Command::Actor(args) => commands::actor::run(args),
+        Command::Evaluator(args) => commands::evaluator::run(args),
         Command::Eval(args) => commands::eval::run(args),
         Command::Plot(args) => commands::plot::run(args),
         Command::Explain(args) => commands::explain::run(args),
@@ -72,9 +73,13 @@ fn main() -> ExitCode {
         Command::Monitor(args) => commands::monitor::run(args),
         Command::Game(args) => commands::game::run(args),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(err) => {
+    match (result, output::finish()) {
+        (Ok(()), None) => ExitCode::SUCCESS,
+        (Ok(()), Some(stdout)) => {
+            eprintln!("{stdout}");
+            ExitCode::FAILURE
+        }
+        (Err(err), _) => {
             logging::print_error(&err);
             ExitCode::FAILURE
         }
@@ -82,30 +87,19 @@ fn main() -> ExitCode {
 }
 
 impl Command {
-    /// Whether the command opens sockets (zenoh, the game bridge). Those must keep Rust's
-    /// ignored SIGPIPE: with the default action a write to a peer that has just closed its
-    /// connection kills the whole process (a learner died this way when a TLS peer left at the
-    /// wrong moment; docs/reliability.md).
-    fn uses_the_network(&self) -> bool {
-        matches!(
-            self,
-            Command::Train(_)
-                | Command::Learner(_)
-                | Command::Actor(_)
-                | Command::Experiment(_)
-                | Command::Monitor(_)
-                | Command::Game(_)
-        )
-    }
-}
-
-/// Rust ignores SIGPIPE, so printing into a closed pipe (`rally track list | head -1`) panics.
-/// Like other Unix tools, the commands without sockets end quietly instead when the reader has
-/// gone (the monitor checks its writes instead).
-fn restore_default_sigpipe() {
-    #[cfg(unix)]
-    // SAFETY: called in main before any thread exists; SIG_DFL is always valid.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    /// Who reads the terminal's log: the services run alone log there (their stderr is their
+    /// log); every other command shows a person its own output and only warnings.
+    ///
+    /// SIGPIPE stays ignored (Rust's default) for every command: zenoh and the game bridge
+    /// need that (with the default action a write to a peer that has just closed its
+    /// connection kills the process), and stdout goes through `say!`, which ends quietly
+    /// when the reader has gone.
+    fn terminal(&self) -> logging::Terminal {
+        match self {
+            Command::Learner(_) | Command::Actor(_) | Command::Evaluator(_) | Command::Game(_) => {
+                logging::Terminal::Log
+            }
+            _ => logging::Terminal::Quiet,
+        }
     }
 }

@@ -215,8 +215,8 @@ fn explain_writes_guided_backprop_pictures_along_one_run() {
         "coast",
         "--frames",
         "3",
-        "--max-steps",
-        "40",
+        "--max-frames",
+        "160",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -248,8 +248,8 @@ fn explain_writes_guided_backprop_pictures_along_one_run() {
         checkpoint.to_str().unwrap(),
         "--frames",
         "2",
-        "--max-steps",
-        "40",
+        "--max-frames",
+        "160",
         "--out",
         out.to_str().unwrap(),
     ]);

@@ -1,7 +1,10 @@
 //! One run of a stage by the expert driver (`rally drive`), optionally recorded as an animated
-//! GIF of the camera view: the first `record_seconds` of game time (0: all of it).
+//! GIF of the camera view: the first `record_seconds` of game time (0: all of it). A frame cap
+//! ends the run as `step_limit`, as `rally eval --max-frames` does; `time_limit` is the game's
+//! own 20-minute clock.
 
 use crate::ClusterError;
+use rally_records::RunEnd;
 use rally_sim::{Expert, Game, GameConfig, ResetPosition, Stage, FRAME_RATE_HZ};
 use std::fs::File;
 use std::io::BufWriter;
@@ -22,8 +25,16 @@ pub struct DriveOptions {
     pub gif_fps: u32,
     /// Stop recording after this many seconds of game time (0: the whole run).
     pub record_seconds: f64,
-    /// End the run after this many frames (0: the game's default limit).
+    /// End the run (`step_limit`) after this many frames (0: only the game's 20-minute limit).
     pub max_frames: u32,
+}
+
+/// Where a run is, told once a second of game time (`rally drive`'s progress).
+#[derive(Debug, Clone, Copy)]
+pub struct DriveProgress {
+    pub time_s: f64,
+    pub distance_m: f64,
+    pub speed_kmh: f64,
 }
 
 /// How the run went.
@@ -44,8 +55,11 @@ pub struct DriveReport {
     pub recording_cut_s: Option<f64>,
 }
 
-/// Drives one run with the expert.
-pub fn drive_expert(options: &DriveOptions) -> Result<DriveReport, ClusterError> {
+/// Drives one run with the expert; `on_second` sees it once a second of game time.
+pub fn drive_expert(
+    options: &DriveOptions,
+    on_second: &mut dyn FnMut(DriveProgress),
+) -> Result<DriveReport, ClusterError> {
     if options.gif_fps == 0 || options.gif_fps > 30 {
         return Err(ClusterError::Config(format!(
             "--gif-fps must be 1 to 30, got {}",
@@ -54,15 +68,12 @@ pub fn drive_expert(options: &DriveOptions) -> Result<DriveReport, ClusterError>
     }
     let stage =
         Arc::new(Stage::load(&options.track).map_err(|e| ClusterError::stage(&options.track, e))?);
-    let mut config = GameConfig {
+    let config = GameConfig {
         image_width: options.width,
         image_height: options.height,
         seed: options.seed,
         ..GameConfig::default()
     };
-    if options.max_frames > 0 {
-        config.max_frames = options.max_frames;
-    }
     let sim = |err: rally_sim::SimError| ClusterError::Process(format!("the game: {err}"));
     let mut game = Game::new(Arc::clone(&stage), config).map_err(sim)?;
     let expert = Expert::new(game.car_params());
@@ -93,6 +104,7 @@ pub fn drive_expert(options: &DriveOptions) -> Result<DriveReport, ClusterError>
 
     let mut frame = game.reset(options.start).map_err(sim)?;
     let start_m = frame.telemetry.distance_m;
+    let first_frame = frame.frame;
     let end = loop {
         if let Some(encoder) = encoder.as_mut() {
             let within = options.record_seconds <= 0.0 || frame.frame < record_frames;
@@ -117,7 +129,19 @@ pub fn drive_expert(options: &DriveOptions) -> Result<DriveReport, ClusterError>
             }
         }
         if let Some(end) = frame.end {
-            break end;
+            break end.to_string();
+        }
+        // The cap counts this run's frames (a reset to a checkpoint does not restart the clock).
+        let frames = frame.frame - first_frame;
+        if options.max_frames > 0 && frames >= u64::from(options.max_frames) {
+            break RunEnd::StepLimit.to_string();
+        }
+        if frames % (FRAME_RATE_HZ as u64) == 0 {
+            on_second(DriveProgress {
+                time_s: f64::from(frame.telemetry.time_s),
+                distance_m: (frame.telemetry.distance_m - start_m).max(0.0),
+                speed_kmh: f64::from(frame.telemetry.speed_mps) * 3.6,
+            });
         }
         let controls = expert.drive(&stage, &frame.telemetry);
         frame = game.step(controls).map_err(sim)?;
@@ -130,7 +154,7 @@ pub fn drive_expert(options: &DriveOptions) -> Result<DriveReport, ClusterError>
     Ok(DriveReport {
         stage: stage.name().to_string(),
         stage_km: stage.length_m() / 1000.0,
-        end: end.to_string(),
+        end,
         start_m,
         distance_km,
         time_s,

@@ -25,8 +25,8 @@ pub struct ExplainOptions {
     pub track: String,
     /// How many frames to explain, spread evenly along the run.
     pub frames: usize,
-    /// End the run after this many steps; 0: the game's 20-minute limit.
-    pub max_steps: u32,
+    /// End the run (`step_limit`) after this many game frames; 0: the game's 20-minute limit.
+    pub max_frames: u32,
     pub greedy: bool,
     pub seed: u64,
     /// Scale of the frames in the pictures.
@@ -133,7 +133,10 @@ pub fn explain(
     // Drive as the policy was trained: each decision held for the run's action repeat.
     let action_repeat = trained_action_repeat(&policy.file)?;
     let (picked, steps, end) = drive(model, stage.clone(), options, action_repeat)?;
-    on_line(&format!("the run ended after {steps} steps: {end}"));
+    on_line(&format!(
+        "the run ended after {steps} decisions ({} frames): {end}",
+        u64::from(steps) * u64::from(action_repeat)
+    ));
     explain_frames(model, &picked, options, stage.name(), &out)
 }
 
@@ -158,6 +161,8 @@ fn drive(
     let runner = RunnerConfig {
         action_repeat,
         reward: None,
+        // The runner's cap, as in `rally eval`: the same frames, the same `step_limit`.
+        max_frames_per_run: options.max_frames,
         ..RunnerConfig::default()
     };
     let sampling = if options.greedy {
@@ -198,9 +203,6 @@ fn drive(
         step += 1;
         if let Some(finished) = decision.finished {
             break finished.end.to_string();
-        }
-        if options.max_steps > 0 && step >= options.max_steps {
-            break "step_limit".to_string();
         }
     };
     Ok((spread.pick(), step, end))

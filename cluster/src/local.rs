@@ -370,10 +370,11 @@ impl TrainReport {
 }
 
 /// What the status lines' abbreviations mean, said once (`rally monitor` prints it first).
-pub const STATUS_LEGEND: &str = "status: v = weights version (updates applied); steps/s = decisions (env steps) a second; \
-the driving figures are means over the last N finished training runs; \
-learning: H = policy entropy relative to a uniform policy's, EV = the critic's explained variance (1 is perfect), \
-|g| = mean gradient norm before clipping; stale = mean versions a gradient is behind";
+pub const STATUS_LEGEND: &str = "\
+v = weights version (updates applied); steps/s = decisions (env steps) a second
+N runs: m, km/h, hits/km, ret = mean distance, speed, hits per km, return of the last N runs
+H = policy entropy relative to a uniform policy's; EV = the critic's explained variance (1 is
+perfect); |g| = mean gradient norm before clipping; stale = mean versions a gradient is behind";
 
 /// A status in one line of at most 80 columns (the progress bar's message, train.log's and
 /// `rally monitor`'s first line): version, speed of training, the recent runs' figures.
@@ -384,7 +385,7 @@ pub fn status_line(status: &Status) -> String {
         n => format!("{n} runs"),
     };
     format!(
-        "v{} {:.0} steps/s | {runs}: {:.0} m/run {:.1} km/h {:.2} hits/km return {:.1}",
+        "v{} {:.0} steps/s | {runs}: {:.0} m {:.1} km/h {:.2} hits/km ret {:.1}",
         status.version,
         status.env_steps_per_s,
         r.mean_distance_m,

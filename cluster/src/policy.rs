@@ -1,9 +1,117 @@
-//! Policies from run folders: a checkpoint (or a folder's newest) as a network, the action
-//! repeat it was trained with, and the run folder a checkpoint belongs to.
+//! Policies from run folders: a checkpoint (a folder's best or newest) as a network, the
+//! action repeat it was trained with, and the run folder a checkpoint belongs to.
 
 use crate::{ClusterError, RunConfig};
 use rally_agent::{checkpoint, ActorCritic};
+use std::io::Read;
 use std::path::{Path, PathBuf};
+
+/// Which checkpoint of a run folder: the evaluator's best (held-out mean) or the newest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Which {
+    /// `checkpoints/best.safetensors`, kept by the evaluator during training.
+    Best,
+    /// The learner's newest `checkpoints/ckpt-<N>.safetensors`.
+    Newest,
+}
+
+impl Which {
+    pub fn name(self) -> &'static str {
+        match self {
+            Which::Best => "best",
+            Which::Newest => "newest",
+        }
+    }
+}
+
+/// The evaluator's best checkpoint of a run folder.
+pub fn best_checkpoint(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints").join("best.safetensors")
+}
+
+/// A checkpoint file picked for a path: the file itself, or one of a run folder's.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Picked {
+    pub file: PathBuf,
+    /// Which one of a run folder's was taken; `None` when the path named a file.
+    pub which: Option<Which>,
+}
+
+/// The checkpoint `path` names: a file as it is; in a run folder the `which` one, by default
+/// the best where the folder has one, else the newest.
+pub fn pick_checkpoint(path: &Path, which: Option<Which>) -> Result<Picked, ClusterError> {
+    if !path.is_dir() {
+        if which.is_some() {
+            return Err(ClusterError::Config(format!(
+                "--which picks among a run folder's checkpoints, but {} is a file",
+                path.display()
+            )));
+        }
+        if !path.exists() {
+            return Err(ClusterError::Config(format!(
+                "{} does not exist: give a checkpoint file or a run folder",
+                path.display()
+            )));
+        }
+        return Ok(Picked {
+            file: path.to_path_buf(),
+            which: None,
+        });
+    }
+    let best = best_checkpoint(path);
+    let which = which.unwrap_or(if best.is_file() {
+        Which::Best
+    } else {
+        Which::Newest
+    });
+    let file = match which {
+        Which::Best if best.is_file() => best,
+        Which::Best => {
+            return Err(ClusterError::Config(format!(
+                "{} has no best checkpoint ({} is written by the evaluator during training); \
+                 --which newest takes the newest",
+                path.display(),
+                best.display()
+            )))
+        }
+        Which::Newest => match rally_learner::latest_checkpoint(path) {
+            Some((_, file)) => file,
+            None => {
+                return Err(ClusterError::Config(format!(
+                    "{} holds no checkpoint",
+                    path.display()
+                )))
+            }
+        },
+    };
+    Ok(Picked {
+        file,
+        which: Some(which),
+    })
+}
+
+/// A file that is no safetensors file at all (a config.toml, a picture) is named as such
+/// instead of by the parser's reading of its first bytes as a header length.
+fn check_is_a_checkpoint(file: &Path) -> Result<(), ClusterError> {
+    let not_one = || {
+        ClusterError::Config(format!(
+            "{} is not a checkpoint: give a .safetensors file of a run's checkpoints/ or the run folder",
+            file.display()
+        ))
+    };
+    let mut head = [0u8; 9];
+    let len = std::fs::metadata(file)
+        .map_err(ClusterError::io("cannot read the checkpoint", file))?
+        .len();
+    std::fs::File::open(file)
+        .and_then(|mut f| f.read_exact(&mut head))
+        .map_err(|_| not_one())?;
+    let header = u64::from_le_bytes(head[..8].try_into().expect("8 bytes"));
+    if head[8] != b'{' || header.checked_add(8).is_none_or(|end| end > len) {
+        return Err(not_one());
+    }
+    Ok(())
+}
 
 /// A network loaded from a checkpoint.
 pub struct Policy {
@@ -18,18 +126,11 @@ pub struct Policy {
 /// of the same architecture instead, seeded by `seed`.
 pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<Policy, ClusterError> {
     let file = if path.is_dir() {
-        match rally_learner::latest_checkpoint(path) {
-            Some((_, file)) => file,
-            None => {
-                return Err(ClusterError::Config(format!(
-                    "{} holds no checkpoint",
-                    path.display()
-                )))
-            }
-        }
+        pick_checkpoint(path, Some(Which::Newest))?.file
     } else {
-        path.to_path_buf()
+        pick_checkpoint(path, None)?.file
     };
+    check_is_a_checkpoint(&file)?;
     let agent = |what: &str| {
         let context = format!("cannot {what} the checkpoint {}", file.display());
         move |err: rally_agent::AgentError| ClusterError::Agent {
@@ -85,5 +186,35 @@ mod tests {
         let run = Path::new("runs/a");
         assert_eq!(run_folder_of(&run.join("checkpoints/v3.safetensors")), run);
         assert_eq!(run_folder_of(Path::new("x/v3.safetensors")), Path::new("x"));
+    }
+
+    #[test]
+    fn a_run_folder_gives_its_best_checkpoint_when_it_has_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let checkpoints = dir.path().join("checkpoints");
+        std::fs::create_dir_all(&checkpoints).unwrap();
+        std::fs::write(checkpoints.join("ckpt-7.safetensors"), b"x").unwrap();
+        let newest = pick_checkpoint(dir.path(), None).unwrap();
+        assert_eq!(newest.which, Some(Which::Newest));
+        let err = pick_checkpoint(dir.path(), Some(Which::Best)).unwrap_err();
+        assert!(err.to_string().contains("--which newest"), "{err}");
+        std::fs::write(checkpoints.join("best.safetensors"), b"x").unwrap();
+        let best = pick_checkpoint(dir.path(), None).unwrap();
+        assert_eq!(
+            (best.which, best.file),
+            (Some(Which::Best), best_checkpoint(dir.path()))
+        );
+        let newest = pick_checkpoint(dir.path(), Some(Which::Newest)).unwrap();
+        assert!(newest.file.ends_with("ckpt-7.safetensors"), "{newest:?}");
+    }
+
+    #[test]
+    fn a_file_that_is_no_checkpoint_is_named_as_such() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = dir.path().join("config.toml");
+        std::fs::write(&config, "run = \"coast-1\"\n[model]\nencoder = \"mnih\"\n").unwrap();
+        let err = load_policy(&config, false, 0).err().unwrap().to_string();
+        assert!(err.contains("is not a checkpoint"), "{err}");
+        assert!(!err.contains("byte header"), "{err}");
     }
 }

@@ -34,7 +34,7 @@ pub fn evaluate_expert(
         EvalStart::Start => ResetPosition::Start,
         EvalStart::Random => ResetPosition::RandomCheckpoint,
     };
-    let cap = config.max_steps_per_run;
+    let cap = config.max_frames_per_run;
     let mut log = RunLog::new(stage.length_m(), config.runs);
     for run in 0..config.runs {
         let mut frame = game.reset(at)?;
@@ -70,7 +70,7 @@ mod tests {
             runs: 3,
             start: EvalStart::Random,
             seed: 7,
-            max_steps_per_run: 150,
+            max_frames_per_run: 150,
             ..EvalConfig::default()
         };
         let mut seen = 0;

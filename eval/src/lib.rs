@@ -136,25 +136,60 @@ pub struct EvalConfig {
     pub seed: u64,
     pub speed_limit: SpeedLimit,
     pub sampling: Sampling,
-    /// A run stops (not a crash) after this many game frames; 0: only the game's own time limit.
-    pub max_steps_per_run: u32,
+    /// A run stops (`step_limit`, not a crash) after this many game frames; 0: only the game's
+    /// own time limit. Summaries written before the rename say `max_steps_per_run`.
+    #[serde(alias = "max_steps_per_run")]
+    pub max_frames_per_run: u32,
     /// Game frames each action is held for: the value the policy was trained with.
     pub action_repeat: u32,
 }
 
 impl Default for EvalConfig {
+    /// The protocol of every figure in the docs: 20 runs from seeded random checkpoints (the
+    /// whole stage, not only its first km), at most 3000 frames (100 s) each, seed 1.
     fn default() -> Self {
         EvalConfig {
-            runs: 10,
-            start: EvalStart::Start,
-            seed: 0,
+            runs: 20,
+            start: EvalStart::Random,
+            seed: 1,
             speed_limit: SpeedLimit::None,
             // As in training: A3C's policy is stochastic, and an argmax policy can lock into
             // one class (an untrained one does).
             sampling: Sampling::Sample,
-            max_steps_per_run: 0,
+            max_frames_per_run: 3000,
             action_repeat: 4,
         }
+    }
+}
+
+impl EvalConfig {
+    /// The protocol in words, for an evaluation's header: runs, starts, frame cap, seed,
+    /// sampling, speed limit.
+    pub fn protocol(&self) -> String {
+        let start = match self.start {
+            EvalStart::Start => "from the start line",
+            EvalStart::Random => "from random checkpoints",
+        };
+        let cap = match self.max_frames_per_run {
+            0 => "no frame cap (the game's 20-minute limit)".to_string(),
+            frames => format!("at most {frames} frames each"),
+        };
+        let sampling = match self.sampling {
+            Sampling::Sample => "actions sampled from the policy",
+            Sampling::Greedy => "greedy actions",
+        };
+        let runs = match self.runs {
+            1 => "1 run".to_string(),
+            n => format!("{n} runs"),
+        };
+        let limit = match self.speed_limit {
+            SpeedLimit::None => String::new(),
+            limit => format!(", speed limit {limit}"),
+        };
+        format!(
+            "{runs} {start}, {cap}, seed {}, {sampling}{limit}",
+            self.seed
+        )
     }
 }
 
@@ -187,7 +222,7 @@ pub fn evaluate(
     let runner = RunnerConfig {
         action_repeat: config.action_repeat,
         reward: None,
-        max_frames_per_run: config.max_steps_per_run,
+        max_frames_per_run: config.max_frames_per_run,
         ..RunnerConfig::default()
     };
     let at = match config.start {
@@ -320,6 +355,32 @@ mod tests {
         let design = SpeedLimit::Design.apply(full, &telemetry(60.0, 80.0));
         assert_eq!(design, full, "under the section's design speed");
         assert_eq!(SpeedLimit::None.apply(full, &telemetry(300.0, 1.0)), full);
+    }
+
+    #[test]
+    fn the_default_protocol_is_the_docs_one_and_says_so() {
+        let config = EvalConfig::default();
+        assert_eq!(
+            (
+                config.runs,
+                config.start,
+                config.seed,
+                config.max_frames_per_run
+            ),
+            (20, EvalStart::Random, 1, 3000)
+        );
+        assert_eq!(
+            config.protocol(),
+            "20 runs from random checkpoints, at most 3000 frames each, seed 1, actions sampled from the policy"
+        );
+        let old: EvalConfig = serde_json::from_str(
+            r#"{"runs":1,"start":"start","seed":0,"speed_limit":"none","sampling":"greedy","max_steps_per_run":0,"action_repeat":4}"#,
+        )
+        .unwrap();
+        assert_eq!(old.max_frames_per_run, 0);
+        assert!(old
+            .protocol()
+            .starts_with("1 run from the start line, no frame cap"));
     }
 
     #[test]

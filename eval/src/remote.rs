@@ -63,7 +63,7 @@ pub fn evaluate_on_game(
     let runner = RunnerConfig {
         action_repeat: config.action_repeat,
         reward: game.reward,
-        max_frames_per_run: config.max_steps_per_run,
+        max_frames_per_run: config.max_frames_per_run,
         ..RunnerConfig::default()
     };
     let at = match config.start {

@@ -19,7 +19,7 @@ fn report_figures_add_up_over_real_runs() {
         seed: 7,
         speed_limit: SpeedLimit::Kmh(40.0),
         sampling: Sampling::Sample,
-        max_steps_per_run: 200,
+        max_frames_per_run: 200,
         action_repeat: 3,
     };
     let mut seen = 0;
@@ -70,7 +70,7 @@ fn a_game_server_is_evaluated_like_a_local_game_with_returns_when_asked() {
     let server = rally_server();
     let config = EvalConfig {
         runs: 2,
-        max_steps_per_run: 60,
+        max_frames_per_run: 60,
         ..EvalConfig::default()
     };
     let game = GameEval {

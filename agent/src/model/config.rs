@@ -6,7 +6,8 @@ use crate::error::AgentError;
 
 /// What network to build. The id ([`ModelConfig::id`]) goes into every bus message.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+// Unknown keys are errors: a typo in a config file (`gama`) must not train with the default.
+#[serde(default, deny_unknown_fields)]
 pub struct ModelConfig {
     pub encoder: EncoderKind,
     pub head: HeadKind,

@@ -1,6 +1,7 @@
 //! `rally actor`: N workers driving games and publishing gradients, for a cluster across machines.
 
 use super::shared::CommonArgs;
+use crate::say;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_actor::{ActorCounters, ActorError};
@@ -90,7 +91,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     drop(local_servers);
-    println!(
+    say!(
         "actor stopped: {} env steps, {} gradients sent ({}), {} runs, {} game reconnects, \
          {} learner incarnations followed",
         report.env_steps,

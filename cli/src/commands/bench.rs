@@ -1,6 +1,7 @@
 //! `rally bench compute`: the compute limit of training on this machine
 //! (`rally_cluster::bench`): what acting and the A3C update of one env step cost one core.
 
+use crate::say;
 use anyhow::Result;
 use clap::{Args as ClapArgs, Subcommand};
 use rally_agent::{DeviceChoice, EncoderKind};
@@ -46,11 +47,11 @@ pub fn run(args: Args) -> Result<()> {
         args.device,
     )?;
     let per_step_ms = limit.act_ms + limit.update_ms;
-    println!(
+    say!(
         "compute limit ({} on {}, t_max {}, batch {}, one thread): act {:.3} ms + update {:.3} ms = {per_step_ms:.3} ms per env step",
         limit.model, limit.device, limit.t_max, limit.batch, limit.act_ms, limit.update_ms
     );
-    println!(
+    say!(
         "= {:.1} env steps/s per core, {:.1} on all {} cores (games, bridge, bus and learner not counted)",
         limit.steps_per_s_per_core(),
         limit.steps_per_s_per_core() * limit.cores as f64,

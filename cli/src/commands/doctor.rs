@@ -1,5 +1,6 @@
 //! `rally doctor`: shows that libtorch loads, which one, and what it can use.
 
+use crate::say;
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 
@@ -13,20 +14,20 @@ pub fn run(_args: Args) -> Result<()> {
     match loaded_libtorch() {
         Some(lib) => {
             let version = torch_version(&lib).unwrap_or_else(|| "unknown".into());
-            println!("libtorch version: {version}");
-            println!("libtorch loaded:  {}", lib.display());
+            say!("libtorch version: {version}");
+            say!("libtorch loaded:  {}", lib.display());
         }
-        None => println!(
-            "libtorch version: unknown (libtorch_cpu not found among the mapped libraries)"
-        ),
+        None => {
+            say!("libtorch version: unknown (libtorch_cpu not found among the mapped libraries)")
+        }
     }
-    println!("libtorch threads: {}", tch::get_num_threads());
-    println!(
+    say!("libtorch threads: {}", tch::get_num_threads());
+    say!(
         "devices:          {}",
         rally_agent::device::describe_devices()
     );
     anyhow::ensure!(sum == 6.0, "libtorch computed 1+2+3 = {sum}");
-    println!("libtorch works:   1+2+3 = {sum}");
+    say!("libtorch works:   1+2+3 = {sum}");
     Ok(())
 }
 

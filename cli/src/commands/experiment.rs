@@ -6,6 +6,8 @@
 
 use super::printer::Printer;
 use super::shared::{positive_minutes, RespawnArg};
+use super::values::{at_least_one, zero_or_more_u32};
+use crate::say;
 use anyhow::{Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
 use rally_cluster::experiment::generalisation::{default_eval_tracks, generalisation};
@@ -72,11 +74,12 @@ pub struct StudyArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Evaluation runs per variant and stage.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value = "10", value_parser = at_least_one, allow_negative_numbers = true)]
     pub eval_runs: usize,
-    /// Evaluation runs end after this many steps (0: the game's own limit).
-    #[arg(long, default_value_t = 3000)]
-    pub eval_max_steps: u32,
+    /// Evaluation runs end (`step_limit`) after this many game frames (0: the game's own limit).
+    #[arg(long, alias = "eval-max-steps", default_value = "3000", value_name = "FRAMES",
+          value_parser = zero_or_more_u32, allow_negative_numbers = true)]
+    pub eval_max_frames: u32,
     /// Where evaluation runs start: the start line (the paper's protocol) or seeded random
     /// checkpoints (the whole stage, not only its first km; the expert's runs then differ).
     #[arg(long, value_enum, default_value = "start")]
@@ -105,7 +108,7 @@ impl StudyArgs {
             eval_tracks,
             seed: self.seed,
             eval_runs: self.eval_runs,
-            eval_max_steps: self.eval_max_steps,
+            eval_max_frames: self.eval_max_frames,
             eval_start: self.eval_respawn.eval_start(),
             variants: self.variants,
             out: self.out,
@@ -125,10 +128,14 @@ pub struct SpeedLimitArgs {
     /// Speed caps, km/h, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "30,50,70,90,110")]
     pub limits: Vec<f32>,
-    #[arg(long, default_value_t = 5)]
+    /// Runs per stage and cap.
+    #[arg(long, default_value = "5", value_parser = at_least_one, allow_negative_numbers = true)]
     pub runs: usize,
-    #[arg(long, default_value_t = 3000)]
-    pub max_steps: u32,
+    /// Runs end (`step_limit`) after this many game frames (0: the game's own limit).
+    #[arg(long, alias = "max-steps", default_value = "3000", value_name = "FRAMES",
+          value_parser = zero_or_more_u32, allow_negative_numbers = true)]
+    pub max_frames: u32,
+    /// Seed of the game and the policy's sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Where the study's CSV, plot and table go (default: <run folder>/speed-limit).
@@ -150,7 +157,7 @@ pub fn run(args: Args) -> Result<()> {
         .study
         .options(compare_args.track, compare_args.eval_tracks)?;
     let report = compare(factor, &options, &mut Printer::default())?;
-    println!("report {}", report.display());
+    say!("report {}", report.display());
     Ok(())
 }
 
@@ -158,7 +165,7 @@ fn run_generalisation(args: GeneralisationArgs) -> Result<()> {
     // The variants are the stages trained on: there is no one training stage.
     let options = args.study.options(String::new(), args.eval_tracks)?;
     let report = generalisation(&options, &mut Printer::default())?;
-    println!("report {}", report.display());
+    say!("report {}", report.display());
     Ok(())
 }
 
@@ -168,12 +175,12 @@ fn run_speed_limit(args: SpeedLimitArgs) -> Result<()> {
         tracks: args.tracks,
         limits: args.limits,
         runs: args.runs,
-        max_steps: args.max_steps,
+        max_frames: args.max_frames,
         seed: args.seed,
         out: args.out,
     };
     for file in speed_limit(&options, &mut Printer::default())? {
-        println!("wrote {}", file.display());
+        say!("wrote {}", file.display());
     }
     Ok(())
 }
@@ -212,7 +219,7 @@ mod tests {
             "0.3",
             "--eval-runs",
             "2",
-            "--eval-max-steps",
+            "--eval-max-frames",
             "200",
             "--eval-tracks",
             "forest,generated:7",
@@ -232,7 +239,7 @@ mod tests {
             (
                 args.study.minutes,
                 args.study.eval_runs,
-                args.study.eval_max_steps
+                args.study.eval_max_frames
             ),
             (0.3, 2, 200)
         );

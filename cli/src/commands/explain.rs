@@ -1,6 +1,8 @@
 //! `rally explain`: what a policy looks at along one run (`rally_cluster::explain`): guided
 //! backpropagation pictures of frames spread along the run, plus an index.
 
+use super::values::{at_least_one, zero_or_more_u32};
+use crate::say;
 use anyhow::Result;
 use clap::Args as ClapArgs;
 use rally_cluster::explain::{explain, ExplainOptions};
@@ -15,11 +17,13 @@ pub struct Args {
     #[arg(long, default_value = "coast")]
     pub track: String,
     /// How many frames to explain, spread evenly along the run.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value = "8", value_parser = at_least_one, allow_negative_numbers = true)]
     pub frames: usize,
-    /// End the run after this many steps; 0: the game's 20-minute limit.
-    #[arg(long, default_value_t = 0)]
-    pub max_steps: u32,
+    /// End the run (`step_limit`) after this many game frames (30 a second; a decision holds
+    /// the run's action repeat of them); 0: the game's 20-minute limit.
+    #[arg(long, default_value = "0", value_name = "FRAMES", value_parser = zero_or_more_u32,
+          allow_negative_numbers = true)]
+    pub max_frames: u32,
     /// Pick the likeliest action instead of sampling from the policy.
     #[arg(long)]
     pub greedy: bool,
@@ -38,14 +42,14 @@ pub fn run(args: Args) -> Result<()> {
         checkpoint: args.checkpoint,
         track: args.track,
         frames: args.frames,
-        max_steps: args.max_steps,
+        max_frames: args.max_frames,
         greedy: args.greedy,
         seed: args.seed,
         scale: args.scale,
         out: args.out,
     };
-    for file in explain(&options, &mut |line| println!("{line}"))? {
-        println!("{}", file.display());
+    for file in explain(&options, &mut |line| say!("{line}"))? {
+        say!("{}", file.display());
     }
     Ok(())
 }

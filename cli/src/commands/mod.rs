@@ -7,6 +7,7 @@ pub mod bench;
 pub mod doctor;
 pub mod drive;
 pub mod eval;
+pub mod evaluator;
 pub mod experiment;
 pub mod explain;
 pub mod game;
@@ -20,3 +21,5 @@ pub mod printer;
 pub mod shared;
 pub mod track;
 pub mod train;
+/// The flags' value parsers (not a subcommand).
+pub mod values;

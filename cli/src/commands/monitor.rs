@@ -1,87 +1,127 @@
-//! `rally monitor`: prints the learner's live status (version, rates, actors, driving figures).
+//! `rally monitor`: prints the learner's live status (version, rates, driving figures, learning
+//! diagnostics). Without --run it watches every run on the bus (`rally/*/status`).
 
-use super::shared::CommonArgs;
+use super::shared::BusArgs;
+use crate::say;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
 use rally_bus::zenoh::Wait;
 use rally_bus::Status;
-use std::io::Write as _;
+use rally_cluster::local::{status_lines, STATUS_LEGEND};
+use rally_cluster::preflight::ANSWER_WITHIN;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
+    /// TOML config file (its [bus] section and run name); flags override its values.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
-    pub common: CommonArgs,
+    pub bus: BusArgs,
     /// Print the status payloads as they come (JSON, one per line).
     #[arg(long)]
     pub json: bool,
     /// Exit after the first status.
     #[arg(long)]
     pub once: bool,
-    /// Give up when no status arrives for this many seconds (0: wait forever).
-    #[arg(long, default_value_t = 30.0)]
+    /// Give up when no status arrives for this many seconds, counted from the start (joining
+    /// the bus included; a --connect peer must answer within 10 s, or this if shorter); 0:
+    /// wait forever.
+    #[arg(long, default_value_t = 30.0, value_name = "SECONDS")]
     pub timeout_s: f64,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let config = args.common.resolve()?;
-    let keys = config.keys()?;
+    let timeout = if args.timeout_s == 0.0 {
+        None
+    } else {
+        Some(
+            Duration::try_from_secs_f64(args.timeout_s)
+                .ok()
+                .with_context(|| {
+                    format!(
+                        "--timeout-s must be 0 (wait forever) or a positive number of seconds, got {}",
+                        args.timeout_s
+                    )
+                })?,
+        )
+    };
+    let started = Instant::now();
+    let config = rally_cluster::RunConfig::resolve(args.config.as_deref(), &args.bus.overrides())?;
+    // A run named by --run or the config file's `run`; else every run on the bus.
+    let named = args.bus.run.is_some() || config.run != rally_cluster::RunConfig::default().run;
+    let key = if named {
+        config.keys()?.status()
+    } else {
+        "rally/*/status".to_string()
+    };
     let session = config.bus.open().context("cannot join the bus")?;
     let endpoints = describe_endpoints(&config.bus);
     if !config.bus.connect.is_empty() {
-        wait_for_a_peer(&session, &endpoints, PEER_WAIT)?;
+        // As `rally train` checks its endpoints: a wrong address fails within 10 s, or within
+        // the timeout when that is shorter.
+        let answer_within = timeout.map_or(ANSWER_WITHIN, |t| t.min(ANSWER_WITHIN));
+        wait_for_a_peer(&session, &endpoints, started, answer_within)?;
     }
     let subscriber = session
-        .declare_subscriber(keys.status())
+        .declare_subscriber(&key)
         .wait()
-        .map_err(|err| anyhow::anyhow!("cannot subscribe to {}: {err}", keys.status()))?;
-    eprintln!("watching {} (Ctrl-C to stop)", keys.status());
-    let timeout = (args.timeout_s > 0.0).then(|| Duration::from_secs_f64(args.timeout_s));
-    let mut last_seen = Instant::now();
+        .map_err(|err| anyhow::anyhow!("cannot subscribe to {key}: {err}"))?;
+    eprintln!("watching {key} (Ctrl-C to stop)");
+    if !args.json {
+        eprintln!("{STATUS_LEGEND}");
+    }
+    let mut last_seen = started;
     loop {
         let sample = subscriber
             .recv_timeout(Duration::from_millis(250))
             .map_err(|err| anyhow::anyhow!("status subscription closed: {err}"))?;
         let Some(sample) = sample else {
             if timeout.is_some_and(|t| last_seen.elapsed() > t) {
+                let which = if named {
+                    format!("is a learner of run `{}` running there?", config.run)
+                } else {
+                    "is a learner running there? (--run NAME watches one run)".to_string()
+                };
                 bail!(
-                    "no status on {} for {:.0} s ({endpoints}): is a learner of run `{}` \
-                     running there? (--timeout-s 0 waits forever)",
-                    keys.status(),
-                    args.timeout_s,
-                    config.run
+                    "no status on {key} within {} s ({endpoints}): {which} (--timeout-s 0 waits forever)",
+                    args.timeout_s
                 );
             }
             continue;
         };
         last_seen = Instant::now();
         let bytes = sample.payload().to_bytes();
-        let line = if args.json {
-            String::from_utf8_lossy(&bytes).into_owned()
+        if args.json {
+            say!("{}", String::from_utf8_lossy(&bytes));
         } else {
-            match Status::from_json(&bytes) {
-                Some(status) => render(&status),
-                None => {
-                    eprintln!("not a status payload: {}", String::from_utf8_lossy(&bytes));
-                    continue;
+            let Some(status) = Status::from_json(&bytes) else {
+                eprintln!("not a status payload: {}", String::from_utf8_lossy(&bytes));
+                continue;
+            };
+            // Watching every run: each status says whose it is.
+            let run = (!named).then(|| run_of(sample.key_expr().as_str()));
+            for (i, line) in status_lines(&status).into_iter().enumerate() {
+                match (&run, i) {
+                    (Some(run), 0) => say!("[{run}] {line}"),
+                    _ => say!("{line}"),
                 }
             }
-        };
-        // SIGPIPE stays ignored here (zenoh's sockets), so a reader that has gone
-        // (`rally monitor | head -1`) shows up as a broken pipe: end quietly, as `head` expects.
-        let mut out = std::io::stdout().lock();
-        match writeln!(out, "{line}").and_then(|()| out.flush()) {
-            Err(err) if err.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
-            other => other.context("cannot write the status to stdout")?,
         }
-        if args.once {
+        // A reader that has gone (`rally monitor | head -1`): nothing more to do.
+        if args.once || crate::output::gone() {
             return Ok(());
         }
     }
 }
 
-/// How long a monitor told to connect somewhere waits for that peer before saying it is not there.
-const PEER_WAIT: Duration = Duration::from_secs(5);
+/// `rally/<run>/status` -> `<run>`.
+fn run_of(key: &str) -> &str {
+    key.strip_prefix("rally/")
+        .and_then(|rest| rest.strip_suffix("/status"))
+        .unwrap_or(key)
+}
 
 /// The bus endpoints in words, for error messages.
 fn describe_endpoints(bus: &rally_bus::BusConfig) -> String {
@@ -98,43 +138,68 @@ fn describe_endpoints(bus: &rally_bus::BusConfig) -> String {
     parts.join("; ")
 }
 
-/// A wrong `--connect` would otherwise look like a quiet learner: fail early when no peer answers.
-fn wait_for_a_peer(session: &rally_bus::Session, endpoints: &str, wait: Duration) -> Result<()> {
-    let start = Instant::now();
-    while start.elapsed() < wait {
+/// A wrong `--connect` would otherwise look like a quiet learner: fail when no peer has
+/// answered within `within` of `started`.
+fn wait_for_a_peer(
+    session: &rally_bus::Session,
+    endpoints: &str,
+    started: Instant,
+    within: Duration,
+) -> Result<()> {
+    while started.elapsed() < within {
         if session.info().peers_zid().wait().next().is_some() {
             return Ok(());
         }
         std::thread::sleep(Duration::from_millis(100));
     }
     bail!(
-        "no zenoh peer answered within {:.0} s ({endpoints}): is the address right and a learner running?",
-        wait.as_secs_f64()
+        "no zenoh peer answered within {} s ({endpoints}): is the address right and a learner running?",
+        within.as_secs_f64()
     )
 }
 
-fn render(s: &Status) -> String {
-    let r = &s.recent;
-    format!(
-        "v{} {} | {:.1} upd/s {:.0} steps/s | {} env steps | staleness {:.1} | actors {} [{}] | dropped {} | runs {} (last {}: {:.0} m, {:.1} km/h, {:.1} hits/km)",
-        s.version,
-        s.model,
-        s.updates_per_s,
-        s.env_steps_per_s,
-        s.env_steps,
-        s.mean_staleness,
-        s.actors_alive.len(),
-        s.actors_alive.join(","),
-        s.dropped_total(),
-        r.runs_total,
-        r.runs,
-        r.mean_distance_m,
-        r.mean_speed_kmh,
-        r.hits_per_km
-    ) + &rally_cluster::local::stages_part(s)
-        + &s
-        .learning
-        .as_ref()
-        .map(|l| format!(" | {l} | lr {:.2e}", s.learning_rate))
-        .unwrap_or_default()
+#[cfg(test)]
+mod tests {
+    use super::run_of;
+    use rally_bus::Status;
+    use rally_cluster::local::{status_line, status_lines, STATUS_LEGEND};
+
+    #[test]
+    fn the_status_line_fits_80_columns_and_its_abbreviations_are_explained() {
+        let mut status = Status {
+            version: 9_999_999,
+            env_steps_per_s: 99_999.0,
+            ..Status::default()
+        };
+        status.recent.runs = 1000;
+        status.recent.mean_distance_m = 99_999.0;
+        status.recent.mean_speed_kmh = 999.9;
+        status.recent.hits_per_km = 99.99;
+        status.recent.mean_reward = -9999.9;
+        let line = status_line(&status);
+        assert!(line.chars().count() <= 80, "{} columns: {line}", line.len());
+        assert!(!line.contains("Some(") && !line.contains("None"), "{line}");
+        for abbreviation in [
+            "v = ",
+            "steps/s = ",
+            "ret = ",
+            "H = ",
+            "EV = ",
+            "|g| = ",
+            "stale = ",
+        ] {
+            assert!(STATUS_LEGEND.contains(abbreviation), "{abbreviation}");
+        }
+        let lines = status_lines(&status);
+        assert_eq!(lines[0], line);
+        assert!(lines[1].contains("none dropped"), "{lines:?}");
+        status.dropped.insert("stale".into(), 3);
+        assert!(status_lines(&status)[1].contains("3 dropped (stale 3)"));
+    }
+
+    #[test]
+    fn a_status_key_names_its_run() {
+        assert_eq!(run_of("rally/coast-20261224/status"), "coast-20261224");
+        assert_eq!(run_of("other/key"), "other/key");
+    }
 }

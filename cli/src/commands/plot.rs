@@ -3,6 +3,7 @@
 //! the training runs per stage, the four rewards against lateral position, and the crash map of
 //! each evaluation found. Given several run folders, their training curves on one picture each.
 
+use crate::say;
 use anyhow::Result;
 use clap::Args as ClapArgs;
 use std::path::PathBuf;
@@ -19,6 +20,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    for run in &args.runs {
+        check_run_folder(run)?;
+    }
     let (drawn, out) = if let [run] = args.runs.as_slice() {
         let out = args.out.unwrap_or_else(|| run.join("plots"));
         (rally_cluster::pictures::plot_run(run, &out)?, out)
@@ -38,8 +42,21 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("{note}");
     }
     for path in &drawn.written {
-        println!("{}", path.display());
+        say!("{}", path.display());
     }
-    println!("{} files in {}", drawn.written.len(), out.display());
+    say!("{} files in {}", drawn.written.len(), out.display());
+    Ok(())
+}
+
+/// A folder without a run's records (an empty one, a wrong one) is named before any picture
+/// is drawn into it; a path that does not exist is the pictures' own error.
+fn check_run_folder(run: &std::path::Path) -> Result<()> {
+    let records = ["metrics.csv", "runs.csv"];
+    if run.is_dir() && !records.iter().any(|f| run.join(f).is_file()) {
+        anyhow::bail!(
+            "{} is not a run folder: it has no metrics.csv or runs.csv (rally train writes them)",
+            run.display()
+        );
+    }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `rally predict`: runs a checkpoint's policy open-loop on a folder of images
 //! (`rally_cluster::predict`); writes `predictions.csv` and a contact sheet.
 
+use crate::say;
 use anyhow::Result;
 use clap::Args as ClapArgs;
 use rally_cluster::predict::{predict, PredictOptions};
@@ -31,8 +32,8 @@ pub fn run(args: Args) -> Result<()> {
         out: args.out,
         sheet_frames: args.sheet_frames,
     };
-    let predicted = predict(&options, &mut |line| println!("{line}"))?;
-    println!("{}", predicted.csv.display());
-    println!("{}", predicted.sheet.display());
+    let predicted = predict(&options, &mut |line| say!("{line}"))?;
+    say!("{}", predicted.csv.display());
+    say!("{}", predicted.sheet.display());
     Ok(())
 }

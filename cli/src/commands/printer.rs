@@ -1,6 +1,7 @@
 //! The console of `rally eval` and `rally experiment`: a study's lines on stdout and a progress
 //! bar over each evaluation's runs.
 
+use crate::say;
 use indicatif::{ProgressBar, ProgressStyle};
 use rally_cluster::experiment::Console;
 use rally_records::EvalRun;
@@ -14,7 +15,7 @@ pub struct Printer {
 
 impl Console for Printer {
     fn line(&mut self, text: &str) {
-        println!("{text}");
+        say!("{text}");
     }
 
     fn eval_started(&mut self, runs: usize) {

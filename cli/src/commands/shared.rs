@@ -10,19 +10,23 @@ use rally_runner::RepeatOn;
 use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
 use std::path::PathBuf;
 
-/// Options every service takes; each one given overrides the config file.
+// The values' parsers live in `values`; train and experiment take the budget's from here.
+pub use super::values::positive_minutes;
+use super::values::{at_least_one, at_least_one_u32};
+
+/// The bus flags: what every command on the bus takes (`rally monitor` takes only these,
+/// and --config); each one given overrides the config file.
 #[derive(Args, Debug, Clone, Default)]
-pub struct CommonArgs {
-    /// TOML config file (see docs/training.md); flags override its values.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Run name: bus keys live under rally/<run>/.
+pub struct BusArgs {
+    /// Run name: bus keys live under rally/<run>/. In `rally train` the same as --name (the
+    /// run folder's name), which it may stand for.
     #[arg(long)]
     pub run: Option<String>,
     /// zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
-    /// zenoh endpoint of a peer to connect to (repeatable), e.g. tcp/10.0.0.5:7447.
+    /// zenoh endpoint of a peer to connect to (repeatable), e.g. tcp/10.0.0.5:7447. `rally
+    /// train` ends with an error when one does not accept a connection within 10 s.
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
     /// Turn zenoh multicast scouting on (finds peers on the LAN).
@@ -31,6 +35,28 @@ pub struct CommonArgs {
     /// zenoh config file (json5), used as the base of the session's configuration.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+}
+
+impl BusArgs {
+    /// The flags given, as the config keys they set.
+    pub fn overrides(&self) -> Overrides {
+        let mut o = Overrides::default();
+        self.add_to(&mut o);
+        o
+    }
+
+    fn add_to(&self, o: &mut Overrides) {
+        o.set("run", self.run.as_ref())
+            .set("bus.listen", Some(&self.listen).filter(|l| !l.is_empty()))
+            .set("bus.connect", Some(&self.connect).filter(|c| !c.is_empty()))
+            .set("bus.scouting", self.scouting.then_some(true))
+            .set("bus.zenoh_config", self.zenoh_config.as_ref());
+    }
+}
+
+/// The network, the driving and the devices: what training commands take.
+#[derive(Args, Debug, Clone, Default)]
+pub struct TrainingArgs {
     /// State encoder: paper, mnih or impala.
     #[arg(long)]
     pub encoder: Option<EncoderKind>,
@@ -38,7 +64,7 @@ pub struct CommonArgs {
     #[arg(long)]
     pub head: Option<HeadKind>,
     /// Square camera image side in pixels (the network's input).
-    #[arg(long, value_name = "PIXELS")]
+    #[arg(long, value_name = "PIXELS", value_parser = at_least_one_u32, allow_negative_numbers = true)]
     pub image_size: Option<u32>,
     /// Reward: mnih, ours, ours-margin, ours-sigmoid (the paper's formulas of the telemetry),
     /// or game (the game's own reward, Observation.reward: for games that send one, e.g. a
@@ -62,14 +88,14 @@ pub struct CommonArgs {
     /// `generated:0..100`; a fresh stage every run).
     #[arg(long, value_name = "SPEC")]
     pub track: Option<String>,
-    /// Game frames each action is held for (1: decide every frame).
-    #[arg(long, value_name = "FRAMES")]
+    /// Game frames each action is held for, at least 1 (1: decide every frame).
+    #[arg(long, value_name = "FRAMES", value_parser = at_least_one_u32, allow_negative_numbers = true)]
     pub action_repeat: Option<u32>,
     /// Seed of the initial network, the workers' policies and the games.
     #[arg(long)]
     pub seed: Option<u64>,
     /// Games each actor worker drives (one batched forward pass for all per decision).
-    #[arg(long, value_name = "GAMES")]
+    #[arg(long, value_name = "GAMES", value_parser = at_least_one, allow_negative_numbers = true)]
     pub envs_per_worker: Option<usize>,
     /// Where the networks run: auto (CUDA when libtorch sees it), cpu or cuda.
     #[arg(long)]
@@ -80,17 +106,10 @@ pub struct CommonArgs {
     pub repeat_on: Option<RepeatOn>,
 }
 
-impl CommonArgs {
-    /// The flags given, as the config keys they set.
-    pub fn overrides(&self) -> Overrides {
-        let mut o = Overrides::default();
+impl TrainingArgs {
+    fn add_to(&self, o: &mut Overrides) {
         let side = self.image_size.map(i64::from);
-        o.set("run", self.run.as_ref())
-            .set("bus.listen", Some(&self.listen).filter(|l| !l.is_empty()))
-            .set("bus.connect", Some(&self.connect).filter(|c| !c.is_empty()))
-            .set("bus.scouting", self.scouting.then_some(true))
-            .set("bus.zenoh_config", self.zenoh_config.as_ref())
-            .set("model.encoder", self.encoder)
+        o.set("model.encoder", self.encoder)
             .set("model.head", self.head)
             .set_all(&["model.image_width", "model.image_height"], side)
             .set("actor.reward", self.reward)
@@ -104,6 +123,27 @@ impl CommonArgs {
             .set("actor.envs_per_worker", self.envs_per_worker)
             .set_all(&["actor.device", "learner.device"], self.device)
             .set("actor.repeat_on", self.repeat_on);
+    }
+}
+
+/// The config file, the bus flags and the training flags: what `rally train`, `learner` and
+/// `actor` take; each flag given overrides the config file.
+#[derive(Args, Debug, Clone, Default)]
+pub struct CommonArgs {
+    /// TOML config file (see docs/training.md); flags override its values.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub bus: BusArgs,
+    #[command(flatten)]
+    pub training: TrainingArgs,
+}
+
+impl CommonArgs {
+    /// The flags given, as the config keys they set.
+    pub fn overrides(&self) -> Overrides {
+        let mut o = self.bus.overrides();
+        self.training.add_to(&mut o);
         o
     }
 
@@ -150,14 +190,6 @@ pub fn serde_name<T: DeserializeOwned>(name: &str) -> Result<T, String> {
     T::deserialize(name).map_err(|err| err.to_string())
 }
 
-/// A budget in minutes: a positive number (0 or less would stop at once).
-pub fn positive_minutes(text: &str) -> Result<f64, String> {
-    match text.parse::<f64>() {
-        Ok(minutes) if minutes.is_finite() && minutes > 0.0 => Ok(minutes),
-        _ => Err(format!("{text:?} is not a positive number of minutes")),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -169,11 +201,14 @@ mod tests {
         std::fs::write(&path, "[learner]\nmax_staleness = 7\n").unwrap();
         let args = CommonArgs {
             config: Some(path),
-            image_size: Some(48),
-            grad_dtype: Some(GradDtype::F32),
-            respawn: Some(RespawnArg::Start),
-            seed: Some(9),
-            ..Default::default()
+            bus: BusArgs::default(),
+            training: TrainingArgs {
+                image_size: Some(48),
+                grad_dtype: Some(GradDtype::F32),
+                respawn: Some(RespawnArg::Start),
+                seed: Some(9),
+                ..Default::default()
+            },
         };
         let c = args.resolve().unwrap();
         assert_eq!((c.learner.max_staleness, c.model.image_height), (7, 48));

@@ -1,7 +1,9 @@
 //! `rally track`: lists the stages and draws a top-down map of one (`rally_plot::stage_map`).
 
+use crate::say;
 use anyhow::{Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
+use rally_sim::stage::generate::theme_name;
 use rally_sim::Stage;
 use std::path::PathBuf;
 
@@ -27,8 +29,8 @@ pub struct ShowArgs {
     /// Where to write the map.
     #[arg(long, default_value = "map.png")]
     pub out: PathBuf,
-    /// Longest side of the map, pixels.
-    #[arg(long, default_value_t = 1600)]
+    /// Longest side of the map, pixels (100 to 16000).
+    #[arg(long, default_value_t = 1600, value_parser = clap::value_parser!(u32).range(100..=16000))]
     pub size: u32,
 }
 
@@ -42,16 +44,18 @@ pub fn run(args: Args) -> Result<()> {
                 } else {
                     "held-out"
                 };
-                println!(
+                say!(
                     "{name:14} {:6.2} km  {role:9} {}",
                     stage.length_m() / 1000.0,
                     stage.description()
                 );
             }
-            println!(
+            say!(
                 "{:14} {:>6} km  {:9} any seed; theme by seed % 5 (coast, mountain, snow, desert, \
                  forest) or generated:SEED:THEME; never a shipped layout",
-                "generated:SEED", "2-8", "generated"
+                "generated:SEED",
+                "2-8",
+                "generated"
             );
             Ok(())
         }
@@ -64,24 +68,29 @@ fn run_show(args: ShowArgs) -> Result<()> {
     let (width, height) = rally_plot::stage_map(&stage, args.size, &args.out)
         .with_context(|| format!("cannot write the map to {}", args.out.display()))?;
     let facts = rally_plot::stage_facts(&stage);
-    println!("stage      {} ({:?})", stage.name(), stage.theme());
-    println!("length     {:.2} km", stage.length_m() / 1000.0);
-    println!(
+    say!(
+        "stage      {} ({} scenery)",
+        stage.name(),
+        theme_name(stage.theme())
+    );
+    say!("length     {:.2} km", stage.length_m() / 1000.0);
+    say!(
         "checkpoints {} (every 100 m; big dots every km)",
         stage.checkpoints_m().len()
     );
-    println!(
+    say!(
         "climb      {:.0} m, tightest radius {:.0} m",
-        facts.climb_m, facts.tightest_radius_m
+        facts.climb_m,
+        facts.tightest_radius_m
     );
     for (surface, km) in &facts.surface_km {
-        println!("surface    {surface:8} {km:.2} km");
+        say!("surface    {surface:8} {km:.2} km");
     }
-    println!(
+    say!(
         "objects    {} side objects, {} barriers",
         stage.objects().len(),
         stage.barriers().len()
     );
-    println!("map        {} ({width}x{height})", args.out.display());
+    say!("map        {} ({width}x{height})", args.out.display());
     Ok(())
 }

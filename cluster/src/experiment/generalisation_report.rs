@@ -155,7 +155,7 @@ pub(super) fn write_report(
         },
         options.eval_runs,
         super::start_text(options.eval_start),
-        options.eval_max_steps,
+        options.eval_max_frames,
         Stage::HELD_OUT.join(", "),
     );
     let table = table(drivers);

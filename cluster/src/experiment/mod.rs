@@ -161,7 +161,7 @@ pub struct CompareOptions {
     pub eval_tracks: Vec<String>,
     pub seed: u64,
     pub eval_runs: usize,
-    pub eval_max_steps: u32,
+    pub eval_max_frames: u32,
     /// Where evaluation runs start.
     pub eval_start: EvalStart,
     /// Only these variants (empty: all).
@@ -243,7 +243,7 @@ impl Study {
             runs: options.eval_runs,
             start: options.eval_start,
             seed: options.seed,
-            max_steps_per_run: options.eval_max_steps,
+            max_frames_per_run: options.eval_max_frames,
             ..EvalConfig::default()
         };
         Ok(Study {
@@ -400,7 +400,7 @@ mod tests {
             eval_tracks: Vec::new(),
             seed: 0,
             eval_runs: 1,
-            eval_max_steps: 10,
+            eval_max_frames: 10,
             eval_start: EvalStart::Start,
             variants: Vec::new(),
             out: PathBuf::from("x"),

@@ -29,7 +29,7 @@ pub(super) fn write_report(
         options.train_args.join(" "),
         options.eval_runs,
         super::start_text(options.eval_start),
-        options.eval_max_steps
+        options.eval_max_frames
     );
     let _ = writeln!(
         md,

@@ -19,9 +19,9 @@ pub struct SpeedLimitOptions {
     pub tracks: Vec<String>,
     /// Speed caps, km/h.
     pub limits: Vec<f32>,
-    /// Evaluation runs per stage and cap, each capped at `max_steps`.
+    /// Evaluation runs per stage and cap, each capped at `max_frames`.
     pub runs: usize,
-    pub max_steps: u32,
+    pub max_frames: u32,
     pub seed: u64,
     /// Where the CSV and plots go (default: `<run folder>/speed-limit`).
     pub out: Option<PathBuf>,
@@ -71,7 +71,7 @@ pub fn speed_limit(
                 start: EvalStart::Start,
                 seed: options.seed,
                 speed_limit: limit,
-                max_steps_per_run: options.max_steps,
+                max_frames_per_run: options.max_frames,
                 action_repeat,
                 ..EvalConfig::default()
             };
