@@ -35,7 +35,10 @@ impl Need {
     pub fn check(self) -> Result<(), String> {
         match self {
             Need::Netns => {
-                let probe = format!("rally-probe-{}", std::process::id());
+                // One name per check: tests of one process may check at the same time.
+                static CHECKS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+                let check = CHECKS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let probe = format!("rally-probe-{}-{check}", std::process::id());
                 succeeds("ip", &["netns", "add", &probe])
                     .map(|()| {
                         let _ = succeeds("ip", &["netns", "del", &probe]);
