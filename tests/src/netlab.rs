@@ -35,10 +35,11 @@ pub struct NetLab {
 }
 
 impl NetLab {
-    /// Namespaces `rally<id>-<name>` with their loopback up, or why they cannot be made.
+    /// Namespaces `rally<pid><base>-<name>` with their loopback up, or why they cannot be made.
     /// `base` picks the subnets; concurrent tests use different ones.
     pub fn new(names: &[&str], base: u32) -> Result<NetLab, String> {
-        let id = std::process::id();
+        // The base too: tests of one process (libtest threads) make labs at the same time.
+        let id = std::process::id() % 100_000 * 1000 + base % 1000;
         let mut lab = NetLab {
             id,
             namespaces: Vec::new(),
@@ -46,7 +47,7 @@ impl NetLab {
             link_ends: Vec::new(),
         };
         for name in names {
-            let netns = format!("rally{}-{name}", id % 100_000);
+            let netns = format!("rally{id}-{name}");
             let _ = ip(&["netns", "del", &netns]);
             ip(&["netns", "add", &netns])?;
             lab.namespaces.push(netns.clone());
