@@ -9,7 +9,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::canvas::{draw_err, png, text, Area};
 use crate::grouped_bars::grouped_bar_chart;
-use crate::{colour, Chart, PlotError};
+use crate::{colour, Chart, PlotError, Series};
 
 pub(crate) const CHART_SIZE: (u32, u32) = (1200, 700);
 /// One panel of a [`panel_chart`]: about half a chart each way, so a grid of them stays a
@@ -160,7 +160,15 @@ fn draw_chart(
             }
         }
     }
-    for (i, s) in chart.series.iter().enumerate() {
+    // Where banded (noisy, short-window) series share a chart with plain ones (the trend, a
+    // mean over many runs), the plain ones are drawn last and thicker: the trend a reader
+    // looks for must not disappear under the noise.
+    let banded = |s: &Series| s.band.as_ref().is_some_and(|b| b.len() >= 2);
+    let mixed = chart.series.iter().any(banded) && !chart.series.iter().all(banded);
+    let mut order: Vec<usize> = (0..chart.series.len()).collect();
+    order.sort_by_key(|&i| !banded(&chart.series[i]));
+    for i in order {
+        let s = &chart.series[i];
         let c = colour::series(i);
         let points: Vec<_> = s.points.iter().copied().filter(finite).collect();
         if points.len() == 1 {
@@ -168,8 +176,18 @@ fn draw_chart(
                 .map_err(|e| err(&e))?;
         } else {
             // Thick lines join with mitres: on a series zigzagging every few pixels (hundreds
-            // of noisy points in a panel) the mitres' spikes reach far outside the plot.
-            let width = if points.len() > 200 { 1 } else { 2 };
+            // of noisy points in a panel) the mitres' spikes reach far outside the plot. A
+            // trend over noise is smooth enough for 3 px; the noise under it is lighter.
+            let width = match (mixed && !banded(s), points.len() > 200) {
+                (true, _) => 3,
+                (false, true) => 1,
+                (false, false) => 2,
+            };
+            let c = if mixed && banded(s) {
+                c.mix(0.55)
+            } else {
+                c.into()
+            };
             ctx.draw_series(LineSeries::new(points, c.stroke_width(width)))
                 .map_err(|e| err(&e))?;
         }
@@ -396,6 +414,49 @@ mod tests {
         assert!(flat.start < 3.0 && flat.end > 3.0);
         let share = padded(&[1.0, 1.0], 0.05, true);
         assert_eq!((share.start, share.end), (0.0, 1.05));
+    }
+
+    #[test]
+    fn a_trend_is_drawn_over_the_noisy_series_it_summarises() {
+        let dir = tempfile::tempdir().unwrap();
+        // The trend (no band, series 0) flat at 50; the noise (banded, series 1) crossing it
+        // at every point.
+        let trend = Series {
+            label: "mean of the last 50 runs".into(),
+            points: (0..300).map(|i| (f64::from(i), 50.0)).collect(),
+            band: None,
+        };
+        let noisy: Vec<(f64, f64)> = (0..300)
+            .map(|i| (f64::from(i), if i % 2 == 0 { 0.0 } else { 100.0 }))
+            .collect();
+        let noise = Series {
+            label: "runs of the last 1000 env steps".into(),
+            band: Some(noisy.iter().map(|&(x, y)| (x, y - 5.0, y + 5.0)).collect()),
+            points: noisy,
+        };
+        let chart = Chart {
+            title: "trend".into(),
+            x_label: "env steps".into(),
+            y_label: "m".into(),
+            series: vec![trend, noise],
+        };
+        let path = dir.path().join("trend.png");
+        line_chart(&path, &chart).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        let blue = colour::series(0);
+        let is_trend = |x: u32, y: u32| img.get_pixel(x, y).0 == [blue.0, blue.1, blue.2];
+        // The trend's row: the one with the most of its colour.
+        let (row, count) = (0..img.height())
+            .map(|y| (y, (0..img.width()).filter(|&x| is_trend(x, y)).count()))
+            .max_by_key(|&(_, n)| n)
+            .unwrap();
+        let first = (0..img.width()).find(|&x| is_trend(x, row)).unwrap();
+        let last = (0..img.width()).rev().find(|&x| is_trend(x, row)).unwrap();
+        let span = (last - first + 1) as usize;
+        assert!(
+            count * 100 >= span * 98,
+            "the trend is covered: {count} of {span} pixels"
+        );
     }
 
     #[test]
