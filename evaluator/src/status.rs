@@ -107,3 +107,50 @@ impl EvalStatus {
         format!("eval v{}: {}; {best}", self.version, parts.join(", "))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line(stage: &str, group: StageGroup, distance_m: f64) -> StageLine {
+        StageLine {
+            stage: stage.into(),
+            group,
+            distance_m,
+            speed_kmh: 50.0,
+            hits_per_km: Some(1.0),
+            stuck: 0.1,
+        }
+    }
+
+    #[test]
+    fn one_line_names_each_group_and_the_best() {
+        let best = Best {
+            version: 7,
+            env_steps: 700,
+            score_m: 150.0,
+            unix_s: 0.0,
+        };
+        let status = EvalStatus {
+            version: 9,
+            env_steps: 900,
+            stages: vec![
+                line("desert", StageGroup::HeldOut, 120.4),
+                line("forest", StageGroup::HeldOut, 99.6),
+                line("coast", StageGroup::Training, 400.0),
+            ],
+            held_out_distance_m: Some(110.0),
+            training_distance_m: Some(400.0),
+            best: Some(best),
+            became_best: false,
+            seconds: 30.0,
+        };
+        assert_eq!(
+            status.line(),
+            "eval v9: held-out 110 m/run (desert 120, forest 100), training 400 m/run (coast 400); best v7 150 m"
+        );
+        let back = EvalStatus::from_json(&status.to_json()).unwrap();
+        assert_eq!(back, status);
+        assert_eq!(EvalStatus::from_json(b"{\"version\": 1}"), None);
+    }
+}

@@ -245,6 +245,26 @@ mod tests {
     }
 
     #[test]
+    fn an_image_carries_its_size_colour_space_and_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut writer = EventWriter::create(dir.path()).unwrap();
+        let gif = b"GIF89a...".to_vec();
+        writer
+            .image(12, "eval/desert/video", (84, 42), gif.clone())
+            .unwrap();
+        let events = read_events(writer.path());
+        let value = &events[1].summary.as_ref().unwrap().value[0];
+        assert_eq!(
+            (events[1].step, value.tag.as_str()),
+            (12, "eval/desert/video")
+        );
+        let image = value.image.as_ref().unwrap();
+        assert_eq!((image.width, image.height, image.colorspace), (84, 42, 3));
+        assert_eq!(image.encoded_image_string, gif);
+        assert_eq!(value.simple_value, None);
+    }
+
+    #[test]
     fn records_are_framed_and_checksummed() {
         let dir = tempfile::tempdir().unwrap();
         let mut writer = EventWriter::create(dir.path()).unwrap();
