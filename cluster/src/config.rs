@@ -256,7 +256,9 @@ impl RunConfig {
 
     /// Writes the configuration as TOML (the run folder's record of what was used).
     pub fn save(&self, path: &Path) -> Result<(), ClusterError> {
-        let text = toml::to_string_pretty(self).map_err(|err| {
+        // Not `to_string_pretty`: it writes `lr_schedule`'s [fraction, factor] pairs one
+        // number a line, badly indented; inline they read as the docs write them.
+        let text = toml::to_string(self).map_err(|err| {
             ClusterError::Config(format!("cannot write the config as TOML: {err}"))
         })?;
         std::fs::write(path, text).map_err(ClusterError::io("cannot write", path))

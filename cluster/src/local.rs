@@ -346,7 +346,7 @@ impl TrainReport {
             "stopped before the end of its budget"
         };
         format!(
-            "{ended} after {:.1} min: version {}, {} env steps in this session ({} runs), {} gradients; checkpoint {checkpoint}",
+            "{ended} after {:.1} min: version {}, {} env steps in this session ({} runs), {}; checkpoint {checkpoint}",
             self.minutes,
             self.learner.version,
             self.actor.env_steps,
@@ -439,18 +439,21 @@ pub fn stages_part(status: &Status) -> String {
     stages.join(", ")
 }
 
-/// Dropped gradients in words: `none dropped`, `3 dropped (stale 2, malformed 1)`.
+/// Dropped gradients in words: `no gradient dropped`, `3 gradients dropped (stale 2,
+/// malformed 1)`.
 pub fn dropped_words(dropped: &std::collections::BTreeMap<String, u64>) -> String {
     let total: u64 = dropped.values().sum();
-    if total == 0 {
-        return "none dropped".into();
-    }
+    let counted = match total {
+        0 => return "no gradient dropped".into(),
+        1 => "1 gradient dropped".to_string(),
+        n => format!("{n} gradients dropped"),
+    };
     let reasons: Vec<String> = dropped
         .iter()
         .filter(|(_, &n)| n > 0)
         .map(|(reason, n)| format!("{reason} {n}"))
         .collect();
-    format!("{total} dropped ({})", reasons.join(", "))
+    format!("{counted} ({})", reasons.join(", "))
 }
 
 /// Runs the prepared run until its budget is spent or `shutdown` is cancelled.

@@ -13,9 +13,10 @@ pub enum RunEnd {
     Stuck,
     WrongWay,
     OffRoad,
-    /// The game's own time limit.
+    /// The game's own time limit (20 minutes of game time).
     TimeLimit,
-    /// An evaluation's step cap (`rally eval --max-steps`).
+    /// A frame cap asked for (`--max-frames` of eval, explain and drive; rally_gym's
+    /// `max_frames`): the same name wherever a cap stops a run.
     StepLimit,
     /// A game's own terminal state (`END_REASON_GAME_OVER`, a foreign game's `terminated`):
     /// terminal (no bootstrap), but no crash (no crash penalty, not counted as one).

@@ -9,8 +9,9 @@ use std::time::Duration;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Address to listen on. Loopback by default; use 0.0.0.0:PORT to accept other machines.
-    #[arg(long, default_value = DEFAULT_LISTEN)]
+    /// Address to listen on, IP:PORT or, as the bus endpoints are written, tcp/IP:PORT.
+    /// Loopback by default; use 0.0.0.0:PORT to accept other machines.
+    #[arg(long, default_value = DEFAULT_LISTEN, value_name = "IP:PORT", value_parser = listen_address)]
     pub listen: SocketAddr,
     /// Stage for clients that do not name one: a built-in name (see `rally track`) or a file.
     #[arg(long, default_value = "coast")]
@@ -66,4 +67,26 @@ pub fn run(args: Args) -> Result<()> {
         },
     };
     server::serve_until_signal(config).context("the game server failed")
+}
+
+/// `IP:PORT`, or `tcp/IP:PORT` as every other `--listen` (a zenoh endpoint) spells it: the
+/// game bridge is TCP, so both mean the same socket.
+fn listen_address(text: &str) -> Result<SocketAddr, String> {
+    text.strip_prefix("tcp/")
+        .unwrap_or(text)
+        .parse()
+        .map_err(|_| format!("{text:?}: expected IP:PORT or tcp/IP:PORT, e.g. 0.0.0.0:7000"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::listen_address;
+
+    #[test]
+    fn listen_takes_the_bus_spelling_too() {
+        let plain = listen_address("127.0.0.1:7000").unwrap();
+        assert_eq!(listen_address("tcp/127.0.0.1:7000").unwrap(), plain);
+        let err = listen_address("udp/127.0.0.1:7000").unwrap_err();
+        assert!(err.contains("tcp/IP:PORT"), "{err}");
+    }
 }

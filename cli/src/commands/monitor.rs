@@ -192,9 +192,9 @@ mod tests {
         }
         let lines = status_lines(&status);
         assert_eq!(lines[0], line);
-        assert!(lines[1].contains("none dropped"), "{lines:?}");
+        assert!(lines[1].contains("no gradient dropped"), "{lines:?}");
         status.dropped.insert("stale".into(), 3);
-        assert!(status_lines(&status)[1].contains("3 dropped (stale 3)"));
+        assert!(status_lines(&status)[1].contains("3 gradients dropped (stale 3)"));
     }
 
     #[test]

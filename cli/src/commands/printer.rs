@@ -15,7 +15,10 @@ pub struct Printer {
 
 impl Console for Printer {
     fn line(&mut self, text: &str) {
-        say!("{text}");
+        match &self.bar {
+            Some(bar) => bar.suspend(|| say!("{text}")),
+            None => say!("{text}"),
+        }
     }
 
     fn eval_started(&mut self, runs: usize) {
@@ -25,6 +28,9 @@ impl Console for Printer {
         {
             bar.set_style(style);
         }
+        // A run can take minutes of wall time: the clock keeps moving between runs.
+        bar.enable_steady_tick(std::time::Duration::from_millis(500));
+        bar.set_message("driving the first run");
         self.bar = Some(bar);
         self.total_m = 0.0;
     }
