@@ -632,7 +632,12 @@ pub fn train(
         learner.budget_spent,
         learner.checkpoint.as_ref(),
     ) {
-        observer.final_evaluation(&config.evaluator.held_out.join(", "));
+        let stages = config
+            .evaluator
+            .stages(&config.actor.stage)
+            .map(|stages| stages.into_iter().map(|(name, _)| name).collect::<Vec<_>>())
+            .unwrap_or_default();
+        observer.final_evaluation(&stages.join(", "));
         match crate::embedded_eval::final_evaluation(&config, &run_dir, checkpoint) {
             Ok(Some(status)) => {
                 log.line(&format!("final {}", status.line()));

@@ -1,6 +1,7 @@
 //! `rally learner`: the learner service alone (for a cluster across machines).
 
 use super::shared::{positive_minutes, CommonArgs};
+use crate::say;
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
 use rally_bus::zenoh::Wait;
@@ -59,11 +60,11 @@ pub fn run(args: Args) -> Result<()> {
     crate::logging::also_to_file(&log_path)
         .with_context(|| format!("cannot open {}", log_path.display()))?;
 
-    println!("{}", config.budget_line());
+    say!("{}", config.budget_line());
     // A run whose budget is spent says so rather than starting and stopping at once.
     let at = rally_cluster::local::resume_point(&args.run_dir, &config)?;
     if at.version > 0 {
-        println!(
+        say!(
             "resuming at version {}, {} env steps, after {:.1} min of training",
             at.version,
             at.env_steps,
@@ -92,7 +93,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Err(err) = session.close().wait() {
         tracing::warn!("closing the zenoh session: {err}");
     }
-    println!(
+    say!(
         "learner {} at version {} ({} updates applied, {} received, dropped {:?}); checkpoint {}",
         if report.budget_spent {
             "stopped (budget spent)"

@@ -1,5 +1,6 @@
 //! `rally monitor`: prints the learner's live status (version, rates, driving figures, learning
-//! diagnostics). Without --run it watches every run on the bus (`rally/*/status`).
+//! diagnostics) and each evaluation's line (`rally/<run>/evaluation`). Without --run it watches
+//! every run on the bus (`rally/*/status`).
 
 use super::shared::BusArgs;
 use crate::say;
@@ -9,6 +10,7 @@ use rally_bus::zenoh::Wait;
 use rally_bus::Status;
 use rally_cluster::local::{status_lines, STATUS_LEGEND};
 use rally_cluster::preflight::ANSWER_WITHIN;
+use rally_evaluator::EvalStatus;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -68,12 +70,31 @@ pub fn run(args: Args) -> Result<()> {
         .declare_subscriber(&key)
         .wait()
         .map_err(|err| anyhow::anyhow!("cannot subscribe to {key}: {err}"))?;
+    // The evaluator's figures (held-out stages), one line each as they come.
+    let eval_key = key.replace("/status", "/evaluation");
+    let evaluations = session
+        .declare_subscriber(&eval_key)
+        .wait()
+        .map_err(|err| anyhow::anyhow!("cannot subscribe to {eval_key}: {err}"))?;
     eprintln!("watching {key} (Ctrl-C to stop)");
     if !args.json {
         eprintln!("{STATUS_LEGEND}");
     }
     let mut last_seen = started;
     loop {
+        while let Ok(Some(sample)) = evaluations.try_recv() {
+            if args.json {
+                continue;
+            }
+            if let Some(evaluated) = EvalStatus::from_json(&sample.payload().to_bytes()) {
+                if named {
+                    say!("{}", evaluated.line());
+                } else {
+                    let key = sample.key_expr().as_str().replace("/evaluation", "/status");
+                    say!("[{}] {}", run_of(&key), evaluated.line());
+                }
+            }
+        }
         let sample = subscriber
             .recv_timeout(Duration::from_millis(250))
             .map_err(|err| anyhow::anyhow!("status subscription closed: {err}"))?;

@@ -3,6 +3,7 @@
 //! run folder; this prints its progress.
 
 use super::shared::{positive_minutes, CommonArgs};
+use crate::say;
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -84,9 +85,9 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             ""
         };
-    println!("{}{note}", prepared.config.budget_line());
+    say!("{}{note}", prepared.config.budget_line());
     if let Some(at) = prepared.resumed.filter(|at| at.version > 0) {
-        println!(
+        say!(
             "resuming {} at version {}, {} env steps, after {:.1} min of training",
             prepared.run_dir.display(),
             at.version,
@@ -101,20 +102,20 @@ pub fn run(args: Args) -> Result<()> {
     let mut progress = Progress::new(&prepared.config.train, earlier_s, args.no_progress);
     let report = local::train(prepared, &shutdown, &mut progress)?;
     progress.bar.finish_and_clear();
-    println!("{}", report.end_line());
-    println!("{}", report.bus_line());
+    say!("{}", report.end_line());
+    say!("{}", report.bus_line());
     if let Some(status) = &report.last_status {
-        println!("last status: {}", status_line(status));
+        say!("last status: {}", status_line(status));
     }
     if let Some(best) = progress.last_eval.as_ref().and_then(|e| e.best.as_ref()) {
-        println!(
+        say!(
             "best checkpoint {}: v{} ({:.0} m/run on the held-out stages; eval.csv has every evaluation)",
             report.run_dir.join(rally_evaluator::BEST_CHECKPOINT).display(),
             best.version,
             best.score_m
         );
     }
-    println!(
+    say!(
         "run folder {} (config.toml, checkpoints/, metrics.csv, tensorboard/, train.log); continue with: rally train --resume --name {}",
         report.run_dir.display(),
         report.run
@@ -195,21 +196,22 @@ fn time_left(seconds: f64) -> String {
 
 impl TrainObserver for Progress {
     fn started(&mut self, started: &Started) {
-        println!("training; run folder {}", started.run_dir.display());
-        println!(
+        say!("training; run folder {}", started.run_dir.display());
+        say!(
             "bus: learner at {0}; watch it with `rally monitor --run {1} --connect {0}`",
-            started.learner_endpoint, started.run
+            started.learner_endpoint,
+            started.run
         );
     }
 
     fn evaluated(&mut self, status: &EvalStatus) {
-        self.bar.suspend(|| println!("{}", status.line()));
+        self.bar.suspend(|| say!("{}", status.line()));
         self.last_eval = Some(status.clone());
     }
 
     fn final_evaluation(&mut self, stages: &str) {
         self.bar.suspend(|| {
-            println!("budget spent; evaluating the last checkpoint on {stages} and the training stages (Ctrl-C to skip)")
+            say!("budget spent; evaluating the last checkpoint on {stages} (Ctrl-C to skip)")
         });
     }
 
