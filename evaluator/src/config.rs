@@ -15,8 +15,8 @@ pub struct EvaluatorConfig {
     pub every_minutes: f64,
     /// Stages the run never trains on: built-in names, stage files or `generated:SEED`.
     pub held_out: Vec<String>,
-    /// Also evaluate on the run's training stages (for a generated pool, its first
-    /// [`POOL_SAMPLE`] stages).
+    /// Also evaluate on the run's training stages (a generated pool by its first
+    /// [`POOL_SAMPLE`] stages, where the run names no stage besides it).
     pub training: bool,
     /// Runs per stage and evaluation.
     pub runs: usize,
@@ -141,14 +141,18 @@ impl EvaluatorConfig {
             stages.push((stage.clone(), StageGroup::HeldOut));
         }
         if self.training {
+            // A pool stands for itself by its first stages only where no named stage does:
+            // each stage costs an evaluation's worth of runs.
+            let named = parts.iter().any(|p| matches!(p, TrackPart::Stage(_)));
             for part in &parts {
                 match part {
                     TrackPart::Stage(name) => stages.push((name.clone(), StageGroup::Training)),
-                    TrackPart::GeneratedPool(pool) => stages.extend(
+                    TrackPart::GeneratedPool(pool) if !named => stages.extend(
                         pool.clone()
                             .take(POOL_SAMPLE as usize)
                             .map(|seed| (format!("generated:{seed}"), StageGroup::Training)),
                     ),
+                    TrackPart::GeneratedPool(_) => {}
                 }
             }
         }
