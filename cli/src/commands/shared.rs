@@ -1,18 +1,17 @@
-//! What several commands share at the command line: the run configuration's flags (as
-//! overrides of the config file), the respawn flag and budgets.
+//! What several commands share at the command line: the run configuration's flags, as
+//! overrides of the config file (the bus ones, the training ones, both).
 
 use anyhow::Result;
-use clap::{Args, ValueEnum};
-use rally_actor::{GradDtype, Respawn};
+use clap::Args;
+use rally_actor::GradDtype;
 use rally_agent::{Augment, DeviceChoice, EncoderKind, HeadKind, RewardSource};
 use rally_cluster::{Overrides, RunConfig};
 use rally_runner::RepeatOn;
-use serde::de::{value::StrDeserializer, DeserializeOwned, IntoDeserializer};
 use std::path::PathBuf;
 
-// The values' parsers live in `values`; train and experiment take the budget's from here.
-pub use super::values::positive_minutes;
+// The values' parsers and spellings live in `values`; the commands take them from here too.
 use super::values::{at_least_one, at_least_one_u32};
+pub use super::values::{positive_minutes, serde_name, RespawnArg};
 
 /// The bus flags: what every command on the bus takes (`rally monitor` takes only these,
 /// and --config); each one given overrides the config file.
@@ -156,40 +155,6 @@ impl CommonArgs {
     }
 }
 
-/// Where runs start: one spelling for train, eval and drive (`random` is still accepted).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum RespawnArg {
-    /// Every run from the start line.
-    Start,
-    /// Every run from a random checkpoint (seeded).
-    #[value(alias = "random")]
-    RandomCheckpoint,
-}
-
-impl RespawnArg {
-    /// The actors' setting.
-    pub fn strategy(self) -> Respawn {
-        match self {
-            RespawnArg::Start => Respawn::Start,
-            RespawnArg::RandomCheckpoint => Respawn::RandomCheckpoint,
-        }
-    }
-
-    /// Where an evaluation's runs start.
-    pub fn eval_start(self) -> rally_eval::EvalStart {
-        match self {
-            RespawnArg::Start => rally_eval::EvalStart::Start,
-            RespawnArg::RandomCheckpoint => rally_eval::EvalStart::Random,
-        }
-    }
-}
-
-/// A value by its serde name (as config files spell it), for enums without a parser.
-pub fn serde_name<T: DeserializeOwned>(name: &str) -> Result<T, String> {
-    let name: StrDeserializer<'_, serde::de::value::Error> = name.into_deserializer();
-    T::deserialize(name).map_err(|err| err.to_string())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -214,7 +179,7 @@ mod tests {
         assert_eq!((c.learner.max_staleness, c.model.image_height), (7, 48));
         assert_eq!(
             (c.actor.grad_dtype, c.actor.respawn),
-            (GradDtype::F32, Respawn::Start)
+            (GradDtype::F32, rally_actor::Respawn::Start)
         );
         assert_eq!((c.actor.seed, c.learner.seed), (9, 9));
         assert!(serde_name::<GradDtype>("f16").unwrap_err().contains("bf16"));

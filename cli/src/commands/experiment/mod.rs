@@ -4,6 +4,8 @@
 //! training and held-out stages beside the untrained network and the expert driver;
 //! `speed-limit` sweeps speed caps over a trained policy.
 
+mod speed_limit;
+
 use super::printer::Printer;
 use super::shared::{positive_minutes, RespawnArg};
 use super::values::{at_least_one, zero_or_more_u32};
@@ -11,7 +13,6 @@ use crate::say;
 use anyhow::{Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
 use rally_cluster::experiment::generalisation::{default_eval_tracks, generalisation};
-use rally_cluster::experiment::speed_limit::{speed_limit, SpeedLimitOptions};
 use rally_cluster::experiment::{compare, CompareOptions, Factor};
 use std::path::PathBuf;
 
@@ -37,7 +38,7 @@ pub enum Study {
     /// each on training and held-out stages beside the untrained network and the expert.
     Generalisation(GeneralisationArgs),
     /// Hits per km against speed caps (and design speeds) for one trained policy, per stage.
-    SpeedLimit(SpeedLimitArgs),
+    SpeedLimit(speed_limit::SpeedLimitArgs),
 }
 
 #[derive(ClapArgs, Debug)]
@@ -117,32 +118,6 @@ impl StudyArgs {
     }
 }
 
-#[derive(ClapArgs, Debug)]
-pub struct SpeedLimitArgs {
-    /// A checkpoint file or a run folder.
-    #[arg(long, value_name = "PATH")]
-    pub checkpoint: PathBuf,
-    /// Stages, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "coast,mountain,snow")]
-    pub tracks: Vec<String>,
-    /// Speed caps, km/h, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "30,50,70,90,110")]
-    pub limits: Vec<f32>,
-    /// Runs per stage and cap.
-    #[arg(long, default_value = "5", value_parser = at_least_one, allow_negative_numbers = true)]
-    pub runs: usize,
-    /// Runs end (`step_limit`) after this many game frames (0: the game's own limit).
-    #[arg(long, alias = "max-steps", default_value = "3000", value_name = "FRAMES",
-          value_parser = zero_or_more_u32, allow_negative_numbers = true)]
-    pub max_frames: u32,
-    /// Seed of the game and the policy's sampling.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Where the study's CSV, plot and table go (default: <run folder>/speed-limit).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-}
-
 pub fn run(args: Args) -> Result<()> {
     let (factor, compare_args) = match args.study {
         Study::Encoder(a) => (Factor::Encoder, a),
@@ -151,7 +126,7 @@ pub fn run(args: Args) -> Result<()> {
         Study::Control(a) => (Factor::Control, a),
         Study::GradDtype(a) => (Factor::GradDtype, a),
         Study::Generalisation(a) => return run_generalisation(a),
-        Study::SpeedLimit(a) => return run_speed_limit(a),
+        Study::SpeedLimit(a) => return speed_limit::run(a),
     };
     let options = compare_args
         .study
@@ -169,91 +144,5 @@ fn run_generalisation(args: GeneralisationArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_speed_limit(args: SpeedLimitArgs) -> Result<()> {
-    let options = SpeedLimitOptions {
-        checkpoint: args.checkpoint,
-        tracks: args.tracks,
-        limits: args.limits,
-        runs: args.runs,
-        max_frames: args.max_frames,
-        seed: args.seed,
-        out: args.out,
-    };
-    for file in speed_limit(&options, &mut Printer::default())? {
-        say!("wrote {}", file.display());
-    }
-    Ok(())
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use clap::Parser;
-
-    /// `rally experiment`'s arguments alone.
-    #[derive(Parser, Debug)]
-    struct Cli {
-        #[command(subcommand)]
-        study: Study,
-    }
-
-    fn parse(args: &[&str]) -> Result<Study, clap::Error> {
-        let argv = ["experiment"].iter().chain(args).copied();
-        Cli::try_parse_from(argv).map(|cli| cli.study)
-    }
-
-    #[test]
-    fn generalisation_evaluates_on_training_and_held_out_stages_by_default() {
-        let Study::Generalisation(args) = parse(&["generalisation"]).unwrap() else {
-            panic!("not the generalisation study");
-        };
-        assert_eq!(
-            args.eval_tracks,
-            ["coast", "mountain", "snow", "desert", "forest"]
-        );
-        assert_eq!((args.study.minutes, args.study.eval_runs), (10.0, 10));
-
-        let Study::Generalisation(args) = parse(&[
-            "generalisation",
-            "--minutes",
-            "0.3",
-            "--eval-runs",
-            "2",
-            "--eval-max-frames",
-            "200",
-            "--eval-tracks",
-            "forest,generated:7",
-            "--variants",
-            "coast,generated",
-            "--",
-            "--workers",
-            "1",
-        ])
-        .unwrap() else {
-            panic!("not the generalisation study");
-        };
-        assert_eq!(args.eval_tracks, ["forest", "generated:7"]);
-        assert_eq!(args.study.variants, ["coast", "generated"]);
-        assert_eq!(args.study.train_args, ["--workers", "1"]);
-        assert_eq!(
-            (
-                args.study.minutes,
-                args.study.eval_runs,
-                args.study.eval_max_frames
-            ),
-            (0.3, 2, 200)
-        );
-        // The variants are the stages trained on: no --track.
-        assert!(parse(&["generalisation", "--track", "snow"]).is_err());
-    }
-
-    #[test]
-    fn comparisons_keep_their_training_stage() {
-        let Study::Reward(args) = parse(&["reward", "--track", "snow", "--seed", "3"]).unwrap()
-        else {
-            panic!("not the reward study");
-        };
-        assert_eq!((args.track.as_str(), args.study.seed), ("snow", 3));
-        assert!(args.eval_tracks.is_empty());
-    }
-}
+mod tests;
