@@ -1,6 +1,7 @@
 //! `rally actor`: N workers driving games and publishing gradients, for a cluster across machines.
 
 use super::shared::CommonArgs;
+use super::values::at_least_one;
 use crate::say;
 use anyhow::{bail, Context, Result};
 use clap::Args as ClapArgs;
@@ -18,7 +19,7 @@ pub struct Args {
     #[arg(long)]
     pub name: Option<String>,
     /// Worker threads, each driving --envs-per-worker games.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one, allow_negative_numbers = true)]
     pub workers: Option<usize>,
     /// Game server address host:port (repeatable; game k of worker i is number
     /// i * envs_per_worker + k, modulo the count).
