@@ -315,6 +315,10 @@ fn counts_and_sizes_are_checked_by_flag_name() {
         "a header before the error: {}",
         stdout(&zero)
     );
+    let workers = ["actor", "--local-games", "--workers", "-1"];
+    fails_with(&workers, 2, &["--workers", "at least 1, got -1"]);
+    let frames = ["explain", "--checkpoint", "x", "--frames", "0"];
+    fails_with(&frames, 2, &["--frames", "at least 1, got 0"]);
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().join("runs");
     let args = [
