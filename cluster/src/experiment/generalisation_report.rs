@@ -141,7 +141,7 @@ pub(super) fn write_report(
          for {} min{} with seed {} and the same settings otherwise (extra train flags: {}). \
          Every driver, the untrained network of the variants' architecture and the expert \
          driver included, was evaluated over {} runs per stage {}, the \
-         networks sampling from their policy, runs capped at {} steps. Held out: {}.\n",
+         networks sampling from their policy, runs capped at {} game frames. Held out: {}.\n",
         Stage::TRAINING.join(", "),
         options.minutes,
         options

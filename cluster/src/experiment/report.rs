@@ -19,7 +19,7 @@ pub(super) fn write_report(
         md,
         "Each variant trained for {} min{} on `{}` with seed {} and the same settings otherwise \
          (extra train flags: `{}`); evaluated over {} runs {}, sampling from the policy, runs capped \
-         at {} steps.\n",
+         at {} game frames.\n",
         options.minutes,
         options
             .steps
