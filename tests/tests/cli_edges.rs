@@ -91,6 +91,7 @@ fn every_config_section_refuses_unknown_keys_by_name() {
         ("[actor]", "worker"),
         ("[learner]", "max_stalenes"),
         ("[bus]", "conect"),
+        ("[evaluator]", "every_minute"),
         ("", "rnu"),
     ] {
         let file = dir.path().join("config.toml");
