@@ -178,6 +178,37 @@ fn train_takes_run_as_its_name_and_refuses_two_names() {
 }
 
 #[test]
+fn a_short_train_shows_no_info_line_and_no_debug_text() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let output = rally(&[
+        "train",
+        "--name",
+        "quiet",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--minutes",
+        "0.05",
+        "--workers",
+        "1",
+        "--encoder",
+        "mnih",
+        "--image-size",
+        "32",
+        "--no-eval",
+    ]);
+    let (said, err) = (stdout(&output), stderr(&output));
+    assert!(output.status.success(), "{said}{err}");
+    assert!(!err.contains(" INFO "), "INFO on the terminal:\n{err}");
+    for debug in ["Some(", "None", "{\""] {
+        assert!(!said.contains(debug), "{debug} in:\n{said}");
+    }
+    // The services' INFO lines went to the run's log instead.
+    let log = std::fs::read_to_string(runs.join("quiet").join("train.log")).unwrap();
+    assert!(log.contains("INFO"), "{log}");
+}
+
+#[test]
 fn limits_are_frames_with_one_end_reason() {
     for command in [
         &["eval"][..],
