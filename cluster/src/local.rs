@@ -739,9 +739,15 @@ mod tests {
     #[test]
     fn given_game_servers_take_any_stage_name_and_default_to_theirs() {
         let dir = tempfile::tempdir().unwrap();
+        // Listening sockets: the endpoints must answer (preflight) before the folder is made.
+        let (one, two) = (
+            std::net::TcpListener::bind("127.0.0.1:0").unwrap(),
+            std::net::TcpListener::bind("127.0.0.1:0").unwrap(),
+        );
+        let (one, two) = (one.local_addr().unwrap(), two.local_addr().unwrap().port());
         let games = TrainRequest {
             name: None,
-            games: vec!["127.0.0.1:7001".into(), "localhost:7002".into()],
+            games: vec![one.to_string(), format!("localhost:{two}")],
             ..request(dir.path())
         };
         let prepared = prepare_run(&games).unwrap();
@@ -756,7 +762,7 @@ mod tests {
 
         // A stage rally does not know is the server's business.
         let mut foreign = TrainRequest {
-            games: vec!["127.0.0.1:7001".into()],
+            games: vec![one.to_string()],
             ..request(dir.path())
         };
         foreign.overrides.set("actor.stage", Some("CarRacing-v3"));
