@@ -467,12 +467,14 @@ pub fn train(
     let keys = config.keys()?;
     let mut log = RunLog::open(&run_dir.join("train.log"))?;
     log.line(&format!(
-        "start: run {} model {} workers {} x {} games track {:?}; {}",
+        "start: run {} model {} workers {} x {} games track {}; {}",
         config.run,
         config.model.id(),
         config.actor.workers,
         config.actor.envs_per_worker,
-        config.actor.stage,
+        Some(config.actor.stage.as_str())
+            .filter(|s| !s.is_empty())
+            .unwrap_or("(the game servers' own)"),
         config.budget_line()
     ));
     let games_given = !config.actor.games.is_empty();

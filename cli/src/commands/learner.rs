@@ -21,7 +21,8 @@ pub struct Args {
     /// Minutes between checkpoints (0: only at shutdown).
     #[arg(long)]
     pub checkpoint_minutes: Option<f64>,
-    /// Stop after this many environment steps in total (also the learning-rate horizon).
+    /// Stop after this many environment steps (decisions) in total (also the learning-rate
+    /// horizon).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub steps: Option<u64>,
     /// Stop after this many minutes of training, the run's sessions together (default: the

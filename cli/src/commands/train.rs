@@ -9,7 +9,9 @@ use clap::Args as ClapArgs;
 use indicatif::{ProgressBar, ProgressStyle};
 use rally_bus::Status;
 use rally_cluster::config::DEFAULT_BUDGET_MINUTES;
-use rally_cluster::local::{self, status_line, Started, TrainObserver, TrainRequest};
+use rally_cluster::local::{
+    self, status_line, Started, TrainObserver, TrainRequest, STATUS_LEGEND,
+};
 use rally_cluster::signals::shutdown_on_signals;
 use rally_cluster::TrainLimits;
 use rally_evaluator::EvalStatus;
@@ -29,7 +31,8 @@ pub struct Args {
     /// Continue the run --name (default: the newest run folder) from its latest checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// Stop after this many environment steps in total (also the learning-rate horizon).
+    /// Stop after this many environment steps (decisions) in total (also the learning-rate
+    /// horizon).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub steps: Option<u64>,
     /// Stop after this many minutes of training, the run's sessions together (default: 30
@@ -40,12 +43,13 @@ pub struct Args {
     #[arg(long, conflicts_with_all = ["steps", "minutes"])]
     pub forever: bool,
     /// Workers (and local game servers).
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::at_least_one, allow_negative_numbers = true)]
     pub workers: Option<usize>,
     /// Train on this game server instead of starting rally's (repeatable; the games spread
     /// over them): any server of the rally.game.v1 protocol, e.g. `python -m rally_gym.serve`.
     /// --track then defaults to empty (each server's default stage) and is not checked here;
-    /// use --reward game for a game's own reward.
+    /// use --reward game for a game's own reward. Each must accept a connection within 10 s,
+    /// or training does not start.
     #[arg(long = "game", value_name = "HOST:PORT")]
     pub games: Vec<String>,
     /// No evaluation during training (by default an evaluator drives the newest policy on
@@ -202,6 +206,8 @@ impl TrainObserver for Progress {
             started.learner_endpoint,
             started.run
         );
+        // The status line's abbreviations, once.
+        say!("{STATUS_LEGEND}");
     }
 
     fn evaluated(&mut self, status: &EvalStatus) {
