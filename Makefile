@@ -24,6 +24,6 @@ test: setup
 	$(CARGO) nextest run --workspace --no-fail-fast
 	./scripts/python-tests.sh
 
-lint:
+lint: setup
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings

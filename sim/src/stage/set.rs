@@ -110,17 +110,18 @@ impl TrackSpec {
         &self.parts[game % self.parts.len()]
     }
 
-    /// A short name for run folders: `coast`, `training`, `generated`, `coast-snow`.
+    /// A short name for run folders: `coast`, `training`, `generated`, `coast-snow`,
+    /// `training-generated` (the paper's three stages first, then others).
     pub fn short_name(&self) -> String {
         let training: Vec<TrackPart> = Stage::TRAINING
             .iter()
             .map(|s| TrackPart::Stage(s.to_string()))
             .collect();
-        if self.parts == training {
-            return "training".into();
-        }
-        let names: Vec<String> = self
-            .parts
+        let (mut names, rest) = match self.parts.strip_prefix(training.as_slice()) {
+            Some(rest) => (vec!["training".to_string()], rest),
+            None => (Vec::new(), self.parts.as_slice()),
+        };
+        let others: Vec<String> = rest
             .iter()
             .map(|part| match part {
                 TrackPart::Stage(name) => std::path::Path::new(name)
@@ -131,6 +132,7 @@ impl TrackSpec {
                 TrackPart::GeneratedPool(_) => "generated".into(),
             })
             .collect();
+        names.extend(others);
         names.join("-")
     }
 }
@@ -216,5 +218,8 @@ mod tests {
             (10..13).map(|s| format!("generated:{s}")).collect();
         assert_eq!(drawn, expected);
         assert_eq!(pool.short_name(), "generated");
+        let mix = TrackSpec::parse("training,generated").unwrap();
+        assert_eq!(mix.short_name(), "training-generated");
+        assert_eq!(mix.parts().len(), 4);
     }
 }
