@@ -127,7 +127,10 @@ impl Default for ActorConfig {
             device: DeviceChoice::default(),
             repeat_on: RepeatOn::default(),
             games: Vec::new(),
-            stage: "coast".into(),
+            // The paper's three stages plus the generated pool: over 2 seeds x 30 min it drove
+            // both those stages and the held-out ones further than the pool alone
+            // (docs/results.md, "The default set-up").
+            stage: "training,generated".into(),
             respawn: Respawn::default(),
             reward: RewardSource::default(),
             crash_penalty: 0.0,

@@ -11,6 +11,8 @@ fn train(runs_dir: &str, extra: &[&str]) -> String {
         "budget",
         "--runs-dir",
         runs_dir,
+        "--track",
+        "coast",
         "--workers",
         "1",
         "--envs-per-worker",

@@ -49,6 +49,8 @@ fn rally_train_evaluates_held_out_stages_keeps_the_best_and_stops_at_its_budget(
         config.to_str().unwrap(),
         "--minutes",
         "0.8",
+        "--track",
+        "coast",
         "--workers",
         "1",
         "--envs-per-worker",
