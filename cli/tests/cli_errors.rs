@@ -2,7 +2,6 @@
 //! endpoint, redirected logs, `rally doctor`'s report.
 
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
 
 fn rally() -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_rally"));
@@ -57,9 +56,11 @@ fn a_closed_pipe_ends_quietly_instead_of_panicking() {
 fn monitor_with_a_wrong_endpoint_fails_soon_and_names_it() {
     let (port, _held) = nobody_port();
     let endpoint = &format!("tcp/127.0.0.1:{port}");
-    let start = Instant::now();
+    // A status timeout far beyond the peer check: the error must be the peer check's (no peer
+    // answered), not the status timeout's, whatever the machine's speed.
     let output = rally()
         .args(["monitor", "--run", "nobody", "--connect", endpoint])
+        .args(["--timeout-s", "600"])
         .output()
         .unwrap();
     let said = text(&output);
@@ -69,9 +70,8 @@ fn monitor_with_a_wrong_endpoint_fails_soon_and_names_it() {
         "the error does not name {endpoint}:\n{said}"
     );
     assert!(
-        start.elapsed() < Duration::from_secs(25),
-        "took {:?}: a wrong endpoint must not wait for the status timeout",
-        start.elapsed()
+        said.contains("no zenoh peer answered within 10 s") && !said.contains("no status on"),
+        "a wrong endpoint must fail the peer check, not wait for the status timeout:\n{said}"
     );
     assert_eq!(
         said.lines().filter(|l| l.starts_with("error:")).count(),

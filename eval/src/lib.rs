@@ -204,14 +204,7 @@ pub fn evaluate(
     mut on_run: impl FnMut(&EvalRun),
 ) -> Result<EvalReport, EvalError> {
     check(config)?;
-    let model_cfg = model.config();
-    let options = LocalOptions {
-        image_width: model_cfg.image_width as u32,
-        image_height: model_cfg.image_height as u32,
-        seed: config.seed,
-        ..LocalOptions::default()
-    };
-    let mut game = LocalGame::new(stage.clone(), &options).map_err(RunnerError::from)?;
+    let mut game = local_game(model, stage.clone(), config.seed)?;
     let limit = config.speed_limit;
     if limit != SpeedLimit::None {
         // The limiter acts on every frame, on the speed of that frame.
@@ -233,6 +226,22 @@ pub fn evaluate(
     let mut log = RunLog::new(stage.length_m(), config.runs);
     log.drive(&mut episode, model, config, at, false, &mut on_run)?;
     Ok(log.into_report(stage.name(), model.id(), config))
+}
+
+/// Rally's game of `stage` in this process, rendering at `model`'s image size, seeded.
+pub fn local_game(
+    model: &ActorCritic,
+    stage: Arc<Stage>,
+    seed: u64,
+) -> Result<LocalGame, RunnerError> {
+    let model_cfg = model.config();
+    let options = LocalOptions {
+        image_width: model_cfg.image_width as u32,
+        image_height: model_cfg.image_height as u32,
+        seed,
+        ..LocalOptions::default()
+    };
+    LocalGame::new(stage, &options).map_err(RunnerError::from)
 }
 
 /// Checks what every evaluation needs of its configuration.

@@ -5,9 +5,9 @@
 use crate::config::{EvaluatorConfig, StageGroup};
 use crate::EvaluatorError;
 use rally_agent::{ActorCritic, Sampling};
-use rally_game_bridge::{LocalGame, LocalOptions, ResetTo};
+use rally_game_bridge::ResetTo;
 use rally_records::{EvalFigures, EvalRun, RunEnd, StageSegments};
-use rally_runner::{Episode, RunnerConfig, RunnerError};
+use rally_runner::{Episode, RunnerConfig};
 use rally_sim::Stage;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -150,14 +150,7 @@ pub fn evaluate(
     };
     for (i, stage) in stages.iter().enumerate() {
         let record = i == 0 && stage.group == StageGroup::HeldOut;
-        let model_cfg = model.config();
-        let options = LocalOptions {
-            image_width: model_cfg.image_width as u32,
-            image_height: model_cfg.image_height as u32,
-            seed: config.seed,
-            ..LocalOptions::default()
-        };
-        let game = LocalGame::new(stage.stage.clone(), &options).map_err(RunnerError::from)?;
+        let game = rally_eval::local_game(model, stage.stage.clone(), config.seed)?;
         let runner = RunnerConfig {
             action_repeat,
             reward: None,

@@ -388,6 +388,9 @@ impl<'a> Learner<'a> {
     /// The last checkpoint and, after it, the last weights, so actors and a restarted learner
     /// agree on where this one stopped.
     fn finish(mut self, budget_spent: bool) -> Result<LearnerReport, LearnerError> {
+        // A last status, so the runs finished since the previous one reach runs.csv and the
+        // metrics end where training did (a short budget may end within one interval).
+        self.publish_status();
         let checkpoint = self.checkpoint()?;
         self.weights.publish_last(self.session, &self.trainer)?;
         tracing::info!(

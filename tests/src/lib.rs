@@ -110,10 +110,6 @@ pub fn nobody_port() -> u16 {
     port
 }
 
-/// The old name of [`nobody_port`], kept for tests that ask by it for "a port nobody answers
-/// on" (it no longer probes and releases a port).
-pub use self::nobody_port as free_port;
-
 /// Polls `check` every 50 ms until it returns `Some`, or panics after `timeout` saying `what`.
 pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Option<T>) -> T {
     let deadline = Instant::now() + timeout;

@@ -18,12 +18,6 @@ fn rally(args: &[&str]) -> Output {
         .expect("rally runs")
 }
 
-/// A loopback port that was free a moment ago (nothing listens there).
-fn free_port() -> u16 {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    listener.local_addr().unwrap().port()
-}
-
 fn stdout(output: &Output) -> String {
     String::from_utf8_lossy(&output.stdout).into_owned()
 }
@@ -113,7 +107,7 @@ fn every_config_section_refuses_unknown_keys_by_name() {
 #[test]
 fn a_connect_endpoint_nobody_answers_ends_train_without_a_run_folder() {
     let dir = tempfile::tempdir().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tcp/127.0.0.1:{}", rally_tests::nobody_port());
     train_fails(
         &dir.path().join("runs"),
         &["--connect", &endpoint],
@@ -126,7 +120,7 @@ fn a_connect_endpoint_nobody_answers_ends_train_without_a_run_folder() {
 #[test]
 fn a_game_server_nobody_answers_ends_train_without_a_run_folder() {
     let dir = tempfile::tempdir().unwrap();
-    let game = format!("127.0.0.1:{}", free_port());
+    let game = format!("127.0.0.1:{}", rally_tests::nobody_port());
     train_fails(
         &dir.path().join("runs"),
         &["--game", &game],
@@ -136,7 +130,7 @@ fn a_game_server_nobody_answers_ends_train_without_a_run_folder() {
 
 #[test]
 fn monitor_counts_connecting_in_its_timeout_and_finds_runs_without_run() {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tcp/127.0.0.1:{}", rally_tests::nobody_port());
     let args = [
         "monitor",
         "--run",

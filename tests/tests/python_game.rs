@@ -56,7 +56,9 @@ fn a_gymnasium_game_served_over_the_protocol_trains_with_rally_train() {
         "--reward",
         "game",
         "--steps",
-        "400",
+        // Several status intervals: the learner stops at the budget itself, and runs finished
+        // within its last interval may still be on their way.
+        "4000",
         "--workers",
         "1",
         "--envs-per-worker",
@@ -69,7 +71,11 @@ fn a_gymnasium_game_served_over_the_protocol_trains_with_rally_train() {
     ];
     args.extend(MODEL);
     let printed = rally(&args);
-    let applied = number_before(&printed, "applied").expect("the bus line");
+    let bus = printed
+        .lines()
+        .find(|line| line.starts_with("bus: ") && line.contains("gradients received"))
+        .expect("the bus line");
+    let applied = number_before(bus, "applied").expect("the applied count");
     assert!(applied >= 1, "no gradient applied:\n{printed}");
 
     let run = runs_dir.join("tiny");
