@@ -149,6 +149,22 @@ fn monitor_counts_connecting_in_its_timeout_and_finds_runs_without_run() {
     );
     // Only the bus flags: a training flag is refused.
     fails_with(&["monitor", "--encoder", "impala"], 2, &["--encoder"]);
+    // The learner and the evaluator build the network but drive nothing: the actors' flags
+    // are refused, the network's taken.
+    for (command, flag, value) in [
+        ("learner", "--reward", "game"),
+        ("learner", "--crash-penalty", "1"),
+        ("evaluator", "--augment", "random-shift"),
+        ("evaluator", "--envs-per-worker", "2"),
+    ] {
+        let args = [command, "--run-dir", "unused", flag, value];
+        fails_with(&args, 2, &[flag]);
+    }
+    let help = stdout(&rally(&["learner", "--help"]));
+    assert!(
+        help.contains("--encoder") && help.contains("--seed"),
+        "{help}"
+    );
 }
 
 #[test]

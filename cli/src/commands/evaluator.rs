@@ -2,7 +2,7 @@
 //! minutes it drives the learner's newest policy on the held-out and training stages and writes
 //! eval.csv, TensorBoard eval/*, checkpoints/best.safetensors and a GIF into its run folder.
 
-use super::shared::CommonArgs;
+use super::shared::{BusArgs, ModelArgs};
 use crate::say;
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
@@ -13,8 +13,20 @@ use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
+    /// TOML config file (the run's: its model, training stages and action repeat); flags
+    /// override its values.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
-    pub common: CommonArgs,
+    pub bus: BusArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// The run's training stages, also evaluated (config: actor.stage).
+    #[arg(long, value_name = "SPEC")]
+    pub track: Option<String>,
+    /// Game frames each action is held for, as the run trains (config: actor.action_repeat).
+    #[arg(long, value_name = "FRAMES", value_parser = super::values::at_least_one_u32, allow_negative_numbers = true)]
+    pub action_repeat: Option<u32>,
     /// Run folder the records go to (the learner's, when they share a disk).
     #[arg(long, value_name = "DIR")]
     pub run_dir: PathBuf,
@@ -28,14 +40,17 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut overrides = args.common.overrides();
+    let mut overrides = args.bus.overrides();
+    args.model.add_to(&mut overrides);
     overrides
+        .set("actor.stage", args.track.as_ref())
+        .set("actor.action_repeat", args.action_repeat)
         .set("evaluator.every_minutes", args.every_minutes)
         .set(
             "evaluator.held_out",
             Some(&args.held_out).filter(|h| !h.is_empty()),
         );
-    let config = rally_cluster::RunConfig::resolve(args.common.config.as_deref(), &overrides)?;
+    let config = rally_cluster::RunConfig::resolve(args.config.as_deref(), &overrides)?;
     config.validate()?;
     let keys = config.keys()?;
     std::fs::create_dir_all(&args.run_dir)

@@ -1,17 +1,29 @@
 //! `rally learner`: the learner service alone (for a cluster across machines).
 
-use super::shared::{positive_minutes, CommonArgs};
+use super::shared::{positive_minutes, BusArgs, ModelArgs};
 use crate::say;
 use anyhow::{Context, Result};
 use clap::Args as ClapArgs;
+use rally_agent::DeviceChoice;
 use rally_bus::zenoh::Wait;
 use rally_cluster::signals::shutdown_on_signals;
 use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
+    /// TOML config file (see docs/training.md); flags override its values.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
-    pub common: CommonArgs,
+    pub bus: BusArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Seed of a fresh run's initial network.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Where the shared network runs: auto (CUDA when libtorch sees it), cpu or cuda.
+    #[arg(long)]
+    pub device: Option<DeviceChoice>,
     /// Run folder: checkpoints, metrics, TensorBoard events (resumes from its latest checkpoint).
     #[arg(long, value_name = "DIR")]
     pub run_dir: PathBuf,
@@ -35,11 +47,14 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut overrides = args.common.overrides();
+    let mut overrides = args.bus.overrides();
+    args.model.add_to(&mut overrides);
     overrides
+        .set("learner.seed", args.seed)
+        .set("learner.device", args.device)
         .set("learner.max_staleness", args.max_staleness)
         .set("learner.checkpoint_minutes", args.checkpoint_minutes);
-    let mut config = rally_cluster::RunConfig::resolve(args.common.config.as_deref(), &overrides)?;
+    let mut config = rally_cluster::RunConfig::resolve(args.config.as_deref(), &overrides)?;
     if args.steps.is_some() || args.minutes.is_some() || args.forever {
         // A budget given here replaces the file's whole budget, as in `rally train`.
         config.train = rally_cluster::TrainLimits {

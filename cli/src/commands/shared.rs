@@ -53,9 +53,10 @@ impl BusArgs {
     }
 }
 
-/// The network, the driving and the devices: what training commands take.
+/// The network's flags: what every command that builds the run's network takes (`rally
+/// learner` and `rally evaluator` take these, not the driving ones).
 #[derive(Args, Debug, Clone, Default)]
-pub struct TrainingArgs {
+pub struct ModelArgs {
     /// State encoder: paper, mnih or impala.
     #[arg(long)]
     pub encoder: Option<EncoderKind>,
@@ -65,6 +66,22 @@ pub struct TrainingArgs {
     /// Square camera image side in pixels (the network's input).
     #[arg(long, value_name = "PIXELS", value_parser = at_least_one_u32, allow_negative_numbers = true)]
     pub image_size: Option<u32>,
+}
+
+impl ModelArgs {
+    pub fn add_to(&self, o: &mut Overrides) {
+        let side = self.image_size.map(i64::from);
+        o.set("model.encoder", self.encoder)
+            .set("model.head", self.head)
+            .set_all(&["model.image_width", "model.image_height"], side);
+    }
+}
+
+/// The network, the driving and the devices: what training commands take.
+#[derive(Args, Debug, Clone, Default)]
+pub struct TrainingArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Reward: mnih, ours, ours-margin, ours-sigmoid (the paper's formulas of the telemetry),
     /// or game (the game's own reward, Observation.reward: for games that send one, e.g. a
     /// Gymnasium env served by rally_gym.serve).
@@ -107,11 +124,8 @@ pub struct TrainingArgs {
 
 impl TrainingArgs {
     fn add_to(&self, o: &mut Overrides) {
-        let side = self.image_size.map(i64::from);
-        o.set("model.encoder", self.encoder)
-            .set("model.head", self.head)
-            .set_all(&["model.image_width", "model.image_height"], side)
-            .set("actor.reward", self.reward)
+        self.model.add_to(o);
+        o.set("actor.reward", self.reward)
             .set("actor.crash_penalty", self.crash_penalty)
             .set("actor.augment", self.augment)
             .set("actor.respawn", self.respawn.map(RespawnArg::strategy))
@@ -168,7 +182,10 @@ mod tests {
             config: Some(path),
             bus: BusArgs::default(),
             training: TrainingArgs {
-                image_size: Some(48),
+                model: ModelArgs {
+                    image_size: Some(48),
+                    ..Default::default()
+                },
                 grad_dtype: Some(GradDtype::F32),
                 respawn: Some(RespawnArg::Start),
                 seed: Some(9),
