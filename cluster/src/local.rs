@@ -372,9 +372,11 @@ impl TrainReport {
 /// What the status lines' abbreviations mean, said once (`rally monitor` prints it first).
 pub const STATUS_LEGEND: &str = "\
 v = weights version (updates applied); steps/s = decisions (env steps) a second
-N runs: m, km/h, hits/km, ret = mean distance, speed, hits per km, return of the last N runs
-H = policy entropy relative to a uniform policy's; EV = the critic's explained variance (1 is
-perfect); |g| = mean gradient norm before clipping; stale = mean versions a gradient is behind";
+N runs: m, km/h, hits/km, ret = mean distance, speed, hits per km and return
+  of the last N runs
+H = policy entropy relative to a uniform policy's; EV = the critic's explained
+  variance (1 is perfect); |g| = mean gradient norm before clipping;
+  stale = mean versions a gradient is behind";
 
 /// A status in one line of at most 80 columns (the progress bar's message, train.log's and
 /// `rally monitor`'s first line): version, speed of training, the recent runs' figures.

@@ -158,15 +158,15 @@ impl Progress {
             let (bar, template) = match (&budget, limits.steps) {
                 (Budget::Seconds(total), _) => (
                     ProgressBar::new(total.round() as u64),
-                    "[{elapsed_precise}] {bar:25} {prefix} | {msg}",
+                    "[{elapsed_precise}] {bar:20} {prefix} | {wide_msg}",
                 ),
                 (_, Some(steps)) => (
                     ProgressBar::new(steps),
-                    "[{elapsed_precise}] {bar:25} {human_pos}/{human_len} steps | {msg}",
+                    "[{elapsed_precise}] {bar:20} {human_pos}/{human_len} steps | {wide_msg}",
                 ),
                 _ => (
                     ProgressBar::new_spinner(),
-                    "[{elapsed_precise}] {spinner} {human_pos} steps | {msg}",
+                    "[{elapsed_precise}] {spinner} {human_pos} steps | {wide_msg}",
                 ),
             };
             if let Ok(style) = ProgressStyle::with_template(template) {
@@ -200,14 +200,17 @@ fn time_left(seconds: f64) -> String {
 
 impl TrainObserver for Progress {
     fn started(&mut self, started: &Started) {
-        say!("training; run folder {}", started.run_dir.display());
-        say!(
-            "bus: learner at {0}; watch it with `rally monitor --run {1} --connect {0}`",
-            started.learner_endpoint,
-            started.run
-        );
-        // The status line's abbreviations, once.
-        say!("{STATUS_LEGEND}");
+        // Above the bar, which is already drawn.
+        self.bar.suspend(|| {
+            say!("training; run folder {}", started.run_dir.display());
+            say!(
+                "bus: learner at {0}; watch it with `rally monitor --run {1} --connect {0}`",
+                started.learner_endpoint,
+                started.run
+            );
+            // The status line's abbreviations, once.
+            say!("{STATUS_LEGEND}");
+        });
     }
 
     fn evaluated(&mut self, status: &EvalStatus) {

@@ -30,6 +30,9 @@ fn the_status_line_fits_80_columns_and_its_abbreviations_are_explained() {
     ] {
         assert!(STATUS_LEGEND.contains(abbreviation), "{abbreviation}");
     }
+    for legend_line in STATUS_LEGEND.lines() {
+        assert!(legend_line.chars().count() <= 80, "{legend_line}");
+    }
     let lines = status_lines(&status);
     assert_eq!(lines[0], line);
     assert!(lines[1].contains("no gradient dropped"), "{lines:?}");
