@@ -27,8 +27,8 @@ run="runs/$name"
 for which in untrained final; do
     flag=()
     [[ "$which" == untrained ]] && flag=(--untrained)
-    "$RALLY_BIN" eval --checkpoint "$run" --track coast --runs "$runs" --respawn random \
-        --max-steps "$max_steps" --seed 1 --out "$run/eval/$which" "${flag[@]}"
+    "$RALLY_BIN" eval --checkpoint "$run" --which newest --track coast --runs "$runs" --respawn random \
+        --max-frames "$max_steps" --seed 1 --out "$run/eval/$which" "${flag[@]}"
 done
 if "$RALLY_BIN" help plot > /dev/null 2>&1; then
     "$RALLY_BIN" plot "$run"

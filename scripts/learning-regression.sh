@@ -33,8 +33,8 @@ for seed in ${SEEDS:-0 1 2}; do
     for which in untrained final; do
         flag=()
         [[ "$which" == untrained ]] && flag=(--untrained)
-        "$RALLY_BIN" eval --checkpoint "$run" --track coast --runs "$runs" --respawn random \
-            --max-steps "$max_steps" --seed 1 --out "$run/eval/$which" "${flag[@]}"
+        "$RALLY_BIN" eval --checkpoint "$run" --which newest --track coast --runs "$runs" --respawn random \
+            --max-frames "$max_steps" --seed 1 --out "$run/eval/$which" "${flag[@]}"
     done
     folders+=("$run")
 done
