@@ -2,6 +2,8 @@
 //! cluster), run a learner, an actor or a game server alone, drive, evaluate, plot.
 
 mod commands;
+#[cfg(test)]
+mod doc_commands;
 mod logging;
 mod output;
 
