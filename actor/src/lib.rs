@@ -7,18 +7,28 @@
 //! workers on OS threads and joins them on shutdown, then waits (bounded) until the learner
 //! counts the last gradients sent. Each worker keeps at most `gradients_in_flight` messages
 //! without the learner's receipt (`credit`); a session that carries nothing from a learner
-//! that is alive ends the run with [`ActorError::LinkStuck`] (`link`). Modules depend one way:
-//! `service` -> `worker`, `drain`, `receiver` -> `credit` (-> `link`), `guard`, `weights`,
-//! `counters`, `config`.
+//! that is alive ends the run with [`ActorError::LinkStuck`] (`link`).
+//!
+//! A worker's loop reads collect, compute, send: `pool` holds its games (connecting,
+//! reconnecting the lost ones, a fresh session per run on a pool of stages), `collector`
+//! drives them into rollouts (publishing each finished run, `run_stats`), the worker computes
+//! one gradient over them (with the `probing` figures) and `sender` puts it on the bus within
+//! the learner's credit. Modules depend one way: `service` -> `worker`, `drain`, `receiver`;
+//! `worker` -> `collector` -> `pool`, `run_stats`; `worker` -> `sender` -> `credit` (-> `link`);
+//! and all of them -> `guard`, `weights`, `counters`, `config`.
 
+mod collector;
 mod config;
 mod counters;
 mod credit;
 mod drain;
 pub mod guard;
 mod link;
+mod pool;
+mod probing;
 mod receiver;
 mod run_stats;
+mod sender;
 mod service;
 mod weights;
 mod worker;

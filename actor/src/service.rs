@@ -86,7 +86,6 @@ pub fn run(
             latest: latest.clone(),
             counters: counters.clone(),
             receipts: receipts.clone(),
-            window: std::cell::Cell::new(None),
             shutdown: shutdown.clone(),
         };
         let handle = std::thread::Builder::new()
