@@ -2,6 +2,8 @@
 //! the keys under `rally/<run>/`, and the messages learner and actors exchange on them.
 //!
 //! Every key, payload and QoS choice is listed in docs/bus.md; this crate is its code.
+//! [`metrics`] is the one table of the learner's figures: how each is published in the
+//! status, written to `metrics.csv` and TensorBoard, and shown in the status lines.
 
 mod config;
 mod drops;
@@ -9,6 +11,7 @@ mod error;
 mod incarnation;
 mod keys;
 mod learners;
+pub mod metrics;
 mod publish;
 mod status;
 

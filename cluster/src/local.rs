@@ -369,94 +369,11 @@ impl TrainReport {
     }
 }
 
-/// What the status lines' abbreviations mean, said once (`rally monitor` prints it first).
-pub const STATUS_LEGEND: &str = "\
-v = weights version (updates applied); steps/s = decisions (env steps) a second
-N runs: m, km/h, hits/km, ret = mean distance, speed, hits per km and return
-  of the last N runs
-H = policy entropy relative to a uniform policy's; EV = the critic's explained
-  variance (1 is perfect); |g| = mean gradient norm before clipping;
-  stale = mean versions a gradient is behind";
-
-/// A status in one line of at most 80 columns (the progress bar's message, train.log's and
-/// `rally monitor`'s first line): version, speed of training, the recent runs' figures.
-pub fn status_line(status: &Status) -> String {
-    let r = &status.recent;
-    let runs = match r.runs {
-        1 => "1 run".to_string(),
-        n => format!("{n} runs"),
-    };
-    format!(
-        "v{} {:.0} steps/s | {runs}: {:.0} m {:.1} km/h {:.2} hits/km ret {:.1}",
-        status.version,
-        status.env_steps_per_s,
-        r.mean_distance_m,
-        r.mean_speed_kmh,
-        r.hits_per_km,
-        // The one figure a foreign game (`--game`, `--reward game`) has: its telemetry is 0.
-        r.mean_reward
-    )
-}
-
-/// The status as `rally monitor` prints it: [`status_line`], then (indented) the learning
-/// diagnostics with the rate and staleness, the figures by stage where the runs drive
-/// several, and the dropped gradients where there are any.
-pub fn status_lines(status: &Status) -> Vec<String> {
-    let mut lines = vec![status_line(status)];
-    let learning = status
-        .learning
-        .as_ref()
-        .map(|l| format!("{l} | "))
-        .unwrap_or_default();
-    lines.push(format!(
-        "  {learning}lr {:.2e} | stale {:.1} | {} actors | {} env steps | {}",
-        status.learning_rate,
-        status.mean_staleness,
-        status.actors_alive.len(),
-        status.env_steps,
-        dropped_words(&status.dropped)
-    ));
-    let stages = stages_part(status);
-    if !stages.is_empty() {
-        lines.push(format!("  by stage: {stages}"));
-    }
-    lines
-}
-
-/// `coast 120 m 31 km/h, snow 60 m 20 km/h` where the runs drive several stages; empty else.
-pub fn stages_part(status: &Status) -> String {
-    if status.by_stage.len() < 2 {
-        return String::new();
-    }
-    let stages: Vec<String> = status
-        .by_stage
-        .iter()
-        .map(|(stage, f)| {
-            format!(
-                "{stage} {:.0} m {:.0} km/h",
-                f.mean_distance_m, f.mean_speed_kmh
-            )
-        })
-        .collect();
-    stages.join(", ")
-}
-
-/// Dropped gradients in words: `no gradient dropped`, `3 gradients dropped (stale 2,
-/// malformed 1)`.
-pub fn dropped_words(dropped: &std::collections::BTreeMap<String, u64>) -> String {
-    let total: u64 = dropped.values().sum();
-    let counted = match total {
-        0 => return "no gradient dropped".into(),
-        1 => "1 gradient dropped".to_string(),
-        n => format!("{n} gradients dropped"),
-    };
-    let reasons: Vec<String> = dropped
-        .iter()
-        .filter(|(_, &n)| n > 0)
-        .map(|(reason, n)| format!("{reason} {n}"))
-        .collect();
-    format!("{counted} ({})", reasons.join(", "))
-}
+// The status lines are made from the table of figures, in one place for `rally train` and
+// `rally monitor` alike.
+pub use rally_bus::metrics::{
+    dropped_words, stages_part, status_line, status_lines, STATUS_LEGEND,
+};
 
 /// Runs the prepared run until its budget is spent or `shutdown` is cancelled.
 pub fn train(

@@ -474,7 +474,8 @@ fn file_part(name: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rally_records::{LearningFigures, MetricsCsv};
+    use rally_records::metrics::write_metrics;
+    use rally_records::LearningFigures;
 
     /// A row of a run that has finished runs, at `env_steps`.
     fn row(env_steps: u64) -> MetricsRow {
@@ -495,7 +496,7 @@ mod tests {
     #[test]
     fn learning_figures_give_a_losses_panel() {
         let dir = tempfile::tempdir().unwrap();
-        let mut csv = MetricsCsv::open(dir.path()).unwrap();
+        let mut rows = Vec::new();
         for i in 0..30u64 {
             let mut r = row(100 * i);
             r.max_staleness = Some(i % 4);
@@ -527,8 +528,9 @@ mod tests {
                 (r.update_norm_mean, r.update_norm_max) = (Some(0.5), Some(0.9));
                 r.update_capped_share = Some(0.0);
             }
-            csv.append(&r).unwrap();
+            rows.push(r);
         }
+        write_metrics(&dir.path().join(files::METRICS), &rows).unwrap();
         let out = dir.path().join("plots");
         let drawn = draw_run_folder(dir.path(), &out, Some("coast")).unwrap();
         let path = losses_path(&drawn).expect("losses.png written");
@@ -567,10 +569,8 @@ mod tests {
     #[test]
     fn a_stage_rally_does_not_know_gets_curves_and_notes_but_no_crash_map() {
         let dir = tempfile::tempdir().unwrap();
-        let mut csv = MetricsCsv::open(dir.path()).unwrap();
-        for i in 0..5u64 {
-            csv.append(&row(100 * i)).unwrap();
-        }
+        let rows: Vec<MetricsRow> = (0..5u64).map(|i| row(100 * i)).collect();
+        write_metrics(&dir.path().join(files::METRICS), &rows).unwrap();
         let mut runs = rally_records::training::RunsCsv::open(dir.path()).unwrap();
         for i in 0..4u64 {
             runs.append(&TrainingRun {

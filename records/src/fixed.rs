@@ -1,5 +1,6 @@
 //! Numbers in the CSV tables with a fixed number of decimals (the precision each column has
-//! always had), for `#[serde(serialize_with = ...)]`. Reading parses them as plain numbers.
+//! always had), for `#[serde(serialize_with = ...)]`, and [`Precision`], the same for tables
+//! written cell by cell (`metrics.csv`). Reading parses them as plain numbers.
 
 use serde::Serializer;
 
@@ -27,22 +28,54 @@ decimals! {
     d4, opt_d4 => 4;
 }
 
-/// Four significant digits, for figures whose scale is not known in advance (losses, gradient
-/// norms, returns): plain between 0.001 and 1e6, with an exponent outside.
-pub fn opt_sig4<S: Serializer>(value: &Option<f64>, serializer: S) -> Result<S::Ok, S::Error> {
-    match value {
-        Some(v) if *v == 0.0 || !v.is_finite() => serializer.collect_str(v),
-        Some(v) if (1e-3..1e6).contains(&v.abs()) => {
-            let decimals = significant_decimals(*v, 4);
-            serializer.collect_str(&format_args!("{v:.decimals$}"))
+/// How a table writes a figure's number: a fixed number of decimals (a count has 0), or
+/// significant digits for figures whose scale is not known in advance (losses, gradient norms,
+/// returns).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    Decimals(usize),
+    /// Plain between 0.001 and 1e6, with an exponent outside (`7.000e-4`); 0 is `0`.
+    Significant(usize),
+}
+
+impl Precision {
+    pub fn format(self, value: f64) -> String {
+        match self {
+            Precision::Decimals(decimals) => format!("{value:.decimals$}"),
+            Precision::Significant(_) if value == 0.0 || !value.is_finite() => value.to_string(),
+            Precision::Significant(digits) if (1e-3..1e6).contains(&value.abs()) => {
+                let decimals = significant_decimals(value, digits as i32);
+                format!("{value:.decimals$}")
+            }
+            Precision::Significant(digits) => {
+                let decimals = digits.saturating_sub(1);
+                format!("{value:.decimals$e}")
+            }
         }
-        Some(v) => serializer.collect_str(&format_args!("{v:.3e}")),
-        None => serializer.serialize_none(),
     }
 }
 
 /// Decimals that show `digits` significant digits of `value` (none for large values; values
 /// below 0.001 are taken as 0.001).
-pub(crate) fn significant_decimals(value: f64, digits: i32) -> usize {
+fn significant_decimals(value: f64, digits: i32) -> usize {
     (digits - 1 - value.abs().max(1e-3).log10().floor() as i32).max(0) as usize
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Precision;
+
+    #[test]
+    fn significant_digits_are_plain_in_range_and_exponents_outside() {
+        let sig4 = Precision::Significant(4);
+        let written: Vec<String> = [-0.0123456, 1234.4, 0.0, 7e-4, 2.5e7, f64::NAN]
+            .map(|v| sig4.format(v))
+            .into();
+        assert_eq!(
+            written,
+            ["-0.01235", "1234", "0", "7.000e-4", "2.500e7", "NaN"]
+        );
+        assert_eq!(Precision::Decimals(2).format(12.346), "12.35");
+        assert_eq!(Precision::Decimals(0).format(15.0), "15");
+    }
 }

@@ -156,28 +156,6 @@ pub struct LearningFigures {
     pub probe_kl_mean: Option<f64>,
 }
 
-/// One line for logs and `rally monitor`: `H 0.83 | EV 0.41 | |g| 85 (97% clipped)`.
-impl std::fmt::Display for LearningFigures {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self.entropy_rel {
-            Some(rel) => write!(f, "H {rel:.2}")?,
-            None => write!(f, "H {:.2} nats", self.entropy)?,
-        }
-        match self.explained_variance {
-            Some(ev) => write!(f, " | EV {ev:.2}")?,
-            None => write!(f, " | EV n/a")?,
-        }
-        // Three significant digits: gradient norms range from 0.01 to thousands.
-        let g = self.grad_norm_mean;
-        let decimals = crate::fixed::significant_decimals(g, 3);
-        write!(
-            f,
-            " | |g| {g:.decimals$} ({:.0}% clipped)",
-            100.0 * self.clipped_share
-        )
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -230,7 +208,6 @@ mod tests {
         assert_eq!(f.value_loss, 0.25);
         assert_eq!((f.features_zero_share, f.lstm_saturated_share), (0.5, 0.5));
         assert_eq!((f.features_abs_mean, f.hidden_abs_mean), (2.0, 0.25));
-        assert_eq!(f.to_string(), "H 1.00 | EV 0.90 | |g| 30.0 (50% clipped)");
         // No message carried a probe.
         assert_eq!(
             (f.probe_entropy_rel, f.probe_value_mean, f.probe_kl_mean),

@@ -25,6 +25,7 @@ pub use error::RecordsError;
 pub use eval::{EvalFigures, EvalRun, EvalSummary};
 pub use evaluations::{EvalCsv, EvalRow};
 pub use figures::{DrivenRun, DrivingFigures};
+pub use fixed::Precision;
 pub use learning::{LearningFigures, LearningSums};
 pub use metrics::{MetricsCsv, MetricsRow, Rolling};
 pub use segments::{StageSegments, SEGMENT_M};

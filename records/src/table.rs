@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 pub(crate) struct Appender {
     path: PathBuf,
     writer: csv::Writer<BufWriter<File>>,
+    /// The file had no header yet: serialised rows write theirs, cells need [`Self::cells`].
+    pub(crate) is_new: bool,
 }
 
 impl Appender {
@@ -30,11 +32,19 @@ impl Appender {
         Ok(Appender {
             path: path.to_path_buf(),
             writer,
+            is_new,
         })
     }
 
     pub(crate) fn append(&mut self, row: &impl Serialize) -> Result<(), RecordsError> {
         self.writer.serialize(row).map_err(|err| self.error(err))
+    }
+
+    /// One line of cells as they are (a header, or a row written cell by cell).
+    pub(crate) fn cells<T: AsRef<[u8]>>(&mut self, cells: &[T]) -> Result<(), RecordsError> {
+        self.writer
+            .write_record(cells)
+            .map_err(|err| self.error(err))
     }
 
     pub(crate) fn flush(&mut self) -> Result<(), RecordsError> {

@@ -17,6 +17,7 @@ fn the_status_line_fits_80_columns_and_its_abbreviations_are_explained() {
     status.recent.hits_per_km = 99.99;
     status.recent.mean_reward = -9999.9;
     let line = status_line(&status);
+    let legend = STATUS_LEGEND.to_string();
     assert!(line.chars().count() <= 80, "{} columns: {line}", line.len());
     assert!(!line.contains("Some(") && !line.contains("None"), "{line}");
     for abbreviation in [
@@ -28,9 +29,9 @@ fn the_status_line_fits_80_columns_and_its_abbreviations_are_explained() {
         "|g| = ",
         "stale = ",
     ] {
-        assert!(STATUS_LEGEND.contains(abbreviation), "{abbreviation}");
+        assert!(legend.contains(abbreviation), "{abbreviation}");
     }
-    for legend_line in STATUS_LEGEND.lines() {
+    for legend_line in legend.lines() {
         assert!(legend_line.chars().count() <= 80, "{legend_line}");
     }
     let lines = status_lines(&status);
