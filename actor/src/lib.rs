@@ -15,7 +15,7 @@
 //! one gradient over them (with the `probing` figures) and `sender` puts it on the bus within
 //! the learner's credit. Modules depend one way: `service` -> `worker`, `drain`, `receiver`;
 //! `worker` -> `collector` -> `pool`, `run_stats`; `worker` -> `sender` -> `credit` (-> `link`);
-//! and all of them -> `guard`, `weights`, `counters`, `config`.
+//! and all of them -> `guard`, `weights`, `counters`, `config` (checked by `validate`).
 
 mod collector;
 mod config;
@@ -30,6 +30,7 @@ mod receiver;
 mod run_stats;
 mod sender;
 mod service;
+mod validate;
 mod weights;
 mod worker;
 
@@ -42,6 +43,7 @@ pub use drain::Drained;
 pub use guard::WeightsRefusal;
 pub use run_stats::run_stats;
 pub use service::run;
+pub use validate::ActorConfigError;
 pub use weights::LatestWeights;
 
 /// What stops an actor.

@@ -1,10 +1,11 @@
 //! The actor process: checks its settings, starts the weights receiver and the workers,
 //! declares its liveliness token, and joins them all on shutdown.
 
-use crate::config::{ActorConfig, MAX_ENVS_PER_WORKER};
+use crate::config::ActorConfig;
 use crate::counters::{ActorCounters, ActorReport};
 use crate::credit::{self, Receipts};
 use crate::drain::{self, Drained};
+use crate::validate::check_to_run;
 use crate::weights::LatestWeights;
 use crate::worker::Worker;
 use crate::{receiver, ActorError};
@@ -27,7 +28,7 @@ pub fn run(
     counters: Arc<ActorCounters>,
     shutdown: &CancellationToken,
 ) -> Result<ActorReport, ActorError> {
-    check(config)?;
+    check_to_run(config)?;
     // Each worker is one intra-op thread: the workers are the parallelism (process-wide in tch).
     tch::set_num_threads(1);
     // Stops everything of this actor: the caller's shutdown, or a worker that ended early (a
@@ -184,65 +185,4 @@ fn join_receiver(receiver: JoinHandle<Result<(), ActorError>>) -> Result<(), Act
     receiver
         .join()
         .unwrap_or_else(|_| Err(ActorError::Weights("the receiver panicked".into())))
-}
-
-fn check(config: &ActorConfig) -> Result<(), ActorError> {
-    if config.games.is_empty() {
-        return Err(ActorError::Config("no game server addresses".into()));
-    }
-    if config.workers == 0 {
-        return Err(ActorError::Config("workers must be at least 1".into()));
-    }
-    if config.action_repeat == 0 {
-        return Err(ActorError::Config(
-            "action_repeat must be at least 1".into(),
-        ));
-    }
-    if !(1..=MAX_ENVS_PER_WORKER).contains(&config.envs_per_worker) {
-        return Err(ActorError::Config(format!(
-            "envs_per_worker must be 1 to {MAX_ENVS_PER_WORKER}, got {}",
-            config.envs_per_worker
-        )));
-    }
-    if config.action_repeat as usize > rally_game_bridge::MAX_STEP_REPEAT as usize {
-        return Err(ActorError::Config(format!(
-            "action_repeat must be at most {} (the game's cap), got {}",
-            rally_game_bridge::MAX_STEP_REPEAT,
-            config.action_repeat
-        )));
-    }
-    if !(config.drain_s.is_finite() && config.drain_s >= 0.0) {
-        return Err(ActorError::Config(format!(
-            "drain_s must be 0 or more seconds, got {}",
-            config.drain_s
-        )));
-    }
-    if !(config.link_patience_s.is_finite() && config.link_patience_s >= 0.0) {
-        return Err(ActorError::Config(format!(
-            "link_patience_s must be 0 or more seconds, got {}",
-            config.link_patience_s
-        )));
-    }
-    if !(config.probe_every_s.is_finite() && config.probe_every_s >= 0.0) {
-        return Err(ActorError::Config(format!(
-            "probe_every_s must be 0 or more seconds, got {}",
-            config.probe_every_s
-        )));
-    }
-    if !(config.crash_penalty.is_finite() && config.crash_penalty >= 0.0) {
-        return Err(ActorError::Config(format!(
-            "crash_penalty must be 0 or more, got {}",
-            config.crash_penalty
-        )));
-    }
-    config
-        .track()
-        .map_err(|err| ActorError::Config(err.to_string()))?;
-    if !rally_bus::is_key_chunk(&config.name) {
-        return Err(ActorError::Config(format!(
-            "actor name {:?} is not one key chunk",
-            config.name
-        )));
-    }
-    Ok(())
 }

@@ -109,6 +109,77 @@ impl Default for A3cConfig {
     }
 }
 
+/// A value of the `[a3c]` section that cannot train; the message names the key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum A3cConfigError {
+    #[error("a3c.t_max must be at least 1")]
+    NoSteps,
+    #[error("a3c.{key} must be {meaning}, got {value}")]
+    OutOfRange {
+        key: &'static str,
+        meaning: &'static str,
+        value: f64,
+    },
+}
+
+impl A3cConfig {
+    /// Checks what the loss would only find out as NaNs or nothing learned.
+    pub fn validate(&self) -> Result<(), A3cConfigError> {
+        if self.t_max == 0 {
+            return Err(A3cConfigError::NoSteps);
+        }
+        // The weights and scales: finite, positive, or 0 where 0 means "off".
+        for (key, value, zero_is_off, meaning) in [
+            (
+                "reward_scale",
+                self.reward_scale,
+                false,
+                "a positive number",
+            ),
+            (
+                "max_grad_norm",
+                self.max_grad_norm,
+                true,
+                "0 (not clipped) or a positive L2 norm",
+            ),
+            (
+                "value_loss_coef",
+                self.value_loss_coef,
+                false,
+                "a positive weight on the critic's loss",
+            ),
+            (
+                "entropy_beta",
+                self.entropy_beta,
+                true,
+                "0 (no bonus) or a positive weight",
+            ),
+            (
+                "huber_delta",
+                self.huber_delta,
+                false,
+                "a positive number of return units",
+            ),
+        ] {
+            if !(value.is_finite() && (value > 0.0 || (zero_is_off && value == 0.0))) {
+                return Err(A3cConfigError::OutOfRange {
+                    key,
+                    meaning,
+                    value,
+                });
+            }
+        }
+        if !(0.0..=1.0).contains(&self.gae_lambda) {
+            return Err(A3cConfigError::OutOfRange {
+                key: "gae_lambda",
+                meaning: "0 to 1 (1: the paper's n-step returns)",
+                value: self.gae_lambda,
+            });
+        }
+        Ok(())
+    }
+}
+
 /// One step of a rollout: what the policy saw, what it did, what it got.
 #[derive(Clone, Debug)]
 pub struct RolloutStep {

@@ -35,8 +35,8 @@ pub mod reward_source;
 pub mod saliency;
 
 pub use a3c::{
-    compute_batch_gradients, compute_gradients, A3cConfig, Gradients, LossStats, Rollout,
-    RolloutStep, ValueLoss,
+    compute_batch_gradients, compute_gradients, A3cConfig, A3cConfigError, Gradients, LossStats,
+    Rollout, RolloutStep, ValueLoss,
 };
 pub use actions::{Action, Controls, CONTROL_CLASSES, NUM_CLASSES};
 pub use augment::Augment;

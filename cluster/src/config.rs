@@ -289,102 +289,28 @@ impl RunConfig {
         self.model.validate().map_err(|err| {
             ClusterError::Config(format!("the network does not fit the image size: {err}"))
         })?;
-        if self.actor.action_repeat == 0 {
-            return Err(ClusterError::Config(
-                "actor.action_repeat must be at least 1".into(),
-            ));
-        }
-        if self.actor.workers == 0 {
-            return Err(ClusterError::Config(
-                "actor.workers (--workers) must be at least 1".into(),
-            ));
-        }
-        if !(1..=rally_actor::MAX_ENVS_PER_WORKER).contains(&self.actor.envs_per_worker) {
-            return Err(ClusterError::Config(format!(
-                "actor.envs_per_worker (--envs-per-worker) must be 1 to {}, got {}",
-                rally_actor::MAX_ENVS_PER_WORKER,
-                self.actor.envs_per_worker
-            )));
-        }
-        if self.a3c.t_max == 0 {
-            return Err(ClusterError::Config("a3c.t_max must be at least 1".into()));
-        }
-        // The A3C weights and scales: finite, positive, or 0 where 0 means "off".
-        let a3c = &self.a3c;
-        for (key, value, zero_is_off, meaning) in [
-            ("reward_scale", a3c.reward_scale, false, "a positive number"),
-            (
-                "max_grad_norm",
-                a3c.max_grad_norm,
-                true,
-                "0 (not clipped) or a positive L2 norm",
-            ),
-            (
-                "value_loss_coef",
-                a3c.value_loss_coef,
-                false,
-                "a positive weight on the critic's loss",
-            ),
-            (
-                "entropy_beta",
-                a3c.entropy_beta,
-                true,
-                "0 (no bonus) or a positive weight",
-            ),
-            (
-                "huber_delta",
-                a3c.huber_delta,
-                false,
-                "a positive number of return units",
-            ),
-        ] {
-            if !(value.is_finite() && (value > 0.0 || (zero_is_off && value == 0.0))) {
-                return Err(ClusterError::Config(format!(
-                    "a3c.{key} must be {meaning}, got {value}"
-                )));
-            }
-        }
-        let lambda = self.a3c.gae_lambda;
-        if !(0.0..=1.0).contains(&lambda) {
-            return Err(ClusterError::Config(format!(
-                "a3c.gae_lambda must be 0 to 1 (1: the paper's n-step returns), got {lambda}"
-            )));
-        }
+        // Each section's own rules, checked by its crate.
+        self.actor.validate().map_err(config_error)?;
+        self.a3c.validate().map_err(config_error)?;
+        self.learner.validate().map_err(config_error)?;
         self.optimizer
             .lr_schedule
             .validate()
             .map_err(|err| ClusterError::Config(format!("optimizer.lr_schedule: {err}")))?;
-        let kl = self.learner.kl_target;
-        if !(kl.is_finite() && kl >= 0.0) {
-            return Err(ClusterError::Config(format!(
-                "learner.kl_target must be 0 (off) or a positive KL in nats, got {kl}"
-            )));
-        }
-        let every = self.actor.probe_every_s;
-        if !(every.is_finite() && every >= 0.0) {
-            return Err(ClusterError::Config(format!(
-                "actor.probe_every_s must be 0 (off) or more seconds, got {every}"
-            )));
-        }
-        if kl > 0.0 && every == 0.0 {
+        // The rules across sections.
+        if self.learner.kl_target > 0.0 && self.actor.probe_every_s == 0.0 {
             return Err(ClusterError::Config(
                 "learner.kl_target needs the workers' probes: actor.probe_every_s is 0".into(),
             ));
         }
-        let penalty = self.actor.crash_penalty;
-        if !(penalty.is_finite() && penalty >= 0.0) {
-            return Err(ClusterError::Config(format!(
-                "actor.crash_penalty must be 0 or more (a negative one rewards crashing), got {penalty}"
-            )));
-        }
-        self.actor
-            .track()
-            .map_err(|err| ClusterError::Config(format!("actor.stage (--track): {err}")))?;
-        self.evaluator
-            .validate()
-            .map_err(|err| ClusterError::Config(err.to_string()))?;
+        self.evaluator.validate().map_err(config_error)?;
         self.train.validate()
     }
+}
+
+/// A section's error as the run's configuration error (its message names the key).
+fn config_error(err: impl std::fmt::Display) -> ClusterError {
+    ClusterError::Config(err.to_string())
 }
 
 /// A config file as a table, checked against [`RunConfig`] first so that an unknown key or a

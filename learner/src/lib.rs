@@ -83,6 +83,32 @@ impl Default for LearnerConfig {
     }
 }
 
+/// A value of the `[learner]` section that cannot serve; the message names the key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LearnerConfigError {
+    #[error("learner.{key} must be {meaning}, got {value}")]
+    OutOfRange {
+        key: &'static str,
+        meaning: &'static str,
+        value: f64,
+    },
+}
+
+impl LearnerConfig {
+    /// Checks what the learner would only find out while training.
+    pub fn validate(&self) -> Result<(), LearnerConfigError> {
+        let kl = self.kl_target;
+        if !(kl.is_finite() && kl >= 0.0) {
+            return Err(LearnerConfigError::OutOfRange {
+                key: "kl_target",
+                meaning: "0 (off) or a positive KL in nats",
+                value: kl,
+            });
+        }
+        Ok(())
+    }
+}
+
 /// What stops a learner.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
