@@ -25,12 +25,6 @@ pub enum ClusterError {
     Actor(rally_actor::ActorError),
     #[error("{context}: {message}")]
     Agent { context: String, message: String },
-    #[error(transparent)]
-    Eval(#[from] rally_eval::EvalError),
-    #[error(transparent)]
-    Plot(#[from] rally_plot::PlotError),
-    #[error(transparent)]
-    Records(#[from] rally_records::RecordsError),
     /// A game server, a thread or a child process that did not start or did not end well.
     #[error("{0}")]
     Process(String),
@@ -57,12 +51,6 @@ impl From<rally_agent::AgentError> for ClusterError {
     }
 }
 
-impl From<rally_runner::RunnerError> for ClusterError {
-    fn from(err: rally_runner::RunnerError) -> Self {
-        ClusterError::Process(format!("driving the run: {err}"))
-    }
-}
-
 impl From<rally_sim::SimError> for ClusterError {
     fn from(err: rally_sim::SimError) -> Self {
         ClusterError::Process(format!("the game: {err}"))
@@ -70,7 +58,9 @@ impl From<rally_sim::SimError> for ClusterError {
 }
 
 impl ClusterError {
-    pub(crate) fn io(
+    /// For `map_err`: a file `what` failed on (`cannot write`, ...) at `path`; the studies use
+    /// it too.
+    pub fn io(
         what: &'static str,
         path: impl Into<PathBuf>,
     ) -> impl FnOnce(std::io::Error) -> ClusterError {
@@ -78,7 +68,8 @@ impl ClusterError {
         move |error| ClusterError::Io { what, path, error }
     }
 
-    pub(crate) fn stage(name: &str, err: impl std::fmt::Display) -> ClusterError {
+    /// Stage `name` that cannot be loaded.
+    pub fn stage(name: &str, err: impl std::fmt::Display) -> ClusterError {
         ClusterError::Stage {
             name: name.to_string(),
             message: err.to_string(),

@@ -1,5 +1,5 @@
 //! `rally bench compute`: the compute limit of training on this machine
-//! (`rally_cluster::bench`): what acting and the A3C update of one env step cost one core.
+//! (`rally_studies::bench`): what acting and the A3C update of one env step cost one core.
 
 use crate::say;
 use anyhow::Result;
@@ -39,7 +39,7 @@ pub struct ComputeArgs {
 
 pub fn run(args: Args) -> Result<()> {
     let What::Compute(args) = args.what;
-    let limit = rally_cluster::bench::compute_limit(
+    let limit = rally_studies::bench::compute_limit(
         args.encoder,
         args.t_max,
         args.batch,

@@ -1,4 +1,4 @@
-//! `rally drive`: one run of a stage by a driver (the expert, `rally_cluster::drive`),
+//! `rally drive`: one run of a stage by a driver (the expert, `rally_studies::drive`),
 //! optionally recorded as an animated GIF of the camera view; prints distance, average speed
 //! and hits per km.
 
@@ -8,8 +8,8 @@ use crate::say;
 use anyhow::Result;
 use clap::{Args as ClapArgs, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use rally_cluster::drive::{drive_expert, DriveOptions, DriveProgress};
 use rally_sim::ResetPosition;
+use rally_studies::drive::{drive_expert, DriveOptions, DriveProgress};
 use std::path::PathBuf;
 
 #[derive(Clone, Copy, Debug, ValueEnum)]

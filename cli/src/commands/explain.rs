@@ -1,11 +1,11 @@
-//! `rally explain`: what a policy looks at along one run (`rally_cluster::explain`): guided
+//! `rally explain`: what a policy looks at along one run (`rally_studies::explain`): guided
 //! backpropagation pictures of frames spread along the run, plus an index.
 
 use super::values::{at_least_one, zero_or_more_u32};
 use crate::say;
 use anyhow::Result;
 use clap::Args as ClapArgs;
-use rally_cluster::explain::{explain, ExplainOptions};
+use rally_studies::explain::{explain, ExplainOptions};
 use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]

@@ -1,5 +1,5 @@
 //! One module per subcommand; each has `Args` (clap) and `run`, and prints what the library
-//! crates (mostly `rally_cluster`) do. Commands do not import each other; what they share is
+//! crates (mostly `rally_cluster` and `rally_studies`) do. Commands do not import each other; what they share is
 //! in [`shared`] and [`printer`].
 
 pub mod actor;

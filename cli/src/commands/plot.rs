@@ -1,4 +1,4 @@
-//! `rally plot`: draws a run folder's pictures (`rally_cluster::pictures`): training curves
+//! `rally plot`: draws a run folder's pictures (`rally_studies::pictures`): training curves
 //! (distance per run, speed, hits per km, with mean ± std bands), crash maps and exploration of
 //! the training runs per stage, the four rewards against lateral position, and the crash map of
 //! each evaluation found. Given several run folders, their training curves on one picture each.
@@ -25,7 +25,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let (drawn, out) = if let [run] = args.runs.as_slice() {
         let out = args.out.unwrap_or_else(|| run.join("plots"));
-        (rally_cluster::pictures::plot_run(run, &out)?, out)
+        (rally_studies::pictures::plot_run(run, &out)?, out)
     } else {
         let Some(out) = args.out else {
             anyhow::bail!(
@@ -34,7 +34,7 @@ pub fn run(args: Args) -> Result<()> {
             );
         };
         (
-            rally_cluster::pictures::compare_runs(&args.runs, &out)?,
+            rally_studies::pictures::compare_runs(&args.runs, &out)?,
             out,
         )
     };

@@ -1,10 +1,10 @@
 //! `rally predict`: runs a checkpoint's policy open-loop on a folder of images
-//! (`rally_cluster::predict`); writes `predictions.csv` and a contact sheet.
+//! (`rally_studies::predict`); writes `predictions.csv` and a contact sheet.
 
 use crate::say;
 use anyhow::Result;
 use clap::Args as ClapArgs;
-use rally_cluster::predict::{predict, PredictOptions};
+use rally_studies::predict::{predict, PredictOptions};
 use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]

@@ -3,8 +3,8 @@
 
 use crate::say;
 use indicatif::{ProgressBar, ProgressStyle};
-use rally_cluster::experiment::Console;
 use rally_records::EvalRun;
+use rally_studies::experiment::Console;
 
 /// Prints a study's lines and draws a progress bar over each evaluation's runs.
 #[derive(Default)]

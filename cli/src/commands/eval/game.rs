@@ -5,10 +5,10 @@ use crate::commands::printer::Printer;
 use crate::say;
 use anyhow::Result;
 use rally_agent::RewardSource;
-use rally_cluster::experiment::Console;
-use rally_cluster::policy::{run_folder_of, Policy};
 use rally_eval::{EvalConfig, EvalReport, GameEval};
 use rally_records::eval::TABLE_HEADER;
+use rally_studies::experiment::Console;
+use rally_studies::policy::{run_folder_of, Policy};
 
 /// Each server, on each stage the track names (or its default one).
 pub fn on_game_servers(

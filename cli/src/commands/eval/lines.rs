@@ -1,6 +1,6 @@
 //! The lines that say what an evaluation drives.
 
-use rally_cluster::policy::{Picked, Policy, Which};
+use rally_studies::policy::{Picked, Policy, Which};
 
 /// Which checkpoint was taken, and why that one.
 pub fn checkpoint_line(picked: &Picked, policy: &Policy, untrained: bool) -> String {

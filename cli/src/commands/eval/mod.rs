@@ -16,12 +16,12 @@ use anyhow::{bail, Context, Result};
 use clap::{Args as ClapArgs, ValueEnum};
 use lines::{checkpoint_line, describe};
 use rally_agent::{RewardSource, Sampling};
-use rally_cluster::experiment::{evaluate_driver, Driver};
-use rally_cluster::policy::Which;
-use rally_cluster::policy::{load_policy, pick_checkpoint, run_folder_of, trained_action_repeat};
 use rally_eval::{EvalConfig, SpeedLimit};
 use rally_records::eval::TABLE_HEADER;
 use rally_sim::Stage;
+use rally_studies::experiment::{evaluate_driver, Driver};
+use rally_studies::policy::Which;
+use rally_studies::policy::{load_policy, pick_checkpoint, run_folder_of, trained_action_repeat};
 use std::path::PathBuf;
 use std::sync::Arc;
 

@@ -1,5 +1,5 @@
 //! `rally experiment`: the paper's comparative evaluations as one command
-//! (`rally_cluster::experiment`): trains each variant of one factor, evaluates them the same
+//! (`rally_studies::experiment`): trains each variant of one factor, evaluates them the same
 //! way and writes a report; `generalisation` compares the stages trained on, evaluated on
 //! training and held-out stages beside the untrained network and the expert driver;
 //! `speed-limit` sweeps speed caps over a trained policy.
@@ -12,8 +12,8 @@ use super::values::{at_least_one, zero_or_more_u32};
 use crate::say;
 use anyhow::{Context, Result};
 use clap::{Args as ClapArgs, Subcommand};
-use rally_cluster::experiment::generalisation::{default_eval_tracks, generalisation};
-use rally_cluster::experiment::{compare, CompareOptions, Factor};
+use rally_studies::experiment::generalisation::{default_eval_tracks, generalisation};
+use rally_studies::experiment::{compare, CompareOptions, Factor};
 use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]

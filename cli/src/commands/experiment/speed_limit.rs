@@ -5,7 +5,7 @@ use crate::commands::values::{at_least_one, zero_or_more_u32};
 use crate::say;
 use anyhow::Result;
 use clap::Args as ClapArgs;
-use rally_cluster::experiment::speed_limit::{speed_limit, SpeedLimitOptions};
+use rally_studies::experiment::speed_limit::{speed_limit, SpeedLimitOptions};
 use std::path::PathBuf;
 
 #[derive(ClapArgs, Debug)]

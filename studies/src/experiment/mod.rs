@@ -11,9 +11,10 @@ mod report;
 pub mod speed_limit;
 
 use crate::policy::{load_policy, trained_action_repeat};
-use crate::time::utc_timestamp;
-use crate::ClusterError;
+use crate::StudyError;
 use rally_agent::ActorCritic;
+use rally_cluster::time::utc_timestamp;
+use rally_cluster::ClusterError;
 use rally_eval::{EvalConfig, EvalReport, EvalStart};
 use rally_records::metrics::read_metrics;
 use rally_records::EvalRun;
@@ -47,7 +48,7 @@ pub fn evaluate_shown(
     model: &ActorCritic,
     stage: Arc<Stage>,
     config: &EvalConfig,
-) -> Result<EvalReport, ClusterError> {
+) -> Result<EvalReport, StudyError> {
     evaluate_driver(console, Driver::Policy(model), stage, config)
 }
 
@@ -57,7 +58,7 @@ pub fn evaluate_driver(
     driver: Driver,
     stage: Arc<Stage>,
     config: &EvalConfig,
-) -> Result<EvalReport, ClusterError> {
+) -> Result<EvalReport, StudyError> {
     console.eval_started(config.runs);
     let on_run = |run: &EvalRun| console.eval_run(run);
     let report = match driver {
@@ -77,7 +78,7 @@ fn evaluate_on_tracks(
     tracks: &[String],
     config: &EvalConfig,
     out: impl Fn(&str) -> PathBuf,
-) -> Result<Vec<EvalReport>, ClusterError> {
+) -> Result<Vec<EvalReport>, StudyError> {
     let mut evals = Vec::with_capacity(tracks.len());
     for track in tracks {
         let stage = Arc::new(Stage::load(track).map_err(|err| ClusterError::stage(track, err))?);
@@ -186,7 +187,7 @@ pub fn compare(
     factor: Factor,
     options: &CompareOptions,
     console: &mut dyn Console,
-) -> Result<PathBuf, ClusterError> {
+) -> Result<PathBuf, StudyError> {
     let study = Study::start(factor, options, console)?;
     let outcomes = study.train_and_evaluate(options, console)?;
     report::write_report(factor, options, &study.dir, &outcomes)
@@ -209,7 +210,7 @@ impl Study {
         factor: Factor,
         options: &CompareOptions,
         console: &mut dyn Console,
-    ) -> Result<Study, ClusterError> {
+    ) -> Result<Study, StudyError> {
         let variants = chosen_variants(factor, options)?;
         let mut eval_tracks = Vec::new();
         if factor != Factor::Track {
@@ -217,7 +218,7 @@ impl Study {
         }
         eval_tracks.extend(options.eval_tracks.iter().cloned());
         if eval_tracks.is_empty() {
-            return Err(ClusterError::Config(
+            return Err(StudyError::Config(
                 "no stage to evaluate on: give --eval-tracks".into(),
             ));
         }
@@ -261,7 +262,7 @@ impl Study {
         &self,
         options: &CompareOptions,
         console: &mut dyn Console,
-    ) -> Result<Vec<Outcome>, ClusterError> {
+    ) -> Result<Vec<Outcome>, StudyError> {
         let mut outcomes = Vec::new();
         for variant in &self.variants {
             let name = format!("{}-{variant}", self.factor.name());
@@ -298,7 +299,7 @@ impl Study {
 
 /// A run folder's metrics.csv rows with finished runs as (env steps, mean speed km/h, mean
 /// distance m).
-fn training_curve(run_dir: &Path) -> Result<Vec<(f64, f64, f64)>, ClusterError> {
+fn training_curve(run_dir: &Path) -> Result<Vec<(f64, f64, f64)>, StudyError> {
     Ok(read_metrics(&run_dir.join(rally_records::files::METRICS))?
         .into_iter()
         .filter(|row| row.runs_total > 0)
@@ -312,10 +313,10 @@ fn training_curve(run_dir: &Path) -> Result<Vec<(f64, f64, f64)>, ClusterError> 
         .collect())
 }
 
-fn chosen_variants(factor: Factor, options: &CompareOptions) -> Result<Vec<String>, ClusterError> {
+fn chosen_variants(factor: Factor, options: &CompareOptions) -> Result<Vec<String>, StudyError> {
     for v in &options.variants {
         if !factor.variants().contains(&v.as_str()) {
-            return Err(ClusterError::Config(format!(
+            return Err(StudyError::Config(format!(
                 "{} has no variant {v:?} (choose from {})",
                 factor.name(),
                 factor.variants().join(", ")
@@ -328,7 +329,7 @@ fn chosen_variants(factor: Factor, options: &CompareOptions) -> Result<Vec<Strin
         .iter()
         .any(|a| a == flag || a.starts_with(&format!("{flag}=")))
     {
-        return Err(ClusterError::Config(format!(
+        return Err(StudyError::Config(format!(
             "{flag} is the factor under study; do not pass it to rally train"
         )));
     }
@@ -346,7 +347,7 @@ fn train_variant(
     runs_dir: &Path,
     name: &str,
     variant: &str,
-) -> Result<(), ClusterError> {
+) -> Result<(), StudyError> {
     let mut cmd = Command::new(&options.rally_binary);
     cmd.arg("train");
     if factor != Factor::Track {
@@ -364,13 +365,13 @@ fn train_variant(
     }
     cmd.args(&options.train_args);
     let status = cmd.status().map_err(|err| {
-        ClusterError::Process(format!(
+        StudyError::Process(format!(
             "cannot start {} train for {name}: {err}",
             options.rally_binary.display()
         ))
     })?;
     if !status.success() {
-        return Err(ClusterError::Process(format!(
+        return Err(StudyError::Process(format!(
             "rally train for {name} failed ({status}); see {}/{name}/train.log",
             runs_dir.display()
         )));

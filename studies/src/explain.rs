@@ -4,9 +4,10 @@
 //! index.
 
 use crate::policy::{load_policy, run_folder_of, trained_action_repeat};
-use crate::ClusterError;
+use crate::StudyError;
 use rally_agent::saliency::{explained_output, guided_backprop};
 use rally_agent::{Action, ActorCritic, HeadKind, LstmState, PolicyInput, Sampling};
+use rally_cluster::ClusterError;
 use rally_game_bridge::{LocalGame, LocalOptions, ResetTo};
 use rally_plot::RgbFrame;
 use rally_runner::{Episode, RunnerConfig, RunnerError};
@@ -108,9 +109,9 @@ impl Spread {
 pub fn explain(
     options: &ExplainOptions,
     on_line: &mut dyn FnMut(&str),
-) -> Result<Vec<PathBuf>, ClusterError> {
+) -> Result<Vec<PathBuf>, StudyError> {
     if options.frames == 0 {
-        return Err(ClusterError::Config("--frames must be at least 1".into()));
+        return Err(StudyError::Config("--frames must be at least 1".into()));
     }
     let policy = load_policy(&options.checkpoint, false, options.seed)?;
     let (model, version) = (&policy.model, policy.version);
@@ -146,7 +147,7 @@ fn drive(
     stage: Arc<Stage>,
     options: &ExplainOptions,
     action_repeat: u32,
-) -> Result<(Vec<Kept>, u32, String), ClusterError> {
+) -> Result<(Vec<Kept>, u32, String), StudyError> {
     let cfg = model.config();
     let game = LocalGame::new(
         stage,
@@ -214,7 +215,7 @@ fn explain_frames(
     options: &ExplainOptions,
     stage: &str,
     out: &Path,
-) -> Result<Vec<PathBuf>, ClusterError> {
+) -> Result<Vec<PathBuf>, StudyError> {
     let cfg = model.config();
     let head = cfg.head;
     let what = match head {
@@ -300,7 +301,7 @@ fn explain_frames(
 
 /// Removes the frame pictures of an earlier explanation in `out` (so that the folder matches its
 /// index); nothing else.
-fn remove_old_frames(out: &Path) -> Result<(), ClusterError> {
+fn remove_old_frames(out: &Path) -> Result<(), StudyError> {
     let entries = std::fs::read_dir(out).map_err(ClusterError::io("cannot read", out))?;
     for entry in entries.flatten() {
         let name = entry.file_name().to_string_lossy().to_string();

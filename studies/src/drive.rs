@@ -3,7 +3,8 @@
 //! ends the run as `step_limit`, as `rally eval --max-frames` does; `time_limit` is the game's
 //! own 20-minute clock.
 
-use crate::ClusterError;
+use crate::StudyError;
+use rally_cluster::ClusterError;
 use rally_records::RunEnd;
 use rally_sim::{Expert, Game, GameConfig, ResetPosition, Stage, FRAME_RATE_HZ};
 use std::fs::File;
@@ -59,9 +60,9 @@ pub struct DriveReport {
 pub fn drive_expert(
     options: &DriveOptions,
     on_second: &mut dyn FnMut(DriveProgress),
-) -> Result<DriveReport, ClusterError> {
+) -> Result<DriveReport, StudyError> {
     if options.gif_fps == 0 || options.gif_fps > 30 {
-        return Err(ClusterError::Config(format!(
+        return Err(StudyError::Config(format!(
             "--gif-fps must be 1 to 30, got {}",
             options.gif_fps
         )));
@@ -74,16 +75,16 @@ pub fn drive_expert(
         seed: options.seed,
         ..GameConfig::default()
     };
-    let sim = |err: rally_sim::SimError| ClusterError::Process(format!("the game: {err}"));
+    let sim = |err: rally_sim::SimError| StudyError::Process(format!("the game: {err}"));
     let mut game = Game::new(Arc::clone(&stage), config).map_err(sim)?;
     let expert = Expert::new(game.car_params());
-    let gif_error = |err: gif::EncodingError| ClusterError::Process(format!("the GIF: {err}"));
+    let gif_error = |err: gif::EncodingError| StudyError::Process(format!("the GIF: {err}"));
     let mut encoder = match &options.record {
         Some(path) => {
             let file = File::create(path).map_err(ClusterError::io("cannot create", path))?;
             let size = |side: u32| {
                 u16::try_from(side).map_err(|_| {
-                    ClusterError::Config(format!("a GIF side is at most 65535 pixels, got {side}"))
+                    StudyError::Config(format!("a GIF side is at most 65535 pixels, got {side}"))
                 })
             };
             let (w, h) = (size(options.width)?, size(options.height)?);

@@ -4,9 +4,10 @@
 //! Writes `predictions.csv` and a contact sheet of the frames with their controls.
 
 use crate::policy::load_policy;
-use crate::ClusterError;
+use crate::StudyError;
 use image::RgbImage;
 use rally_agent::{HeadKind, PolicyInput, Sampling};
+use rally_cluster::ClusterError;
 use rally_plot::{RgbFrame, SheetCell};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -72,7 +73,7 @@ pub struct Predicted {
 pub fn predict(
     options: &PredictOptions,
     on_line: &mut dyn FnMut(&str),
-) -> Result<Predicted, ClusterError> {
+) -> Result<Predicted, StudyError> {
     let policy = load_policy(&options.checkpoint, false, 0)?;
     let model = &policy.model;
     let files = image_files(&options.frames)?;
@@ -99,7 +100,7 @@ pub fn predict(
         let name = file_name(file);
         let image =
             rally_agent::input::load_network_input(file, model.config()).map_err(|err| {
-                ClusterError::Process(format!("cannot read the image {}: {err}", file.display()))
+                StudyError::Process(format!("cannot read the image {}: {err}", file.display()))
             })?;
         let speed_kmh = speeds.get(&name).copied().unwrap_or(0.0);
         let observation = PolicyInput {
@@ -174,19 +175,19 @@ fn sheet_cell(i: usize, p: &Prediction, img: &RgbImage) -> SheetCell {
     }
 }
 
-fn write_predictions(path: &Path, predictions: &[Prediction]) -> Result<(), ClusterError> {
-    let error = |err: csv::Error| ClusterError::Process(format!("{}: {err}", path.display()));
+fn write_predictions(path: &Path, predictions: &[Prediction]) -> Result<(), StudyError> {
+    let error = |err: csv::Error| StudyError::Process(format!("{}: {err}", path.display()));
     let mut writer = csv::Writer::from_path(path).map_err(error)?;
     for p in predictions {
         writer.serialize(p).map_err(error)?;
     }
-    writer
+    Ok(writer
         .flush()
-        .map_err(ClusterError::io("cannot write", path))
+        .map_err(ClusterError::io("cannot write", path))?)
 }
 
 /// The .png, .jpg and .jpeg files of `dir` (not its sub-folders), sorted by file name.
-pub fn image_files(dir: &Path) -> Result<Vec<PathBuf>, ClusterError> {
+pub fn image_files(dir: &Path) -> Result<Vec<PathBuf>, StudyError> {
     let entries =
         std::fs::read_dir(dir).map_err(ClusterError::io("cannot read the folder", dir))?;
     let mut files = Vec::new();
@@ -202,7 +203,7 @@ pub fn image_files(dir: &Path) -> Result<Vec<PathBuf>, ClusterError> {
     }
     files.sort_by_key(|p| file_name(p));
     if files.is_empty() {
-        return Err(ClusterError::Config(format!(
+        return Err(StudyError::Config(format!(
             "{} holds no .png, .jpg or .jpeg image",
             dir.display()
         )));
@@ -217,14 +218,14 @@ fn file_name(path: &Path) -> String {
 }
 
 /// `speeds.csv` of the folder (file,speed_kmh), or nothing when there is none.
-pub fn read_speeds(dir: &Path) -> Result<HashMap<String, f32>, ClusterError> {
+pub fn read_speeds(dir: &Path) -> Result<HashMap<String, f32>, StudyError> {
     let path = dir.join("speeds.csv");
     if !path.exists() {
         return Ok(HashMap::new());
     }
     let rows: Vec<Speed> = rally_records::read_csv(&path)?;
     if let Some(bad) = rows.iter().find(|r| !r.speed_kmh.is_finite()) {
-        return Err(ClusterError::Config(format!(
+        return Err(StudyError::Config(format!(
             "{}: the speed of {} is {}, not a number",
             path.display(),
             bad.file,

@@ -1,8 +1,9 @@
 //! The pictures of a run folder (`rally plot`): what `rally_plot` draws from its records, plus
 //! the reward shapes of the agent's four rewards.
 
-use crate::ClusterError;
+use crate::StudyError;
 use rally_agent::RewardKind;
+use rally_cluster::ClusterError;
 use rally_plot::{Chart, Drawn, Series};
 use std::path::Path;
 
@@ -12,9 +13,9 @@ pub const REWARD_ROAD_WIDTH_M: f32 = 8.0;
 
 /// Draws every picture of the run folder `run` into `out`. A `run` that is not a folder is an
 /// error before anything is created.
-pub fn plot_run(run: &Path, out: &Path) -> Result<Drawn, ClusterError> {
+pub fn plot_run(run: &Path, out: &Path) -> Result<Drawn, StudyError> {
     if !run.is_dir() {
-        return Err(ClusterError::Config(format!(
+        return Err(StudyError::Config(format!(
             "{}: no such run folder",
             run.display()
         )));
@@ -73,7 +74,7 @@ type Figure = (
 /// distance per run and the mean speed of the learner's window of finished runs, against
 /// training minutes, one line per run folder (named by its folder), e.g. the seeds and
 /// variants of a benchmark.
-pub fn compare_runs(runs: &[std::path::PathBuf], out: &Path) -> Result<Drawn, ClusterError> {
+pub fn compare_runs(runs: &[std::path::PathBuf], out: &Path) -> Result<Drawn, StudyError> {
     let mut curves = Vec::with_capacity(runs.len());
     for run in runs {
         let metrics = run.join("metrics.csv");

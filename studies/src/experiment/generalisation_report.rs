@@ -5,7 +5,8 @@
 
 use super::report::{run_folders, training_curves};
 use super::{CompareOptions, Console, Outcome};
-use crate::ClusterError;
+use crate::StudyError;
+use rally_cluster::ClusterError;
 use rally_eval::EvalReport;
 use rally_plot::grouped_bar_chart;
 use rally_sim::Stage;
@@ -132,7 +133,7 @@ pub(super) fn write_report(
     outcomes: &[Outcome],
     drivers: &Drivers,
     console: &mut dyn Console,
-) -> Result<PathBuf, ClusterError> {
+) -> Result<PathBuf, StudyError> {
     let mut md = String::from("# Experiment: generalisation\n\n");
     let _ = writeln!(
         md,

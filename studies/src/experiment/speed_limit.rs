@@ -3,7 +3,8 @@
 
 use super::{evaluate_shown, Console};
 use crate::policy::{load_policy, run_folder_of, trained_action_repeat};
-use crate::ClusterError;
+use crate::StudyError;
+use rally_cluster::ClusterError;
 use rally_eval::{EvalConfig, EvalStart, SpeedLimit};
 use rally_plot::{bar_chart, line_chart, Chart, Series};
 use rally_sim::Stage;
@@ -34,16 +35,16 @@ const HEADER: &str = "stage,limit,runs,km,hits,hits_per_km,mean_speed_kmh,crashe
 pub fn speed_limit(
     options: &SpeedLimitOptions,
     console: &mut dyn Console,
-) -> Result<Vec<PathBuf>, ClusterError> {
+) -> Result<Vec<PathBuf>, StudyError> {
     if options.limits.is_empty() {
-        return Err(ClusterError::Config("--limits is empty".into()));
+        return Err(StudyError::Config("--limits is empty".into()));
     }
     if let Some(bad) = options
         .limits
         .iter()
         .find(|l| !(l.is_finite() && **l > 0.0))
     {
-        return Err(ClusterError::Config(format!(
+        return Err(StudyError::Config(format!(
             "--limits: {bad} is not a positive speed in km/h"
         )));
     }

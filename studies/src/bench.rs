@@ -2,7 +2,7 @@
 //! over a worker's games) and the A3C update of one env step cost one core, so that `rally train`'s env steps/s can be read
 //! as a share of it (scripts/bench-throughput.sh puts both in one run).
 
-use crate::ClusterError;
+use crate::StudyError;
 use rally_agent::{
     compute_batch_gradients, A3cConfig, Action, ActorCritic, DeviceChoice, EncoderKind, HeadKind,
     LstmState, ModelConfig, PolicyInput, Rollout, RolloutStep, Sampling,
@@ -41,10 +41,10 @@ pub fn compute_limit(
     batch: usize,
     updates: usize,
     device: DeviceChoice,
-) -> Result<ComputeLimit, ClusterError> {
+) -> Result<ComputeLimit, StudyError> {
     let device = device.resolve()?;
     if t_max == 0 || updates == 0 || batch == 0 {
-        return Err(ClusterError::Config(
+        return Err(StudyError::Config(
             "--t-max, --batch and --updates must be at least 1".into(),
         ));
     }

@@ -7,7 +7,7 @@
 use super::generalisation_report::{write_report, Driven, Drivers};
 use super::{evaluate_on_tracks, CompareOptions, Console, Driver, Factor, Study};
 use crate::policy::{load_policy, trained_action_repeat};
-use crate::ClusterError;
+use crate::StudyError;
 use rally_eval::EvalConfig;
 use rally_sim::Stage;
 use std::path::PathBuf;
@@ -27,7 +27,7 @@ pub fn default_eval_tracks() -> Vec<String> {
 pub fn generalisation(
     options: &CompareOptions,
     console: &mut dyn Console,
-) -> Result<PathBuf, ClusterError> {
+) -> Result<PathBuf, StudyError> {
     let study = Study::start(Factor::Track, options, console)?;
     let outcomes = study.train_and_evaluate(options, console)?;
     let references = study.dir.join("references");
@@ -36,7 +36,7 @@ pub fn generalisation(
     // trained to (the same action repeat).
     let first = outcomes
         .first()
-        .ok_or_else(|| ClusterError::Config("no variant to train".into()))?;
+        .ok_or_else(|| StudyError::Config("no variant to train".into()))?;
     let untrained = load_policy(&first.run_dir, true, options.seed)?;
     let untrained_config = EvalConfig {
         action_repeat: trained_action_repeat(&untrained.file)?,

@@ -1,8 +1,10 @@
 //! Policies from run folders: a checkpoint (a folder's best or newest) as a network, the
 //! action repeat it was trained with, and the run folder a checkpoint belongs to.
 
-use crate::{ClusterError, RunConfig};
+use crate::StudyError;
 use rally_agent::{checkpoint, ActorCritic};
+use rally_cluster::ClusterError;
+use rally_cluster::RunConfig;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
@@ -39,16 +41,16 @@ pub struct Picked {
 
 /// The checkpoint `path` names: a file as it is; in a run folder the `which` one, by default
 /// the best where the folder has one, else the newest.
-pub fn pick_checkpoint(path: &Path, which: Option<Which>) -> Result<Picked, ClusterError> {
+pub fn pick_checkpoint(path: &Path, which: Option<Which>) -> Result<Picked, StudyError> {
     if !path.is_dir() {
         if which.is_some() {
-            return Err(ClusterError::Config(format!(
+            return Err(StudyError::Config(format!(
                 "--which picks among a run folder's checkpoints, but {} is a file",
                 path.display()
             )));
         }
         if !path.exists() {
-            return Err(ClusterError::Config(format!(
+            return Err(StudyError::Config(format!(
                 "{} does not exist: give a checkpoint file or a run folder",
                 path.display()
             )));
@@ -67,7 +69,7 @@ pub fn pick_checkpoint(path: &Path, which: Option<Which>) -> Result<Picked, Clus
     let file = match which {
         Which::Best if best.is_file() => best,
         Which::Best => {
-            return Err(ClusterError::Config(format!(
+            return Err(StudyError::Config(format!(
                 "{} has no best checkpoint ({} is written by the evaluator during training); \
                  --which newest takes the newest",
                 path.display(),
@@ -77,7 +79,7 @@ pub fn pick_checkpoint(path: &Path, which: Option<Which>) -> Result<Picked, Clus
         Which::Newest => match rally_learner::latest_checkpoint(path) {
             Some((_, file)) => file,
             None => {
-                return Err(ClusterError::Config(format!(
+                return Err(StudyError::Config(format!(
                     "{} holds no checkpoint",
                     path.display()
                 )))
@@ -92,9 +94,9 @@ pub fn pick_checkpoint(path: &Path, which: Option<Which>) -> Result<Picked, Clus
 
 /// A file that is no safetensors file at all (a config.toml, a picture) is named as such
 /// instead of by the parser's reading of its first bytes as a header length.
-fn check_is_a_checkpoint(file: &Path) -> Result<(), ClusterError> {
+fn check_is_a_checkpoint(file: &Path) -> Result<(), StudyError> {
     let not_one = || {
-        ClusterError::Config(format!(
+        StudyError::Config(format!(
             "{} is not a checkpoint: give a .safetensors file of a run's checkpoints/ or the run folder",
             file.display()
         ))
@@ -124,7 +126,7 @@ pub struct Policy {
 
 /// The network of a checkpoint (or a run folder's latest). With `untrained`, a fresh network
 /// of the same architecture instead, seeded by `seed`.
-pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<Policy, ClusterError> {
+pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<Policy, StudyError> {
     let file = if path.is_dir() {
         pick_checkpoint(path, Some(Which::Newest))?.file
     } else {
@@ -133,7 +135,7 @@ pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<Policy, Cl
     check_is_a_checkpoint(&file)?;
     let agent = |what: &str| {
         let context = format!("cannot {what} the checkpoint {}", file.display());
-        move |err: rally_agent::AgentError| ClusterError::Agent {
+        move |err: rally_agent::AgentError| StudyError::Agent {
             context,
             message: err.to_string(),
         }
@@ -159,7 +161,7 @@ pub fn load_policy(path: &Path, untrained: bool, seed: u64) -> Result<Policy, Cl
 
 /// The action repeat the checkpoint was trained with: its run folder's config.toml, else the
 /// default.
-pub fn trained_action_repeat(checkpoint: &Path) -> Result<u32, ClusterError> {
+pub fn trained_action_repeat(checkpoint: &Path) -> Result<u32, StudyError> {
     let config = run_folder_of(checkpoint).join("config.toml");
     if !config.is_file() {
         return Ok(rally_actor::ActorConfig::default().action_repeat);

@@ -1,7 +1,8 @@
 //! A comparison's report: `report.md` (a table per variant and stage) and its plots.
 
 use super::{CompareOptions, Factor, Outcome};
-use crate::ClusterError;
+use crate::StudyError;
+use rally_cluster::ClusterError;
 use rally_plot::{bar_chart, line_chart, Chart, Series};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -11,7 +12,7 @@ pub(super) fn write_report(
     options: &CompareOptions,
     dir: &Path,
     outcomes: &[Outcome],
-) -> Result<PathBuf, ClusterError> {
+) -> Result<PathBuf, StudyError> {
     let factor = factor_kind.name();
     let mut md = String::new();
     let _ = writeln!(md, "# Experiment: {factor}\n");
@@ -89,7 +90,7 @@ pub(super) fn training_curves(
     dir: &Path,
     study: &str,
     outcomes: &[Outcome],
-) -> Result<(), ClusterError> {
+) -> Result<(), StudyError> {
     // A variant too short to finish a run has no curve: say so rather than draw nothing.
     if outcomes.iter().all(|o| o.curve.is_empty()) {
         let _ = writeln!(
