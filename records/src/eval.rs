@@ -7,6 +7,7 @@ use crate::table::read_rows;
 use crate::RecordsError;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// One evaluation run.
@@ -34,6 +35,23 @@ pub struct EvalRun {
     /// where the evaluation computes no reward (the default).
     #[serde(default)]
     pub total_reward: Option<f64>,
+    /// With a stuck end, what the car was doing ([`crate::StuckSituation`]); empty otherwise.
+    #[serde(default)]
+    pub stuck_situation: Option<String>,
+    /// The last 5 s before the end ([`crate::LastSeconds`]): the top speed, km/h; the shares of
+    /// the decisions that pressed the gas and the brake; the critic's mean value; the mean
+    /// reward per frame. Empty in records written before these columns, and the shares and the
+    /// value for a driver without decisions or critic.
+    #[serde(default)]
+    pub last_max_speed_kmh: Option<f64>,
+    #[serde(default)]
+    pub last_gas_share: Option<f64>,
+    #[serde(default)]
+    pub last_brake_share: Option<f64>,
+    #[serde(default)]
+    pub last_value: Option<f64>,
+    #[serde(default)]
+    pub last_reward_per_frame: Option<f64>,
 }
 
 impl EvalRun {
@@ -50,6 +68,13 @@ impl EvalRun {
             end_x_m: r(self.end_x_m),
             end_y_m: r(self.end_y_m),
             total_reward: self.total_reward.map(|x| (x * 10_000.0).round() / 10_000.0),
+            last_max_speed_kmh: self.last_max_speed_kmh.map(r),
+            last_gas_share: self.last_gas_share.map(r),
+            last_brake_share: self.last_brake_share.map(r),
+            last_value: self.last_value.map(r),
+            last_reward_per_frame: self
+                .last_reward_per_frame
+                .map(|x| (x * 10_000.0).round() / 10_000.0),
             ..self.clone()
         }
     }
@@ -213,7 +238,7 @@ impl<C> EvalSummary<C> {
 }
 
 /// The columns of an evaluation's `runs.csv` (the fields of [`EvalRun`]).
-const EVAL_RUNS_HEADER: [&str; 14] = [
+const EVAL_RUNS_HEADER: [&str; 20] = [
     "run",
     "start_m",
     "end_m",
@@ -228,7 +253,51 @@ const EVAL_RUNS_HEADER: [&str; 14] = [
     "end_x_m",
     "end_y_m",
     "total_reward",
+    "stuck_situation",
+    "last_max_speed_kmh",
+    "last_gas_share",
+    "last_brake_share",
+    "last_value",
+    "last_reward_per_frame",
 ];
+
+/// How the runs ended, in one line: each end reason's count, the stuck ends by
+/// [`crate::StuckSituation`], and what the stuck cars did in their last 5 s (gas pressed, the
+/// critic's value) where the runs say.
+pub fn ends_line(runs: &[EvalRun]) -> String {
+    let mut ends: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut situations: BTreeMap<&str, usize> = BTreeMap::new();
+    for run in runs {
+        *ends.entry(run.end_reason.as_str()).or_default() += 1;
+        if let Some(situation) = &run.stuck_situation {
+            *situations.entry(situation.as_str()).or_default() += 1;
+        }
+    }
+    let count = |(name, n): (&&str, &usize)| format!("{n} {}", name.replace('_', " "));
+    let mut line = format!(
+        "ends: {}",
+        ends.iter().map(count).collect::<Vec<_>>().join(", ")
+    );
+    if !situations.is_empty() {
+        let parts: Vec<String> = situations.iter().map(count).collect();
+        line.push_str(&format!("; stuck: {}", parts.join(", ")));
+        let stuck: Vec<&EvalRun> = runs
+            .iter()
+            .filter(|r| r.stuck_situation.is_some())
+            .collect();
+        let mean = |f: fn(&EvalRun) -> Option<f64>| {
+            let values: Option<Vec<f64>> = stuck.iter().map(|r| f(r)).collect();
+            values.map(|v| v.iter().sum::<f64>() / v.len().max(1) as f64)
+        };
+        if let (Some(gas), Some(value)) = (mean(|r| r.last_gas_share), mean(|r| r.last_value)) {
+            line.push_str(&format!(
+                "; their last 5 s: gas in {:.0}% of the decisions, value {value:.1}",
+                gas * 100.0
+            ));
+        }
+    }
+    line
+}
 
 impl<C: Serialize> EvalSummary<C> {
     /// Writes `summary.json` (everything) and `runs.csv` into `dir`, creating it.
@@ -295,7 +364,35 @@ mod tests {
             end_x_m: 0.0,
             end_y_m: 0.0,
             total_reward: None,
+            stuck_situation: None,
+            last_max_speed_kmh: None,
+            last_gas_share: None,
+            last_brake_share: None,
+            last_value: None,
+            last_reward_per_frame: None,
         }
+    }
+
+    #[test]
+    fn the_ends_line_counts_reasons_and_what_the_stuck_cars_did() {
+        let stuck = |situation: &str, gas: f64, value: f64| EvalRun {
+            stuck_situation: Some(situation.into()),
+            last_gas_share: Some(gas),
+            last_value: Some(value),
+            ..record(10.0, 100, 5.0, 1, true)
+        };
+        let runs = [
+            stuck("after_a_hit", 0.5, 2.0),
+            stuck("after_a_hit", 0.3, 4.0),
+            stuck("stopped_on_the_road", 0.1, 6.0),
+            record(1000.0, 100, 60.0, 0, false),
+        ];
+        assert_eq!(
+            ends_line(&runs),
+            "ends: 1 finished, 3 stuck; stuck: 2 after a hit, 1 stopped on the road; \
+             their last 5 s: gas in 30% of the decisions, value 4.0"
+        );
+        assert_eq!(ends_line(&runs[3..]), "ends: 1 finished");
     }
 
     #[test]

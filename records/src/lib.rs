@@ -20,7 +20,7 @@ pub mod stages;
 mod table;
 pub mod training;
 
-pub use end::{is_crash, RunEnd};
+pub use end::{is_crash, LastSeconds, RunEnd, StuckSituation};
 pub use error::RecordsError;
 pub use eval::{EvalFigures, EvalRun, EvalSummary};
 pub use evaluations::{EvalCsv, EvalRow};

@@ -402,6 +402,7 @@ pub fn decide_batch<E: Environment, R: Rng + ?Sized>(
             .map_err(RunnerError::from)
             .and_then(|stepped| episode.apply(stepped, actions[i], next.row(i)));
         decisions.push(stepped.map(|(mut reward, frames)| {
+            episode.figures.add_decision(actions[i], values[i], frames);
             let finished = episode.end().map(|end| {
                 if end.is_crash() && episode.config.reward.is_some() {
                     reward -= episode.config.crash_penalty;

@@ -6,7 +6,7 @@ use crate::say;
 use anyhow::Result;
 use rally_agent::RewardSource;
 use rally_eval::{EvalConfig, EvalReport, GameEval};
-use rally_records::eval::TABLE_HEADER;
+use rally_records::eval::{ends_line, TABLE_HEADER};
 use rally_studies::experiment::Console;
 use rally_studies::policy::{run_folder_of, Policy};
 
@@ -57,6 +57,7 @@ pub fn on_game_servers(
             report.write(&out)?;
             say!("wrote {0}/summary.json and {0}/runs.csv", out.display());
             say!("{}", report.table().trim_end());
+            say!("{}", ends_line(&report.runs));
             print_return(&report, args.reward);
             rows.push_str(&report.table_row());
             count += 1;

@@ -17,7 +17,7 @@ use clap::{Args as ClapArgs, ValueEnum};
 use lines::{checkpoint_line, describe};
 use rally_agent::{RewardSource, Sampling};
 use rally_eval::{EvalConfig, SpeedLimit};
-use rally_records::eval::TABLE_HEADER;
+use rally_records::eval::{ends_line, TABLE_HEADER};
 use rally_sim::Stage;
 use rally_studies::experiment::{evaluate_driver, Driver};
 use rally_studies::policy::Which;
@@ -179,6 +179,7 @@ pub fn run(args: Args) -> Result<()> {
         report.write(&out)?;
         say!("wrote {0}/summary.json and {0}/runs.csv", out.display());
         say!("{}", report.table().trim_end());
+        say!("{}", ends_line(&report.runs));
         rows.push_str(&report.table_row());
     }
     if stages.len() > 1 {
