@@ -30,6 +30,7 @@ pub mod input;
 pub mod model;
 pub mod optim;
 pub mod probe;
+pub mod reduce;
 pub mod reward;
 pub mod reward_source;
 pub mod saliency;

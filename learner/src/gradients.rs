@@ -1,11 +1,13 @@
 //! One gradient message from the bus: checked in order (decodes, model, incarnation, version,
 //! finite values, shapes), then applied; or dropped with its reason.
 
+use crate::timing::{self, Span};
 use crate::trainer::{ApplyError, Trainer};
 use crate::validate::{check_finite, DropReason};
 use prost::Message;
 use rally_agent::UpdateStep;
 use rally_bus::{Gradients, Incarnation};
+use std::time::Instant;
 
 /// Why a message was not applied, with what the log says about it.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -49,8 +51,10 @@ pub fn check_and_apply(
     bytes: &[u8],
     max_staleness: u64,
 ) -> Result<Applied, Dropped> {
+    let decoding = Instant::now();
     let grads = Gradients::decode(bytes)
         .map_err(|err| Dropped::new(DropReason::Malformed, err.to_string()))?;
+    timing::record(Span::Decode, decoding);
     let (sequence, computed_on) = (grads.sequence, grads.incarnation);
     check_decoded(trainer, incarnation, grads, max_staleness).map_err(|dropped| Dropped {
         sequence,
@@ -99,7 +103,9 @@ fn check_decoded(
             format!("staleness {staleness} > {max_staleness}"),
         ));
     }
+    let checking = Instant::now();
     check_finite(&grads).map_err(|detail| Dropped::new(DropReason::NonFinite, detail))?;
+    timing::record(Span::Check, checking);
     let step = trainer.apply(&grads).map_err(|err| match err {
         ApplyError::Mismatch(err) => Dropped::new(DropReason::Mismatch, err.to_string()),
         ApplyError::Optimizer(err) => Dropped::new(DropReason::ApplyFailed, err.to_string()),

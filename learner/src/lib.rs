@@ -15,6 +15,7 @@ pub mod runs;
 mod sequences;
 mod service;
 pub mod tensorboard;
+pub mod timing;
 pub mod trainer;
 pub mod validate;
 

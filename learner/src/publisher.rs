@@ -2,6 +2,7 @@
 //! `weights_interval_ms`) or when an actor shows it is on another incarnation's weights, and
 //! kept for the queryable that answers late joiners.
 
+use crate::timing::{self, Span};
 use crate::trainer::Trainer;
 use crate::LearnerError;
 use prost::Message;
@@ -92,8 +93,12 @@ impl WeightsPublisher {
         trainer: &Trainer,
         put: fn(&Session, &str, Vec<u8>) -> Result<(), BusError>,
     ) -> Result<(), LearnerError> {
+        let encoding = Instant::now();
         let bytes = self.encode(trainer);
+        timing::record(Span::Encode, encoding);
+        let putting = Instant::now();
         put(session, &self.key, bytes)?;
+        timing::record(Span::Publish, putting);
         self.published_version = Some(trainer.version());
         self.last_put = Some(Instant::now());
         self.wanted = false;

@@ -163,7 +163,9 @@ impl<'a> Learner<'a> {
             .map_err(|err| zenoh_error("receive", &self.keys.all_grads(), err))?;
         self.anneal();
         if let Some(sample) = sample {
+            let taking = Instant::now();
             self.take_gradients(&sample);
+            crate::timing::record(crate::timing::Span::Update, taking);
         }
         self.weights.publish_if_due(self.session, &self.trainer)?;
         if self.last_status.elapsed()

@@ -1,6 +1,7 @@
 //! The shared network with its RMSProp statistics and counters: everything the agent crate
 //! does for the learner, behind one type owned by the learner's model thread.
 
+use crate::timing::{self, Span};
 use rally_agent::checkpoint::{self, Counters};
 use rally_agent::codec;
 use rally_agent::{
@@ -9,6 +10,7 @@ use rally_agent::{
 };
 use rally_bus::{Gradients, Weights};
 use std::path::Path;
+use std::time::Instant;
 
 /// The learner's network, optimizer and counters.
 pub struct Trainer {
@@ -124,12 +126,16 @@ impl Trainer {
     /// message's model and values is the caller's; a shape mismatch is reported here. Returns
     /// how far the update moved the parameters.
     pub fn apply(&mut self, grads: &Gradients) -> Result<UpdateStep, ApplyError> {
+        let decoding = Instant::now();
         let decoded = codec::decode_gradients(&self.model, grads).map_err(ApplyError::Mismatch)?;
+        timing::record(Span::Decode, decoding);
         self.counters.env_steps += u64::from(grads.env_steps);
+        let stepping = Instant::now();
         let step = self
             .optimizer
             .apply(&mut self.model, &decoded, self.counters.env_steps)
             .map_err(ApplyError::Optimizer)?;
+        timing::record(Span::Optimizer, stepping);
         self.counters.version += 1;
         self.counters.updates += 1;
         Ok(step)

@@ -17,6 +17,10 @@ pub enum What {
     /// Acting (batched over --batch games) and the update over their t_max-step rollouts, one
     /// libtorch thread, per env step.
     Compute(ComputeArgs),
+    /// The real learner against K simulated workers on hosts of W, through a zenoh router,
+    /// and N weights subscribers: updates/s, the learner's time per update, weights delivery,
+    /// staleness (docs/scaling.md).
+    Learner(LearnerArgs),
 }
 
 #[derive(ClapArgs, Debug)]
@@ -38,7 +42,10 @@ pub struct ComputeArgs {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let What::Compute(args) = args.what;
+    let args = match args.what {
+        What::Compute(args) => args,
+        What::Learner(args) => return learner(args),
+    };
     let limit = rally_studies::bench::compute_limit(
         args.encoder,
         args.t_max,
@@ -57,5 +64,94 @@ pub fn run(args: Args) -> Result<()> {
         limit.steps_per_s_per_core() * limit.cores as f64,
         limit.cores
     );
+    Ok(())
+}
+
+#[derive(ClapArgs, Debug)]
+pub struct LearnerArgs {
+    /// Workers (K) of the cases that measure updates/s and staleness, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [2u32, 8, 32])]
+    pub workers: Vec<u32>,
+    /// Workers per simulated host (W; K above W is spread over hosts of W).
+    #[arg(long, default_value_t = 16)]
+    pub workers_per_host: u32,
+    /// Weights subscribers (N) of the delivery cases, comma-separated (none: no such case).
+    #[arg(long, value_delimiter = ',', default_values_t = [1u32, 8, 32, 128])]
+    pub subscribers: Vec<u32>,
+    /// Workers putting gradients during the delivery cases.
+    #[arg(long, default_value_t = 2)]
+    pub subscriber_workers: u32,
+    /// Gradients messages per second per worker (0: as fast as the learner's receipts allow).
+    #[arg(long, default_value_t = 0.0)]
+    pub rate: f64,
+    /// Sum each host's workers' messages into one per round (no, yes, or both: each K twice).
+    #[arg(long, default_value = "no")]
+    pub reduce: String,
+    /// Decisions (env steps) behind one worker's message: E games x t_max (6 x 20 by default).
+    #[arg(long, default_value_t = 120)]
+    pub decisions: u32,
+    #[arg(long, default_value = "mnih")]
+    pub encoder: EncoderKind,
+    /// The learner's weights_interval_ms.
+    #[arg(long, default_value_t = 100)]
+    pub weights_interval_ms: u64,
+    /// Each sender's messages on their way without a receipt (the actors' gradients_in_flight).
+    #[arg(long, default_value_t = 2)]
+    pub in_flight: u64,
+    /// router (everyone connects to a zenoh router) or direct (to the learner).
+    #[arg(long, default_value = "router")]
+    pub topology: rally_scale::Topology,
+    /// Seconds measured per case, after --warmup seconds.
+    #[arg(long, default_value_t = 8.0)]
+    pub seconds: f64,
+    #[arg(long, default_value_t = 3.0)]
+    pub warmup: f64,
+    /// libtorch threads (the learner's optimizer; 0: libtorch's default).
+    #[arg(long, default_value_t = 0)]
+    pub threads: i32,
+    /// The figures as JSON lines, one per case, instead of the tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn learner(args: LearnerArgs) -> Result<()> {
+    use rally_scale::bench::{run_sweep, Sweep};
+    anyhow::ensure!(args.seconds > 0.0, "--seconds must be above 0");
+    let reduce = match args.reduce.as_str() {
+        "no" => vec![false],
+        "yes" => vec![true],
+        "both" => vec![false, true],
+        other => anyhow::bail!("--reduce {other:?}: no, yes or both"),
+    };
+    if args.threads > 0 {
+        tch::set_num_threads(args.threads);
+    }
+    let setup = rally_scale::Setup {
+        model: rally_agent::ModelConfig::new(args.encoder, rally_agent::HeadKind::Discrete),
+        optimizer: rally_agent::RmsPropConfig::default(),
+        warmup: std::time::Duration::from_secs_f64(args.warmup.max(0.0)),
+        window: std::time::Duration::from_secs_f64(args.seconds),
+        decisions_per_message: args.decisions,
+        in_flight: args.in_flight,
+        weights_interval_ms: args.weights_interval_ms,
+    };
+    let cases = Sweep {
+        workers: args.workers,
+        workers_per_host: args.workers_per_host,
+        subscribers: args.subscribers,
+        subscriber_workers: args.subscriber_workers,
+        rate_per_worker: args.rate,
+        reduce,
+    }
+    .cases();
+    let json = args.json;
+    let figures = run_sweep(args.topology, &setup, &cases, |measured| {
+        if json {
+            say!("{}", measured.to_json());
+        }
+    })?;
+    if !json {
+        say!("{}", rally_scale::report::tables(&figures));
+    }
     Ok(())
 }
