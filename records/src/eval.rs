@@ -441,7 +441,12 @@ mod tests {
             summary.table()
         );
         let csv = summary.runs_csv().unwrap();
-        assert!(csv.lines().nth(1).unwrap().ends_with(",3.0"), "{csv}");
+        let total_reward = EVAL_RUNS_HEADER
+            .iter()
+            .position(|&c| c == "total_reward")
+            .unwrap();
+        let first: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+        assert_eq!(first[total_reward], "3.0", "{csv}");
         let dir = tempfile::tempdir().unwrap();
         summary.write(dir.path()).unwrap();
         let back = read_eval_runs(&dir.path().join("runs.csv")).unwrap();
@@ -473,7 +478,7 @@ mod tests {
         assert_eq!(lines[0], EVAL_RUNS_HEADER.join(","));
         assert_eq!(
             lines[1],
-            "0,0.0,12.35,12.35,10,0.33,30.0,30.0,0,stuck,true,0.0,0.0,"
+            "0,0.0,12.35,12.35,10,0.33,30.0,30.0,0,stuck,true,0.0,0.0,,,,,,,"
         );
         assert_eq!(
             read_eval_runs(&dir.path().join("runs.csv")).unwrap().len(),

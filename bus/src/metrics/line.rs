@@ -157,7 +157,13 @@ pub fn dropped_words(dropped: &BTreeMap<String, u64>) -> String {
 pub(super) fn legend_of(table: &[Metric]) -> String {
     let mut shown: Vec<Shown> = table.iter().filter_map(|m| m.shown).collect();
     shown.sort_by_key(|s| (s.line, s.order));
-    let said: Vec<&str> = shown.iter().filter_map(|s| s.legend).collect();
+    // An abbreviation stays on one line with its " = ": the spaces there do not break.
+    const KEEP: char = '\u{a0}';
+    let said: Vec<String> = shown
+        .iter()
+        .filter_map(|s| s.legend)
+        .map(|l| l.replacen(" = ", &format!("{KEEP}={KEEP}"), 1))
+        .collect();
     let mut lines = vec![String::new()];
     for word in said.join("; ").split(' ') {
         let line = lines.last_mut().expect("one line at least");
@@ -170,7 +176,7 @@ pub(super) fn legend_of(table: &[Metric]) -> String {
             line.push_str(word);
         }
     }
-    lines.join("\n")
+    lines.join("\n").replace(KEEP, " ")
 }
 
 /// What the status lines' abbreviations mean, said once (`rally monitor` and `rally train`
