@@ -35,8 +35,9 @@ pub struct RunFigures {
     total_reward: f64,
     /// The last [`LAST_HIT_FRAMES`] frames, newest last.
     recent_frames: VecDeque<FrameNote>,
-    /// The decisions over the last [`LAST_FRAMES`] frames or more, newest last.
+    /// The decisions over the last [`LAST_FRAMES`] frames or more, newest last, and their frames.
     recent_decisions: VecDeque<DecisionNote>,
+    recent_decision_frames: u32,
 }
 
 /// What [`LastSeconds`] needs of a frame.
@@ -97,12 +98,14 @@ impl RunFigures {
             value,
             frames,
         });
+        self.recent_decision_frames += frames;
         // Keep just enough decisions to cover the last LAST_FRAMES frames.
-        while self.recent_decisions.len() > 1 {
-            let covered: u32 = self.recent_decisions.iter().skip(1).map(|d| d.frames).sum();
-            if covered < LAST_FRAMES as u32 {
+        while let Some(oldest) = self.recent_decisions.front() {
+            let without = self.recent_decision_frames - oldest.frames;
+            if without < LAST_FRAMES as u32 {
                 break;
             }
+            self.recent_decision_frames = without;
             self.recent_decisions.pop_front();
         }
     }
