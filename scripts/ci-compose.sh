@@ -6,15 +6,8 @@
 # the image build needs (patchelf; debootstrap for the base image where no registry answers).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! docker info >/dev/null 2>&1; then
-    # In CI (or wherever RALLY_REQUIRE names docker) a missing engine is a failure, not a pass.
-    if [ "${CI:-}" = true ] || [[ ",${RALLY_REQUIRE:-}," == *,docker,* ]]; then
-        echo "ci-compose: FAILED: Docker is required (CI=${CI:-}, RALLY_REQUIRE=${RALLY_REQUIRE:-}) but docker info fails" >&2
-        exit 1
-    fi
-    echo "ci-compose: skipped: no Docker engine here (docker info fails)"
-    exit 0
-fi
+source scripts/docker-lib.sh
+require_docker ci-compose
 missing=()
 command -v patchelf >/dev/null || missing+=(patchelf)
 if ! docker image inspect debian:bookworm-slim >/dev/null 2>&1 && ! command -v debootstrap >/dev/null; then

@@ -6,21 +6,10 @@
 # it fails in CI (CI=true, or RALLY_REQUIRE naming docker) and elsewhere says so and does nothing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! docker info >/dev/null 2>&1; then
-    # In CI (or wherever RALLY_REQUIRE names docker) a missing engine is a failure, not a pass.
-    if [ "${CI:-}" = true ] || [[ ",${RALLY_REQUIRE:-}," == *,docker,* ]]; then
-        echo "ci-swarm: FAILED: Docker is required (CI=${CI:-}, RALLY_REQUIRE=${RALLY_REQUIRE:-}) but docker info fails" >&2
-        exit 1
-    fi
-    echo "ci-swarm: skipped: no Docker engine here (docker info fails)"
-    exit 0
-fi
+source scripts/docker-lib.sh
+require_docker ci-swarm
 image=${RALLY_IMAGE:-rally:latest}
-if ! docker image inspect "$image" >/dev/null 2>&1; then
-    # Run alone (not after ci-compose.sh): build it the way the compose step does.
-    echo "ci-swarm: no image $image; building it from target/debug/rally"
-    RALLY_BINARY=target/debug/rally deploy/build-images.sh "$image"
-fi
+ensure_image ci-swarm "$image"
 # A test killed before its clean-up (a CI timeout) leaves its stack behind: remove those first.
 if [ "$(docker info --format '{{.Swarm.LocalNodeState}}')" = active ]; then
     for stack in $(docker stack ls --format '{{.Name}}' 2>/dev/null | grep '^rallytest' || true); do

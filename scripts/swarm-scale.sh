@@ -14,19 +14,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 replicas=${1:-6}
 say() { echo "swarm-scale: $*"; }
-if ! docker info >/dev/null 2>&1; then
-    if [ "${CI:-}" = true ] || [[ ",${RALLY_REQUIRE:-}," == *,docker,* ]]; then
-        say "FAILED: Docker is required but docker info fails" >&2
-        exit 1
-    fi
-    say "skipped: no Docker engine here (docker info fails)"
-    exit 0
-fi
+source scripts/docker-lib.sh
+require_docker swarm-scale
 image=${RALLY_IMAGE:-rally:latest}
-if ! docker image inspect "$image" >/dev/null 2>&1; then
-    say "no image $image; building it from target/debug/rally"
-    RALLY_BINARY=target/debug/rally deploy/build-images.sh "$image"
-fi
+ensure_image swarm-scale "$image"
 
 stack=rallyscale$$
 work=$(mktemp -d)
