@@ -14,6 +14,9 @@ pub const DEFAULT_ENVS_PER_WORKER: usize = 6;
 /// The most games one worker may drive.
 pub const MAX_ENVS_PER_WORKER: usize = 64;
 
+/// The most worker messages one reduced message may sum.
+pub const MAX_REDUCE_PARTS: u32 = 1024;
+
 /// Where a run starts after a reset.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -88,6 +91,10 @@ pub struct ActorConfig {
     /// `rally_runner::RunnerConfig::augment`); evaluation never augments.
     pub augment: Augment,
     pub grad_dtype: GradDtype,
+    /// Worker messages the host sums into one gradients message (`reducer`; docs/scaling.md):
+    /// the learner applies one update per that many. 1: each worker's message goes out as it
+    /// is.
+    pub reduce_parts: u32,
     /// Seeds the workers' policies and games (worker i uses seed + i).
     pub seed: u64,
     /// Timeout of every game request, ms.
@@ -136,6 +143,7 @@ impl Default for ActorConfig {
             crash_penalty: 0.0,
             augment: Augment::None,
             grad_dtype: GradDtype::default(),
+            reduce_parts: 1,
             seed: 0,
             game_timeout_ms: 10_000,
             action_repeat: 4,

@@ -13,9 +13,11 @@
 //! reconnecting the lost ones, a fresh session per run on a pool of stages), `collector`
 //! drives them into rollouts (publishing each finished run, `run_stats`), the worker computes
 //! one gradient over them (with the `probing` figures) and `sender` puts it on the bus within
-//! the learner's credit. Modules depend one way: `service` -> `worker`, `drain`, `receiver`;
-//! `worker` -> `collector` -> `pool`, `run_stats`; `worker` -> `sender` -> `credit` (-> `link`);
-//! and all of them -> `guard`, `weights`, `counters`, `config` (checked by `validate`).
+//! the learner's credit; with `reduce_parts` above 1 the worker hands it to the host's
+//! `reducer` instead, whose one sender puts a sum of that many messages. Modules depend one
+//! way: `service` -> `worker`, `reducer`, `drain`, `receiver`; `worker` -> `collector` ->
+//! `pool`, `run_stats`; `worker` -> `reducer` -> `sender` -> `credit` (-> `link`); and all of
+//! them -> `guard`, `weights`, `counters`, `config` (checked by `validate`).
 
 mod collector;
 mod config;
@@ -27,6 +29,7 @@ mod link;
 mod pool;
 mod probing;
 mod receiver;
+mod reducer;
 mod run_stats;
 mod sender;
 mod service;

@@ -5,6 +5,8 @@ use crate::config::ActorConfig;
 use crate::counters::{ActorCounters, ActorReport};
 use crate::credit::{self, Receipts};
 use crate::drain::{self, Drained};
+use crate::reducer::HostReducer;
+use crate::sender::GradientSender;
 use crate::validate::check_to_run;
 use crate::weights::LatestWeights;
 use crate::worker::Worker;
@@ -62,6 +64,41 @@ pub fn run(
     let track = config
         .track()
         .map_err(|err| ActorError::Config(err.to_string()))?;
+    // With a reducer the workers' sums go out on worker 0's key, from one sender thread.
+    let reducer = (config.reduce_parts > 1).then(|| {
+        let reducer = Arc::new(HostReducer::new(
+            config.reduce_parts,
+            config.grad_dtype.to_proto(),
+            latest.clone(),
+        ));
+        let sender = GradientSender {
+            actor: config.name.clone(),
+            worker: 0,
+            session: session.clone(),
+            keys: keys.clone(),
+            gradients_in_flight: config.gradients_in_flight,
+            counters: counters.clone(),
+            receipts: receipts.clone(),
+            latest: latest.clone(),
+            window: None,
+            shutdown: shutdown.clone(),
+        };
+        let thread = {
+            let reducer = reducer.clone();
+            std::thread::Builder::new()
+                .name("reducer".into())
+                .spawn(move || reducer.send_sums(sender))
+        };
+        thread.map(|thread| (reducer, thread))
+    });
+    let reducer = match reducer.transpose() {
+        Ok(reducer) => reducer,
+        Err(err) => {
+            return Err(ActorError::Config(format!(
+                "cannot start the reducer's thread: {err}"
+            )))
+        }
+    };
     let mut handles = Vec::with_capacity(config.workers);
     for index in 0..config.workers {
         let worker = Worker {
@@ -87,6 +124,7 @@ pub fn run(
             latest: latest.clone(),
             counters: counters.clone(),
             receipts: receipts.clone(),
+            reducer: reducer.as_ref().map(|(reducer, _)| reducer.clone()),
             shutdown: shutdown.clone(),
         };
         let handle = std::thread::Builder::new()
@@ -102,6 +140,7 @@ pub fn run(
         actor = config.name,
         workers = config.workers,
         envs_per_worker = config.envs_per_worker,
+        reduce_parts = config.reduce_parts,
         device = ?device,
         model = model_cfg.id(),
         "actor started"
@@ -138,6 +177,25 @@ pub fn run(
             worker: index,
             reason: outcome,
         });
+    }
+    if let Some((reducer, thread)) = reducer {
+        // The workers are gone: the last partial sum goes out before the drain counts it.
+        reducer.close();
+        if thread.join().is_err() {
+            first_error.get_or_insert(ActorError::Worker {
+                worker: 0,
+                reason: "the reducer's sender panicked".into(),
+            });
+        }
+        let report = reducer.report();
+        tracing::info!(
+            actor = config.name,
+            "reducer: {} worker messages summed into {} messages; {} for a learner no longer \
+             followed thrown away",
+            report.parts,
+            report.sums,
+            report.discarded
+        );
     }
     if let Some(stuck) = stuck {
         // Nothing drains through a stuck session; the caller opens a fresh one.

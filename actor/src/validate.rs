@@ -1,7 +1,7 @@
 //! The rules an actor's settings meet: [`ActorConfig::validate`] for the `[actor]` section
 //! (checked with the whole run's config), [`check_to_run`] for what the service needs on top.
 
-use crate::config::{ActorConfig, MAX_ENVS_PER_WORKER};
+use crate::config::{ActorConfig, MAX_ENVS_PER_WORKER, MAX_REDUCE_PARTS};
 use crate::ActorError;
 
 /// A value of the `[actor]` section that cannot drive; the message names the key.
@@ -15,6 +15,8 @@ pub enum ActorConfigError {
         "actor.envs_per_worker (--envs-per-worker) must be 1 to {MAX_ENVS_PER_WORKER}, got {0}"
     )]
     EnvsPerWorker(usize),
+    #[error("actor.reduce_parts (--reduce-parts) must be 1 to {MAX_REDUCE_PARTS}, got {0}")]
+    ReduceParts(u32),
     #[error("actor.probe_every_s must be 0 (off) or more seconds, got {0}")]
     ProbeEvery(f64),
     #[error("actor.crash_penalty must be 0 or more (a negative one rewards crashing), got {0}")]
@@ -34,6 +36,9 @@ impl ActorConfig {
         }
         if !(1..=MAX_ENVS_PER_WORKER).contains(&self.envs_per_worker) {
             return Err(ActorConfigError::EnvsPerWorker(self.envs_per_worker));
+        }
+        if !(1..=MAX_REDUCE_PARTS).contains(&self.reduce_parts) {
+            return Err(ActorConfigError::ReduceParts(self.reduce_parts));
         }
         let every = self.probe_every_s;
         if !(every.is_finite() && every >= 0.0) {

@@ -8,6 +8,7 @@ use crate::counters::ActorCounters;
 use crate::credit::Receipts;
 use crate::pool::{pause, GamePool};
 use crate::probing::Probing;
+use crate::reducer::HostReducer;
 use crate::run_stats::RunPublisher;
 use crate::sender::GradientSender;
 use crate::weights::LatestWeights;
@@ -41,7 +42,15 @@ pub struct Worker {
     pub counters: Arc<ActorCounters>,
     /// The learner's receipts for this actor's gradients (the workers' credit to send).
     pub receipts: Arc<Receipts>,
+    /// The host's reducer, when the actor sums its workers' gradients (`reduce_parts` > 1).
+    pub reducer: Option<Arc<HostReducer>>,
     pub shutdown: CancellationToken,
+}
+
+/// Where a worker's gradients go: the bus, or the host's reducer.
+enum Outlet {
+    Bus(GradientSender),
+    Reducer(Arc<HostReducer>),
 }
 
 /// The weights a worker's network holds: which learner incarnation, which version.
@@ -77,7 +86,10 @@ impl Worker {
             self.shutdown.clone(),
         );
         let mut collector = self.collector();
-        let mut sender = self.sender();
+        let mut outlet = match &self.reducer {
+            Some(reducer) => Outlet::Reducer(reducer.clone()),
+            None => Outlet::Bus(self.sender()),
+        };
         let mut probing = Probing::new(self.config.probe_every_s);
         let mut loaded: Option<Loaded> = None;
         while !self.shutdown.is_cancelled() {
@@ -107,7 +119,10 @@ impl Worker {
             if let Some((message, env_steps)) =
                 self.compute(&mut model, &rollouts, base, &mut probing)
             {
-                sender.send(message, env_steps);
+                match &mut outlet {
+                    Outlet::Bus(sender) => sender.send(message, env_steps),
+                    Outlet::Reducer(reducer) => reducer.add(&message, &self.shutdown),
+                }
             }
         }
         pool.close();

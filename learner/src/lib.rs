@@ -36,6 +36,9 @@ pub struct LearnerConfig {
     pub max_staleness: u64,
     /// Weights are published at most this often (ms), when the version changed.
     pub weights_interval_ms: u64,
+    /// The weights' precision on the bus: f32 (what the learner holds), or bf16 (half the
+    /// bytes to every subscriber; actors then act with the weights rounded to bf16).
+    pub weights_dtype: WeightsDtype,
     /// Status (and metrics rows) every this many ms.
     pub status_interval_ms: u64,
     /// A checkpoint every this many minutes when the version moved (0: only on shutdown). A
@@ -70,6 +73,7 @@ impl Default for LearnerConfig {
         LearnerConfig {
             max_staleness: 32,
             weights_interval_ms: 100,
+            weights_dtype: WeightsDtype::F32,
             status_interval_ms: 1000,
             checkpoint_minutes: 1.0,
             keep_checkpoints: 3,
@@ -80,6 +84,24 @@ impl Default for LearnerConfig {
             kl_target: 0.0,
             seed: 0,
             device: DeviceChoice::default(),
+        }
+    }
+}
+
+/// The precision of the weights on the bus.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WeightsDtype {
+    #[default]
+    F32,
+    Bf16,
+}
+
+impl WeightsDtype {
+    pub fn to_proto(self) -> rally_bus::Dtype {
+        match self {
+            WeightsDtype::F32 => rally_bus::Dtype::F32,
+            WeightsDtype::Bf16 => rally_bus::Dtype::Bf16,
         }
     }
 }

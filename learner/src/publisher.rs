@@ -6,7 +6,7 @@ use crate::timing::{self, Span};
 use crate::trainer::Trainer;
 use crate::LearnerError;
 use prost::Message;
-use rally_bus::{put_lossy, put_reliable, unix_ns, BusError, Incarnation, Keys, Session};
+use rally_bus::{put_lossy, put_reliable, unix_ns, BusError, Dtype, Incarnation, Keys, Session};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -17,6 +17,7 @@ pub struct WeightsPublisher {
     key: String,
     incarnation: Incarnation,
     interval: Duration,
+    dtype: Dtype,
     latest: LatestWeights,
     published_version: Option<u64>,
     last_put: Option<Instant>,
@@ -32,12 +33,14 @@ impl WeightsPublisher {
         keys: &Keys,
         incarnation: Incarnation,
         interval: Duration,
+        dtype: Dtype,
         trainer: &Trainer,
     ) -> WeightsPublisher {
         let publisher = WeightsPublisher {
             key: keys.weights(),
             incarnation,
             interval,
+            dtype,
             latest: Arc::default(),
             published_version: None,
             last_put: None,
@@ -107,7 +110,7 @@ impl WeightsPublisher {
 
     /// Encodes the weights stamped with the incarnation and the time, into the slot too.
     fn encode(&self, trainer: &Trainer) -> Vec<u8> {
-        let mut weights = trainer.weights();
+        let mut weights = trainer.weights(self.dtype);
         self.incarnation.stamp(&mut weights);
         weights.published_unix_ns = unix_ns();
         let bytes = weights.encode_to_vec();

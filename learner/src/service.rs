@@ -119,7 +119,13 @@ impl<'a> Learner<'a> {
     ) -> Result<Learner<'a>, LearnerError> {
         let incarnation = Incarnation::draw();
         let weights_interval = Duration::from_millis(config.weights_interval_ms);
-        let weights = WeightsPublisher::new(keys, incarnation, weights_interval, &trainer);
+        let weights = WeightsPublisher::new(
+            keys,
+            incarnation,
+            weights_interval,
+            config.weights_dtype.to_proto(),
+            &trainer,
+        );
         let listeners = Listeners::declare(session, keys, config, incarnation, weights.latest())?;
         let records = Records::open(run_dir)?;
         tracing::info!(

@@ -141,13 +141,13 @@ impl Trainer {
         Ok(step)
     }
 
-    /// The current parameters as a bus message (f32: actors need them exactly).
-    pub fn weights(&self) -> Weights {
+    /// The current parameters as a bus message, in `dtype`.
+    pub fn weights(&self, dtype: Dtype) -> Weights {
         codec::encode_weights(
             &self.model,
             self.counters.version,
             self.counters.env_steps,
-            Dtype::F32,
+            dtype,
         )
     }
 

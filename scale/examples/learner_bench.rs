@@ -3,6 +3,7 @@
 //! REDUCE SECONDS`, e.g. `router 2,8,32 1,8,32,128 no 8`. The defaults are the command's.
 
 use rally_agent::{EncoderKind, HeadKind, ModelConfig, RmsPropConfig};
+use rally_learner::WeightsDtype;
 use rally_scale::bench::{run_sweep, Setup, Sweep};
 use std::time::Duration;
 
@@ -31,6 +32,7 @@ fn main() {
         decisions_per_message: 120,
         in_flight: 2,
         weights_interval_ms: 100,
+        weights_dtype: WeightsDtype::F32,
     };
     let cases = Sweep {
         workers: list(args.get(1), &[2, 8, 32]),

@@ -10,7 +10,7 @@ use rally_agent::{ModelConfig, RmsPropConfig};
 use rally_bus::zenoh::Wait;
 use rally_bus::{Keys, Session, Status};
 use rally_learner::timing::{self, Timings};
-use rally_learner::LearnerConfig;
+use rally_learner::{LearnerConfig, WeightsDtype};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -28,6 +28,7 @@ pub struct Setup {
     pub decisions_per_message: u32,
     pub in_flight: u64,
     pub weights_interval_ms: u64,
+    pub weights_dtype: WeightsDtype,
 }
 
 /// One case.
@@ -177,6 +178,7 @@ fn start_learner(
     let dir = tempfile::tempdir().map_err(|err| ScaleError::Setup(format!("temp dir: {err}")))?;
     let config = LearnerConfig {
         weights_interval_ms: setup.weights_interval_ms,
+        weights_dtype: setup.weights_dtype,
         status_interval_ms: 500,
         checkpoint_minutes: 0.0,
         keep_checkpoints: 1,

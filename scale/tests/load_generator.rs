@@ -3,6 +3,7 @@
 //! and the figures must come out.
 
 use rally_agent::{EncoderKind, HeadKind, ModelConfig, RmsPropConfig};
+use rally_learner::WeightsDtype;
 use rally_scale::bench::{run_case, Case, Setup};
 use rally_scale::topology::{Bus, Topology};
 use std::time::Duration;
@@ -19,6 +20,7 @@ fn setup() -> Setup {
         decisions_per_message: 120,
         in_flight: 2,
         weights_interval_ms: 100,
+        weights_dtype: WeightsDtype::F32,
     }
 }
 

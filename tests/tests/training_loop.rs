@@ -58,6 +58,7 @@ fn start_learner(
     name: &str,
     run: &str,
     run_dir: &Path,
+    extra: &[&str],
 ) -> Service {
     let listen = cluster
         .endpoint
@@ -76,6 +77,7 @@ fn start_learner(
         "0.02",
     ];
     args.extend(MODEL);
+    args.extend(extra);
     let mut learner = Service::start(name, log_dir, &args);
     if cluster.endpoint.get().is_none() {
         let endpoint = learner.bus_endpoint("tcp");
@@ -84,7 +86,13 @@ fn start_learner(
     learner
 }
 
-fn start_actor(cluster: &Cluster, log_dir: &Path, run: &str, workers: usize) -> Service {
+fn start_actor(
+    cluster: &Cluster,
+    log_dir: &Path,
+    run: &str,
+    workers: usize,
+    extra: &[&str],
+) -> Service {
     let workers = workers.to_string();
     let mut args = vec![
         "actor",
@@ -105,6 +113,7 @@ fn start_actor(cluster: &Cluster, log_dir: &Path, run: &str, workers: usize) -> 
         args.extend(["--game", game.as_str()]);
     }
     args.extend(MODEL);
+    args.extend(extra);
     Service::start("actor", log_dir, &args)
 }
 
@@ -125,6 +134,36 @@ fn next_status(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Option<Value> {
 
 fn count(status: &Value, section: &str, key: &str) -> u64 {
     status[section][key].as_u64().unwrap_or(0)
+}
+
+/// Stops the actor "e2e", which leaves once the learner's status counts its last gradients,
+/// and checks that the learner heard every message it sent, on `keys` gradients keys, none
+/// missing. Returns what the actor printed.
+fn stop_and_count_every_message(
+    actor: &mut Service,
+    status: &Subscriber<FifoChannelHandler<Sample>>,
+    keys: usize,
+) -> String {
+    actor.stop(Duration::from_secs(20));
+    let said = actor.output();
+    let sent = gradients_sent(&said).unwrap_or_else(|| panic!("no totals from the actor:\n{said}"));
+    assert!(said.contains("(all counted by the learner)"), "{said}");
+    let counted = wait_for("the actor's last gradients counted", PATIENCE, || {
+        next_status(status).filter(|s| sequences_of_actor(s, "e2e").last_sum >= sent)
+    });
+    let received = sequences_of_actor(&counted, "e2e");
+    assert_eq!(
+        (
+            received.workers,
+            received.first,
+            received.last_sum,
+            received.missing
+        ),
+        (keys, 1, sent, 0),
+        "{counted}"
+    );
+    assert_eq!(counted["gradients_missing"], 0, "{counted}");
+    said
 }
 
 /// The learner's learning diagnostics of a short run: in metrics.csv, finite and in range, and
@@ -240,8 +279,8 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     let logs = dir.path();
     let run_dir = dir.path().join("run");
     let cluster = start_games(logs, 2);
-    let mut learner = start_learner(&cluster, logs, "learner", "loop", &run_dir);
-    let mut actor = start_actor(&cluster, logs, "loop", 2);
+    let mut learner = start_learner(&cluster, logs, "learner", "loop", &run_dir, &[]);
+    let mut actor = start_actor(&cluster, logs, "loop", 2, &[]);
 
     let session = zenoh_session(cluster.endpoint());
     let status = subscribe(&session, "rally/loop/status");
@@ -299,26 +338,7 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     );
 
     // Stop the actor first so that nothing changes the weights after the learner's last word.
-    // It leaves once the learner's status counts its last gradients: none lost on the way.
-    actor.stop(Duration::from_secs(20));
-    let said = actor.output();
-    let sent = gradients_sent(&said).unwrap_or_else(|| panic!("no totals from the actor:\n{said}"));
-    assert!(said.contains("(all counted by the learner)"), "{said}");
-    let counted = wait_for("the actor's last gradients counted", PATIENCE, || {
-        next_status(&status).filter(|s| sequences_of_actor(s, "e2e").last_sum >= sent)
-    });
-    let received = sequences_of_actor(&counted, "e2e");
-    assert_eq!(
-        (
-            received.workers,
-            received.first,
-            received.last_sum,
-            received.missing
-        ),
-        (2, 1, sent, 0),
-        "{counted}"
-    );
-    assert_eq!(counted["gradients_missing"], 0, "{counted}");
+    stop_and_count_every_message(&mut actor, &status, 2);
     // Whatever was pushed while training goes; what comes after the stop is the last word.
     while let Ok(Some(_)) = weights.try_recv() {}
     learner.stop(Duration::from_secs(20));
@@ -329,7 +349,7 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
 
     learning_diagnostics_are_written_and_finite(&run_dir);
 
-    let _resumed = start_learner(&cluster, logs, "learner-resumed", "loop", &run_dir);
+    let _resumed = start_learner(&cluster, logs, "learner-resumed", "loop", &run_dir, &[]);
     let after = wait_for("the resumed learner's weights", PATIENCE, || {
         query_weights(&session, "loop")
     });
@@ -342,13 +362,75 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     );
 }
 
+/// The scaling set-up (docs/scaling.md): with `--reduce-parts 3` the actor's two workers send
+/// nothing themselves: the host's reducer puts sums of three of their messages on worker 0's
+/// key, the learner applies one update per sum, and on shutdown the last partial sum is
+/// counted like any message. The learner's weights go out in bf16, and the actor acts on them.
+#[test]
+fn an_actor_that_reduces_sends_one_sum_per_three_worker_messages() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path();
+    let config = dir.path().join("bf16.toml");
+    std::fs::write(&config, "[learner]\nweights_dtype = \"bf16\"\n").unwrap();
+    let cluster = start_games(logs, 2);
+    let bf16 = ["--config", config.to_str().unwrap()];
+    let _learner = start_learner(
+        &cluster,
+        logs,
+        "learner",
+        "sum",
+        &dir.path().join("run"),
+        &bf16,
+    );
+    let mut actor = start_actor(&cluster, logs, "sum", 2, &["--reduce-parts", "3"]);
+
+    let session = zenoh_session(cluster.endpoint());
+    let status = subscribe(&session, "rally/sum/status");
+    let weights = wait_for("the learner's weights", PATIENCE, || {
+        query_weights(&session, "sum")
+    });
+    assert!(
+        weights
+            .tensors
+            .iter()
+            .all(|t| t.dtype == Dtype::Bf16 as i32),
+        "weights not in bf16"
+    );
+    let trained = wait_for("sums applied", PATIENCE, || {
+        next_status(&status).filter(|s| count(s, "applied_by_worker", "e2e/0") >= 4)
+    });
+    assert_eq!(
+        count(&trained, "applied_by_worker", "e2e/1"),
+        0,
+        "{trained}"
+    );
+    // A worker's message covers 6 games x 20 decisions; a sum of three, three times that.
+    let steps = trained["env_steps"].as_u64().unwrap();
+    let applied = trained["updates_applied"].as_u64().unwrap();
+    assert!(
+        steps > 2 * 120 * applied,
+        "{steps} env steps in {applied} updates: {trained}"
+    );
+
+    // One key (worker 0's) carries every sum.
+    let said = stop_and_count_every_message(&mut actor, &status, 1);
+    assert!(said.contains("reducer: "), "{said}");
+}
+
 #[test]
 fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let logs = dir.path();
     let cluster = start_games(logs, 1);
-    let _learner = start_learner(&cluster, logs, "learner", "bad", &dir.path().join("run"));
-    let _actor = start_actor(&cluster, logs, "bad", 1);
+    let _learner = start_learner(
+        &cluster,
+        logs,
+        "learner",
+        "bad",
+        &dir.path().join("run"),
+        &[],
+    );
+    let _actor = start_actor(&cluster, logs, "bad", 1, &[]);
 
     let session = zenoh_session(cluster.endpoint());
     let status = subscribe(&session, "rally/bad/status");

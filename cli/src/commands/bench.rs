@@ -95,6 +95,9 @@ pub struct LearnerArgs {
     /// The learner's weights_interval_ms.
     #[arg(long, default_value_t = 100)]
     pub weights_interval_ms: u64,
+    /// The learner's weights_dtype: f32 or bf16.
+    #[arg(long, default_value = "f32", value_parser = crate::commands::values::serde_name::<rally_learner::WeightsDtype>)]
+    pub weights_dtype: rally_learner::WeightsDtype,
     /// Each sender's messages on their way without a receipt (the actors' gradients_in_flight).
     #[arg(long, default_value_t = 2)]
     pub in_flight: u64,
@@ -134,6 +137,7 @@ fn learner(args: LearnerArgs) -> Result<()> {
         decisions_per_message: args.decisions,
         in_flight: args.in_flight,
         weights_interval_ms: args.weights_interval_ms,
+        weights_dtype: args.weights_dtype,
     };
     let cases = Sweep {
         workers: args.workers,

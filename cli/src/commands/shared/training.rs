@@ -69,6 +69,10 @@ pub struct TrainingArgs {
     /// Games each actor worker drives (one batched forward pass for all per decision).
     #[arg(long, value_name = "GAMES", value_parser = at_least_one, allow_negative_numbers = true)]
     pub envs_per_worker: Option<usize>,
+    /// Worker messages each actor sums into one gradients message (1: each sent as it is);
+    /// the learner applies one update per sum.
+    #[arg(long, value_name = "MESSAGES", value_parser = at_least_one_u32, allow_negative_numbers = true)]
+    pub reduce_parts: Option<u32>,
     /// Where the networks run: auto (CUDA when libtorch sees it), cpu or cuda.
     #[arg(long)]
     pub device: Option<DeviceChoice>,
@@ -90,6 +94,7 @@ impl TrainingArgs {
             .set("actor.action_repeat", self.action_repeat)
             .set_all(&["actor.seed", "learner.seed"], self.seed)
             .set("actor.envs_per_worker", self.envs_per_worker)
+            .set("actor.reduce_parts", self.reduce_parts)
             .set_all(&["actor.device", "learner.device"], self.device)
             .set("actor.repeat_on", self.repeat_on);
     }
