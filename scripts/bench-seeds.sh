@@ -31,22 +31,18 @@ stamp="$(date -u +%Y%m%d-%H%M%S)"
 out="runs/${PREFIX:-bench-seeds}-$stamp"
 mkdir -p "$out"
 folders=()
+source scripts/variants-lib.sh
 # Seed by seed, every variant in turn: a machine whose speed drifts over the hour then slows
 # every variant alike.
-for seed in ${SEEDS:-0 1 2}; do
-    for variant in ${VARIANTS:-defaults}; do
-        vname="${variant%%:*}"
-        flags=()
-        if [[ "$variant" == *:* ]]; then
-            IFS=',' read -r -a flags <<< "${variant#*:}"
-        fi
-        name="$(basename "$out")-$vname-seed$seed"
-        echo "== $vname seed $seed: $name (${flags[*]:-no flags})"
-        NAME="$name" scripts/bench-learning.sh "$minutes" --seed "$seed" "${flags[@]}" "$@" \
-            2> "$out/$name.log" | tee "$out/$name.txt" | grep -E 'untrained:|final:|ratio|training:'
-        folders+=("runs/$name")
-    done
-done
+train_and_evaluate() {
+    local name="$1" seed="$2"
+    shift 2
+    NAME="$name" scripts/bench-learning.sh "$minutes" --seed "$seed" "$@" "${extra[@]}" \
+        2> "$out/$name.log" | tee "$out/$name.txt" | grep -E 'untrained:|final:|ratio|training:'
+    folders+=("runs/$name")
+}
+extra=("$@")
+for_each_run "$out" train_and_evaluate
 "$RALLY_BIN" plot "${folders[@]}" --out "$out" > /dev/null
 scripts/seeds-summary.py "$minutes" "$out" "${folders[@]}"
 echo "pictures and summary in $out"

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Variants compared at equal env steps over seeds, every run at once (not a CI test). For each
 # seed of $SEEDS (0 1 2) and each variant of $VARIANTS (NAME or NAME:FLAGS, FLAGS
-# comma-separated, as in bench-seeds.sh), `rally train --steps STEPS --seed S` with the
+# comma-separated: scripts/variants-lib.sh), `rally train --steps STEPS --seed S` with the
 # variant's flags; all runs start together, so every variant shares the machine alike and a
 # variant that is slower in wall time still gets its STEPS. Then each run's final checkpoint is
 # evaluated on every stage with `rally eval --which newest --track all` (EVAL_RUNS 20 runs per
@@ -28,21 +28,17 @@ out="runs/${PREFIX:-seeds-at-steps}-$stamp"
 mkdir -p "$out"
 names=()
 pids=()
-for seed in ${SEEDS:-0 1 2}; do
-    for variant in ${VARIANTS:-defaults}; do
-        vname="${variant%%:*}"
-        flags=()
-        if [[ "$variant" == *:* ]]; then
-            IFS=',' read -r -a flags <<< "${variant#*:}"
-        fi
-        name="$(basename "$out")-$vname-seed$seed"
-        echo "== $vname seed $seed: $name (${flags[*]:-no flags})"
-        "$RALLY_BIN" train --steps "$steps" --seed "$seed" --name "$name" --no-progress \
-            "${flags[@]}" "$@" > "$out/$name.log" 2>&1 &
-        pids+=($!)
-        names+=("$name")
-    done
-done
+source scripts/variants-lib.sh
+start_training() {
+    local name="$1" seed="$2"
+    shift 2
+    "$RALLY_BIN" train --steps "$steps" --seed "$seed" --name "$name" --no-progress \
+        "$@" "${extra[@]}" > "$out/$name.log" 2>&1 &
+    pids+=($!)
+    names+=("$name")
+}
+extra=("$@")
+for_each_run "$out" start_training
 failed=0
 for pid in "${pids[@]}"; do
     wait "$pid" || failed=1
