@@ -367,43 +367,15 @@ fn fused_step(
         )
     };
     let (a, b, lr, eps) = (alpha as f32, (1.0 - alpha) as f32, lr as f32, eps as f32);
-    let step = |p: &mut f32, m: &mut f32, g: f32| {
+    let mut sum_sq = 0.0f64;
+    for ((p, m), &g) in p.iter_mut().zip(ms.iter_mut()).zip(g) {
         *m = a * *m + b * g * g;
         let u = g / (*m + eps).sqrt();
         *p -= lr * u;
-        u * u
-    };
-    let mut sum_sq = 0.0f64;
-    for ((p, m), g) in p
-        .chunks_mut(BLOCK)
-        .zip(ms.chunks_mut(BLOCK))
-        .zip(g.chunks(BLOCK))
-    {
-        let mut lanes = [0.0f32; LANES];
-        let (mut ps, mut mc, mut gc) = (
-            p.chunks_exact_mut(LANES),
-            m.chunks_exact_mut(LANES),
-            g.chunks_exact(LANES),
-        );
-        for ((p, m), g) in (&mut ps).zip(&mut mc).zip(&mut gc) {
-            for (((l, p), m), &g) in lanes.iter_mut().zip(p).zip(m).zip(g) {
-                *l += step(p, m, g);
-            }
-        }
-        let rest = ps.into_remainder().iter_mut().zip(mc.into_remainder());
-        for ((p, m), &g) in rest.zip(gc.remainder()) {
-            lanes[0] += step(p, m, g);
-        }
-        sum_sq += lanes.iter().map(|&l| f64::from(l)).sum::<f64>();
+        sum_sq += f64::from(u * u);
     }
     Some(sum_sq)
 }
-
-/// The one-pass step works on LANES elements side by side (independent sums the compiler turns
-/// into vector instructions; one running f64 sum would serialise the loop on its additions),
-/// and adds the lanes into the f64 total every BLOCK elements (f32 sums stay short).
-const LANES: usize = 8;
-const BLOCK: usize = 512;
 
 /// [`tensor_descend`] in one pass; false (nothing done) when a tensor is not [`fused`].
 fn fused_descend(p: &Tensor, ms: &Tensor, g: &Tensor, lr: f64, eps: f64) -> bool {
