@@ -5,7 +5,7 @@ use crate::timing::{self, Span};
 use crate::trainer::{ApplyError, Trainer};
 use crate::validate::{check_finite, DropReason};
 use prost::Message;
-use rally_agent::UpdateStep;
+use rally_agent::{CodecError, UpdateStep};
 use rally_bus::{Gradients, Incarnation};
 use std::time::Instant;
 
@@ -107,6 +107,9 @@ fn check_decoded(
     check_finite(&grads).map_err(|detail| Dropped::new(DropReason::NonFinite, detail))?;
     timing::record(Span::Check, checking);
     let step = trainer.apply(&grads).map_err(|err| match err {
+        ApplyError::Mismatch(err @ CodecError::NonFinite { .. }) => {
+            Dropped::new(DropReason::NonFinite, err.to_string())
+        }
         ApplyError::Mismatch(err) => Dropped::new(DropReason::Mismatch, err.to_string()),
         ApplyError::Optimizer(err) => Dropped::new(DropReason::ApplyFailed, err.to_string()),
     })?;
@@ -182,5 +185,41 @@ mod tests {
         let dropped = check_and_apply(&mut trainer, me, b"\xff\xff not protobuf", 32).unwrap_err();
         assert_eq!(dropped.reason, DropReason::Malformed);
         assert_eq!(trainer.version(), 1);
+    }
+
+    /// One NaN or infinity in any tensor, f32 or bf16, drops the message as `non_finite` and
+    /// leaves the weights as they were.
+    #[test]
+    fn a_non_finite_value_in_a_tensor_is_dropped_before_the_optimizer() {
+        let model = small();
+        let mut trainer =
+            Trainer::new(&model, &RmsPropConfig::default(), tch::Device::Cpu).unwrap();
+        let me = Incarnation::draw();
+        let before = trainer.weights(rally_bus::Dtype::F32);
+        for (dtype, bad) in [
+            (rally_bus::Dtype::F32, f32::NAN),
+            (rally_bus::Dtype::F32, f32::NEG_INFINITY),
+            (rally_bus::Dtype::Bf16, f32::INFINITY),
+        ] {
+            let mut grads = Gradients::decode(zero_grads(&model, me.id, 0).as_slice()).unwrap();
+            let last = grads.tensors.last_mut().unwrap();
+            last.data = codec::encode_values(&vec![0.0; last.data.len() / 4], dtype);
+            last.dtype = dtype as i32;
+            let width = if dtype == rally_bus::Dtype::Bf16 {
+                2
+            } else {
+                4
+            };
+            let at = last.data.len() - width;
+            last.data[at..].copy_from_slice(&codec::encode_values(&[bad], dtype));
+            let dropped =
+                check_and_apply(&mut trainer, me, &grads.encode_to_vec(), 32).unwrap_err();
+            assert_eq!(dropped.reason, DropReason::NonFinite, "{dtype:?} {bad}");
+        }
+        assert_eq!(trainer.version(), 0);
+        assert_eq!(
+            trainer.weights(rally_bus::Dtype::F32).tensors,
+            before.tensors
+        );
     }
 }

@@ -10,7 +10,7 @@ use std::time::Instant;
 pub enum Span {
     /// Protobuf decode of a gradients message, then its wire tensors to libtorch tensors.
     Decode,
-    /// The finite-values check of a decoded message.
+    /// The check of a message's loss terms and learning sums (its tensors are checked in Decode).
     Check,
     /// RMSProp over the parameters.
     Optimizer,

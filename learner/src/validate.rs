@@ -1,6 +1,6 @@
 //! Why a gradient message is refused, counted and logged without stopping the learner.
 
-use rally_bus::{Dtype, Gradients};
+use rally_bus::Gradients;
 
 /// The reasons a gradient message is dropped instead of applied.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -47,8 +47,10 @@ impl rally_bus::DropReason for DropReason {
     }
 }
 
-/// Refuses a message carrying any non-finite value, before it reaches the optimizer: one NaN
-/// applied would poison the shared weights for every actor.
+/// Refuses a message whose loss terms or learning sums are not finite. Its tensors' values are
+/// checked once, by the codec as it decodes them (`CodecError::NonFinite`, dropped as
+/// `non_finite` too), before anything reaches the optimizer: one NaN applied would poison the
+/// shared weights for every actor.
 pub fn check_finite(grads: &Gradients) -> Result<(), String> {
     for (what, value) in [
         ("policy_loss", grads.policy_loss),
@@ -82,79 +84,29 @@ pub fn check_finite(grads: &Gradients) -> Result<(), String> {
             }
         }
     }
-    for tensor in &grads.tensors {
-        let finite = match tensor.dtype() {
-            Dtype::F32 => tensor
-                .data
-                .chunks_exact(4)
-                .all(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) & 0x7f80_0000 != 0x7f80_0000),
-            Dtype::Bf16 => tensor
-                .data
-                .chunks_exact(2)
-                .all(|b| u16::from_le_bytes([b[0], b[1]]) & 0x7f80 != 0x7f80),
-            // Left to the codec, which refuses unknown dtypes as a mismatch.
-            Dtype::Unspecified => true,
-        };
-        if !finite {
-            return Err(format!("tensor {} holds NaN or infinity", tensor.name));
-        }
-    }
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rally_bus::Tensor;
 
-    fn grads_with(dtype: Dtype, data: Vec<u8>) -> Gradients {
-        Gradients {
-            tensors: vec![Tensor {
-                name: "w".into(),
-                shape: vec![2],
-                dtype: dtype as i32,
-                data,
-            }],
+    #[test]
+    fn non_finite_losses_and_learning_sums_are_refused() {
+        assert!(check_finite(&Gradients::default()).is_ok());
+        let loss = Gradients {
+            entropy: f32::NAN,
             ..Default::default()
-        }
-    }
-
-    #[test]
-    fn finite_values_pass() {
-        let f32s: Vec<u8> = [1.5f32, -0.0]
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
-        assert!(check_finite(&grads_with(Dtype::F32, f32s)).is_ok());
-        // bf16 1.0 = 0x3f80, -2.0 = 0xc000.
-        let bf16s = [0x80, 0x3f, 0x00, 0xc0].to_vec();
-        assert!(check_finite(&grads_with(Dtype::Bf16, bf16s)).is_ok());
-    }
-
-    #[test]
-    fn nan_and_infinity_are_refused_in_both_dtypes() {
-        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
-            let f32s: Vec<u8> = [0.5f32, bad].iter().flat_map(|v| v.to_le_bytes()).collect();
-            assert!(
-                check_finite(&grads_with(Dtype::F32, f32s)).is_err(),
-                "{bad}"
-            );
-            let bf16 = ((bad.to_bits() >> 16) as u16).to_le_bytes();
-            let bf16s = [0x80, 0x3f, bf16[0], bf16[1]].to_vec();
-            assert!(
-                check_finite(&grads_with(Dtype::Bf16, bf16s)).is_err(),
-                "{bad}"
-            );
-        }
-        let mut loss = grads_with(Dtype::F32, vec![0; 8]);
-        loss.entropy = f32::NAN;
+        };
         assert!(check_finite(&loss).is_err());
-        let mut stats = grads_with(Dtype::F32, vec![0; 8]);
-        stats.learning = Some(rally_bus::LearningStats {
-            steps: 5,
-            return_sq_sum: f64::INFINITY,
+        let stats = Gradients {
+            learning: Some(rally_bus::LearningStats {
+                steps: 5,
+                return_sq_sum: f64::INFINITY,
+                ..Default::default()
+            }),
             ..Default::default()
-        });
+        };
         let msg = check_finite(&stats).unwrap_err();
         assert!(msg.contains("learning.return_sq_sum"), "{msg}");
     }
