@@ -94,9 +94,10 @@ pub fn run(
     let reducer = match reducer.transpose() {
         Ok(reducer) => reducer,
         Err(err) => {
-            return Err(ActorError::Config(format!(
-                "cannot start the reducer's thread: {err}"
-            )))
+            return Err(ActorError::Worker {
+                worker: 0,
+                reason: format!("cannot start the reducer's thread: {err}"),
+            })
         }
     };
     let mut handles = Vec::with_capacity(config.workers);
