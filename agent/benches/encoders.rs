@@ -1,7 +1,8 @@
 //! The compute limit of one core: both encoders (discrete head) on the CPU with one libtorch
 //! thread, for one step of acting (forward, batch 1, with sampling) and one 5-step A3C update
 //! (forward over 5 frames, the bootstrap frame, backward, gradient copies and clipping); then the
-//! codecs and RMSProp on the full parameter set, which sit on the same hot path; and a worker's
+//! codecs and RMSProp on the full parameter set (from f32 tensors, and as the learner runs it:
+//! a bf16 message checked, then RMSProp reading its values), which sit on the same hot path; and a worker's
 //! probe (one measurement of 6 x 20 steps) beside one update over the same 6 x 20 steps.
 //!
 //! Each benchmark runs twice: with the wall clock (`wall/...`) and with the calling thread's CPU
@@ -16,7 +17,8 @@ use rally_agent::a3c::{
     compute_batch_gradients, compute_gradients, A3cConfig, Rollout, RolloutStep,
 };
 use rally_agent::codec::{
-    decode_gradients, encode_gradients, encode_weights, load_weights, GradientsMeta,
+    check_gradients, decode_gradients, encode_gradients, encode_weights, load_weights,
+    GradientsMeta,
 };
 use rally_agent::model::{ActorCritic, EncoderKind, HeadKind, ModelConfig, PolicyInput, Sampling};
 use rally_agent::optim::{RmsProp, RmsPropConfig};
@@ -130,6 +132,15 @@ fn codecs<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
         );
         g.bench_function(BenchmarkId::new("rmsprop_apply", encoder.name()), |b| {
             b.iter(|| opt.apply(&mut model, &grads, 0).unwrap())
+        });
+        // The learner's path: the message checked, RMSProp reading its bf16 values.
+        let msg = encode_gradients(&grads, Dtype::Bf16, &meta);
+        let tag = format!("{}/bf16", encoder.name());
+        g.bench_function(BenchmarkId::new("check_and_rmsprop", &tag), |b| {
+            b.iter(|| {
+                let checked = check_gradients(&model, &msg).unwrap();
+                opt.apply_checked(&mut model, &checked, 0).unwrap()
+            })
         });
     }
     g.finish();

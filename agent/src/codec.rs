@@ -132,16 +132,8 @@ fn check_data(t: &bus::Tensor, numel: usize) -> Result<usize, CodecError> {
 /// Decodes one tensor's data into f32 values (no finiteness check).
 pub fn decode_values(t: &bus::Tensor, numel: usize) -> Result<Vec<f32>, CodecError> {
     match Dtype::try_from(t.dtype) {
-        Ok(Dtype::F32) if t.data.len() == 4 * numel => Ok(t
-            .data
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect()),
-        Ok(Dtype::Bf16) if t.data.len() == 2 * numel => Ok(t
-            .data
-            .chunks_exact(2)
-            .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
-            .collect()),
+        Ok(Dtype::F32) if t.data.len() == 4 * numel => Ok(f32_values(&t.data).collect()),
+        Ok(Dtype::Bf16) if t.data.len() == 2 * numel => Ok(bf16_values(&t.data).collect()),
         _ => Err(CodecError::Dtype {
             name: t.name.clone(),
             dtype: t.dtype,
@@ -149,16 +141,12 @@ pub fn decode_values(t: &bus::Tensor, numel: usize) -> Result<Vec<f32>, CodecErr
     }
 }
 
-/// Writes one checked tensor's values into `dst` (as many values as the tensor has).
-fn write_values(t: &bus::Tensor, width: usize, dst: &mut [f32]) {
+/// One checked tensor's values, as they lie in its message.
+fn wire(t: &bus::Tensor, width: usize) -> WireValues<'_> {
     if width == 4 {
-        for (o, b) in dst.iter_mut().zip(t.data.chunks_exact(4)) {
-            *o = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        }
+        WireValues::F32(&t.data)
     } else {
-        for (o, b) in dst.iter_mut().zip(t.data.chunks_exact(2)) {
-            *o = f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16);
-        }
+        WireValues::Bf16(&t.data)
     }
 }
 
@@ -168,21 +156,10 @@ fn write_values(t: &bus::Tensor, width: usize, dst: &mut [f32]) {
 /// while the slice lives, and no autograd graph may depend on its old values.
 // A tensor handle is a shared reference to mutable storage, hence &Tensor -> &mut [f32].
 #[allow(clippy::mut_from_ref)]
-unsafe fn cpu_f32_mut(t: &Tensor) -> Option<&mut [f32]> {
+pub(crate) unsafe fn cpu_f32_mut(t: &Tensor) -> Option<&mut [f32]> {
     let ok = t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous();
     (ok && t.numel() > 0)
         .then(|| std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel()))
-}
-
-/// One checked tensor as a new f32 tensor of `shape` on `device`.
-fn to_tensor(t: &bus::Tensor, width: usize, shape: &[i64], device: Device) -> Tensor {
-    let out = Tensor::empty(shape, (Kind::Float, Device::Cpu));
-    // SAFETY: `out` is new, contiguous, f32, on the CPU, and only written here.
-    match unsafe { cpu_f32_mut(&out) } {
-        Some(dst) => write_values(t, width, dst),
-        None => return out.to_device(device), // no elements
-    }
-    out.to_device(device)
 }
 
 /// Checks `tensors` against the model's parameters; returns each parameter's message tensor and
@@ -267,10 +244,10 @@ pub fn load_weights(model: &mut ActorCritic, weights: &bus::Weights) -> Result<(
             // SAFETY: the model is borrowed mutably (nobody else uses its parameters) and has no
             // live graph; acting copies of a model only ever run under no_grad.
             match unsafe { cpu_f32_mut(p) } {
-                Some(dst) => write_values(t, width, dst),
+                Some(dst) => wire(t, width).write(dst),
                 _ => {
                     p.shallow_clone()
-                        .copy_(&to_tensor(t, width, &p.size(), Device::Cpu));
+                        .copy_(&wire(t, width).to_tensor(&p.size(), Device::Cpu));
                 }
             }
         }
@@ -322,21 +299,128 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
     }
 }
 
+/// A gradients message checked against a model (model id, names, shapes, dtypes, data sizes,
+/// finite values), its values still in the message's bytes: the learner's optimizer reads them
+/// from there in one pass ([`crate::RmsProp::apply_checked`]) instead of decoding into tensors
+/// first.
+pub struct CheckedGradients<'a> {
+    /// The message's tensor for each parameter, in the model's order, with its element width.
+    tensors: Vec<(&'a bus::Tensor, usize)>,
+}
+
+/// The values of one checked tensor, as they lie in the message.
+#[derive(Clone, Copy)]
+pub enum WireValues<'a> {
+    /// Little-endian f32.
+    F32(&'a [u8]),
+    /// Little-endian bf16 (the top half of an f32).
+    Bf16(&'a [u8]),
+}
+
+/// Little-endian f32 bytes as values.
+pub fn f32_values(data: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    data.chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+}
+
+/// Little-endian bf16 bytes as f32 values (widened exactly).
+pub fn bf16_values(data: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    data.chunks_exact(2)
+        .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
+}
+
+impl WireValues<'_> {
+    /// How many values.
+    pub fn len(self) -> usize {
+        match self {
+            WireValues::F32(data) => data.len() / 4,
+            WireValues::Bf16(data) => data.len() / 2,
+        }
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+
+    /// The values at indices `r`.
+    pub fn range(self, r: std::ops::Range<usize>) -> Self {
+        match self {
+            WireValues::F32(data) => WireValues::F32(&data[4 * r.start..4 * r.end]),
+            WireValues::Bf16(data) => WireValues::Bf16(&data[2 * r.start..2 * r.end]),
+        }
+    }
+
+    /// Writes the values into `dst` (as many as there are).
+    pub fn write(self, dst: &mut [f32]) {
+        match self {
+            WireValues::F32(data) => dst
+                .iter_mut()
+                .zip(f32_values(data))
+                .for_each(|(o, v)| *o = v),
+            WireValues::Bf16(data) => dst
+                .iter_mut()
+                .zip(bf16_values(data))
+                .for_each(|(o, v)| *o = v),
+        }
+    }
+
+    /// The values as a new f32 tensor of `shape` on `device`.
+    pub fn to_tensor(self, shape: &[i64], device: Device) -> Tensor {
+        let out = Tensor::empty(shape, (Kind::Float, Device::Cpu));
+        // SAFETY: `out` is new, contiguous, f32, on the CPU, and only written here.
+        if let Some(dst) = unsafe { cpu_f32_mut(&out) } {
+            self.write(dst);
+        }
+        out.to_device(device)
+    }
+}
+
+impl<'a> CheckedGradients<'a> {
+    /// How many parameters (one tensor each).
+    pub fn len(&self) -> usize {
+        self.tensors.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.tensors.is_empty()
+    }
+
+    /// The values of the model's `i`-th parameter (in [`ActorCritic::parameters`]' order).
+    pub fn values(&self, i: usize) -> WireValues<'a> {
+        let (t, width) = self.tensors[i];
+        wire(t, width)
+    }
+
+    /// The values as f32 tensors on the model's device.
+    pub fn to_tensors(&self, model: &ActorCritic) -> Gradients {
+        let device = model.device();
+        let named = model
+            .parameters()
+            .iter()
+            .zip(&self.tensors)
+            .map(|((n, p), &(t, width))| (n.clone(), wire(t, width).to_tensor(&p.size(), device)))
+            .collect();
+        Gradients::new(named).expect("model parameter names are unique")
+    }
+}
+
+/// Checks a gradients message for `model` fully, leaving its values where they are.
+pub fn check_gradients<'a>(
+    model: &ActorCritic,
+    msg: &'a bus::Gradients,
+) -> Result<CheckedGradients<'a>, CodecError> {
+    check_model(model, &msg.model)?;
+    Ok(CheckedGradients {
+        tensors: check_named(model, &msg.tensors)?,
+    })
+}
+
 /// Decodes a gradients message for `model` (on its device), checking it fully.
 pub fn decode_gradients(
     model: &ActorCritic,
     msg: &bus::Gradients,
 ) -> Result<Gradients, CodecError> {
-    check_model(model, &msg.model)?;
-    let device = model.device();
-    let checked = check_named(model, &msg.tensors)?;
-    let named = model
-        .parameters()
-        .iter()
-        .zip(checked)
-        .map(|((n, p), (t, width))| (n.clone(), to_tensor(t, width, &p.size(), device)))
-        .collect();
-    Ok(Gradients::new(named).expect("model parameter names are unique"))
+    Ok(check_gradients(model, msg)?.to_tensors(model))
 }
 
 #[cfg(test)]

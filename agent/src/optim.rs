@@ -15,9 +15,11 @@
 //! `|d|` is what one update moves the network by; [`RmsProp::apply`] returns it (before the
 //! cap) for the learner's diagnostics.
 
-use tch::{Device, Kind, Tensor};
+use std::ops::Range;
+use tch::{Kind, Tensor};
 
 use crate::a3c::Gradients;
+use crate::codec::{self, CheckedGradients, WireValues};
 use crate::error::AgentError;
 use crate::model::ActorCritic;
 
@@ -220,16 +222,9 @@ impl RmsProp {
         grads: &Gradients,
         env_steps_so_far: u64,
     ) -> Result<UpdateStep, AgentError> {
-        if grads.names() != self.names.as_slice()
-            || model.parameters().len() != self.names.len()
-            || model
-                .parameters()
-                .iter()
-                .zip(&self.names)
-                .any(|((n, _), m)| n != m)
-        {
+        if grads.names() != self.names.as_slice() {
             return Err(AgentError::Mismatch(
-                "gradients, optimizer and model have different parameters".into(),
+                "gradients and optimizer have different parameters".into(),
             ));
         }
         for ((name, p), g) in model.parameters().iter().zip(grads.tensors()) {
@@ -240,6 +235,48 @@ impl RmsProp {
                     p.size()
                 )));
             }
+        }
+        let tensors = grads.tensors();
+        self.step(model, |i| Grad::Tensor(&tensors[i]), env_steps_so_far)
+    }
+
+    /// [`RmsProp::apply`] reading the gradient straight from a checked message's bytes: on the
+    /// learner's CPU f32 parameters that is one pass over the wire values, the mean squares and
+    /// the parameters, with no f32 copy of the gradient in between (the update is bound by
+    /// the bytes it touches); elsewhere each tensor is decoded first. The same arithmetic
+    /// either way, so the same parameters bit for bit.
+    pub fn apply_checked(
+        &mut self,
+        model: &mut ActorCritic,
+        grads: &CheckedGradients,
+        env_steps_so_far: u64,
+    ) -> Result<UpdateStep, AgentError> {
+        // The message was checked against the model's names and shapes.
+        if grads.len() != self.names.len() {
+            return Err(AgentError::Mismatch(
+                "gradients and optimizer have different parameters".into(),
+            ));
+        }
+        self.step(model, |i| Grad::Wire(grads.values(i)), env_steps_so_far)
+    }
+
+    /// The update, with `grad(i)` the gradient of the model's `i`-th parameter (of its shape).
+    fn step<'g>(
+        &mut self,
+        model: &mut ActorCritic,
+        grad: impl Fn(usize) -> Grad<'g>,
+        env_steps_so_far: u64,
+    ) -> Result<UpdateStep, AgentError> {
+        if model.parameters().len() != self.names.len()
+            || model
+                .parameters()
+                .iter()
+                .zip(&self.names)
+                .any(|((n, _), m)| n != m)
+        {
+            return Err(AgentError::Mismatch(
+                "model and optimizer have different parameters".into(),
+            ));
         }
         let lr = self.lr_at(env_steps_so_far);
         let (alpha, eps) = (self.config.alpha, self.config.eps);
@@ -252,13 +289,14 @@ impl RmsProp {
         tch::no_grad(|| {
             if cap <= 0.0 {
                 // No cap: one pass, the step's norm summed on the way.
-                let states = square_avg.iter_mut();
-                for (((_, p), ms), g) in params.iter().zip(states).zip(grads.tensors()) {
+                for (i, ((_, p), ms)) in params.iter().zip(square_avg.iter_mut()).enumerate() {
+                    let g = grad(i);
                     match fused_step(p, ms, g, lr, alpha, eps) {
                         Some(s) => sum_sq += s,
                         None => {
-                            on_device.push(tensor_square_avg(ms, g, alpha, eps));
-                            tensor_descend(p, ms, g, lr, eps);
+                            let g = g.tensor(p);
+                            on_device.push(tensor_square_avg(ms, &g, alpha, eps));
+                            tensor_descend(p, ms, &g, lr, eps);
                         }
                     }
                 }
@@ -266,21 +304,41 @@ impl RmsProp {
                 return Ok(UpdateStep { norm, scale: 1.0 });
             }
             // A cap: the step's norm must be known before any parameter moves.
-            for (ms, g) in square_avg.iter_mut().zip(grads.tensors()) {
+            for (i, ((_, p), ms)) in params.iter().zip(square_avg.iter_mut()).enumerate() {
+                let g = grad(i);
                 match fused_square_avg(ms, g, alpha, eps) {
                     Some(s) => sum_sq += s,
-                    None => on_device.push(tensor_square_avg(ms, g, alpha, eps)),
+                    None => on_device.push(tensor_square_avg(ms, &g.tensor(p), alpha, eps)),
                 }
             }
             let norm = lr * total(sum_sq, &on_device).sqrt();
             let scale = if norm > cap { cap / norm } else { 1.0 };
-            for (((_, p), ms), g) in params.iter().zip(square_avg.iter()).zip(grads.tensors()) {
+            for (i, ((_, p), ms)) in params.iter().zip(square_avg.iter()).enumerate() {
+                let g = grad(i);
                 if !fused_descend(p, ms, g, lr * scale, eps) {
-                    tensor_descend(p, ms, g, lr * scale, eps);
+                    tensor_descend(p, ms, &g.tensor(p), lr * scale, eps);
                 }
             }
             Ok(UpdateStep { norm, scale })
         })
+    }
+}
+
+/// One parameter's gradient, as the optimizer reads it.
+#[derive(Clone, Copy)]
+enum Grad<'a> {
+    Tensor(&'a Tensor),
+    /// The values in a checked message, of the parameter's size.
+    Wire(WireValues<'a>),
+}
+
+impl Grad<'_> {
+    /// The gradient as a tensor of `param`'s shape on its device (for the tensor path).
+    fn tensor(self, param: &Tensor) -> Tensor {
+        match self {
+            Grad::Tensor(g) => g.shallow_clone(),
+            Grad::Wire(values) => values.to_tensor(&param.size(), param.device()),
+        }
     }
 }
 
@@ -308,107 +366,180 @@ fn tensor_descend(p: &Tensor, ms: &Tensor, g: &Tensor, lr: f64, eps: f64) {
     let _ = p.shallow_clone().g_sub_(&step);
 }
 
-/// Contiguous f32 CPU tensors (the learner's case) are updated in one pass over their arrays,
-/// about five times faster than the tensor expressions, which make temporaries the size of
-/// the parameter.
-fn fused(t: &Tensor) -> bool {
-    t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous()
+/// The values of a contiguous f32 CPU tensor (the learner's case), to read: such tensors are
+/// updated in one pass over their arrays, about five times faster than the tensor
+/// expressions, which make temporaries the size of the parameter. None for any other tensor
+/// (or an empty one).
+///
+/// SAFETY (of the callers): nothing writes the tensor while the slice lives.
+unsafe fn cpu_f32(t: &Tensor) -> Option<&[f32]> {
+    codec::cpu_f32_mut(t).map(|s| &*s)
 }
 
-/// [`tensor_square_avg`] in one pass; None (nothing done) when a tensor is not [`fused`].
-fn fused_square_avg(ms: &mut Tensor, g: &Tensor, alpha: f64, eps: f64) -> Option<f64> {
-    let n = ms.numel();
-    if !(fused(ms) && fused(g)) || g.numel() != n {
-        return None;
+/// The one-pass loops run over BLOCK values at a time (a wire gradient is widened into a
+/// buffer of that many f32 on the stack), and sum a block's squared steps in LANES independent
+/// f32 sums, added into the f64 total per block: the compiler turns the lanes into vector
+/// instructions, where one running f64 sum would serialise the loop on its additions and keep
+/// the square roots and divisions, most of the update's time, one at a time.
+const BLOCK: usize = 512;
+const LANES: usize = 8;
+
+/// Calls `f(range, values)` for each block of the gradient's `n` values; false (nothing done)
+/// when [`cpu_f32`] cannot read a tensor gradient or the sizes differ.
+fn for_each_block(g: Grad, n: usize, mut f: impl FnMut(Range<usize>, &[f32])) -> bool {
+    let blocks = (0..n)
+        .step_by(BLOCK)
+        .map(|start| start..(start + BLOCK).min(n));
+    match g {
+        Grad::Tensor(t) => {
+            // SAFETY: the gradient is only read, and nothing writes it meanwhile.
+            let Some(values) = (unsafe { cpu_f32(t) }).filter(|v| v.len() == n) else {
+                return false;
+            };
+            blocks.for_each(|r| f(r.clone(), &values[r]));
+        }
+        Grad::Wire(values) => {
+            if values.len() != n {
+                return false;
+            }
+            let mut buffer = [0.0f32; BLOCK];
+            for r in blocks {
+                let widened = &mut buffer[..r.len()];
+                values.range(r.clone()).write(widened);
+                f(r, widened);
+            }
+        }
     }
-    if n == 0 {
-        return Some(0.0);
-    }
-    // SAFETY: two distinct contiguous f32 CPU tensors of n elements: the optimizer's own state
-    // (borrowed mutably) and the gradient (only read). Nothing else touches them meanwhile.
-    let (ms, g) = unsafe {
-        (
-            std::slice::from_raw_parts_mut(ms.data_ptr() as *mut f32, n),
-            std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
-        )
-    };
-    let (a, b, eps) = (alpha as f32, (1.0 - alpha) as f32, eps as f32);
+    true
+}
+
+/// The arrays of a [`fused_square_avg`], [`fused_step`] or [`fused_descend`]: its parameter's
+/// and mean squares' values.
+///
+/// SAFETY (of the callers): `p` and `ms` are distinct tensors (the model's parameter, which
+/// the caller borrows mutably, and the optimizer's own state); nothing else touches them
+/// meanwhile: a model belongs to one thread. No autograd graph is alive on the learner's
+/// model, so bypassing the version counter is harmless.
+// A tensor handle is a shared reference to mutable storage, hence &Tensor -> &mut [f32].
+#[allow(clippy::mut_from_ref)]
+unsafe fn arrays<'t>(p: &'t Tensor, ms: &'t Tensor) -> Option<(&'t mut [f32], &'t mut [f32])> {
+    let (p, ms) = (codec::cpu_f32_mut(p)?, codec::cpu_f32_mut(ms)?);
+    (p.len() == ms.len()).then_some((p, ms))
+}
+
+/// [`tensor_square_avg`] in one pass; None (nothing done) when [`cpu_f32`] cannot read a tensor.
+fn fused_square_avg(ms: &mut Tensor, g: Grad, alpha: f64, eps: f64) -> Option<f64> {
+    // SAFETY: the optimizer's own state, borrowed mutably; the gradient is another tensor.
+    let ms = unsafe { codec::cpu_f32_mut(ms) }?;
+    let k = Constants::new(0.0, alpha, eps);
     let mut sum_sq = 0.0f64;
-    for (m, &g) in ms.iter_mut().zip(g) {
-        *m = a * *m + b * g * g;
-        sum_sq += f64::from(g * g / (*m + eps));
-    }
-    Some(sum_sq)
+    let done = for_each_block(g, ms.len(), |r, g| {
+        sum_sq += square_avg_block(&mut ms[r], g, k)
+    });
+    done.then_some(sum_sq)
 }
 
 /// [`tensor_square_avg`] then [`tensor_descend`] in one pass over the three arrays (no cap);
-/// returns `sum (g / sqrt(ms + eps))^2`, or None (nothing done) when a tensor is not [`fused`].
-fn fused_step(
-    p: &Tensor,
-    ms: &mut Tensor,
-    g: &Tensor,
-    lr: f64,
-    alpha: f64,
-    eps: f64,
-) -> Option<f64> {
-    let n = p.numel();
-    if !(fused(p) && fused(ms) && fused(g)) || ms.numel() != n || g.numel() != n {
-        return None;
-    }
-    if n == 0 {
-        return Some(0.0);
-    }
-    // SAFETY: as in `fused_descend`, with the optimizer's state (borrowed mutably) written too.
-    let (p, ms, g) = unsafe {
-        (
-            std::slice::from_raw_parts_mut(p.data_ptr() as *mut f32, n),
-            std::slice::from_raw_parts_mut(ms.data_ptr() as *mut f32, n),
-            std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
-        )
-    };
-    let (a, b, lr, eps) = (alpha as f32, (1.0 - alpha) as f32, lr as f32, eps as f32);
+/// returns `sum (g / sqrt(ms + eps))^2`, or None (nothing done) when [`cpu_f32`] cannot read a
+/// tensor.
+fn fused_step(p: &Tensor, ms: &mut Tensor, g: Grad, lr: f64, alpha: f64, eps: f64) -> Option<f64> {
+    // SAFETY: see `arrays`; the optimizer's state is borrowed mutably here.
+    let (p, ms) = unsafe { arrays(p, ms) }?;
+    let k = Constants::new(lr, alpha, eps);
     let mut sum_sq = 0.0f64;
-    for ((p, m), &g) in p.iter_mut().zip(ms.iter_mut()).zip(g) {
-        *m = a * *m + b * g * g;
-        let u = g / (*m + eps).sqrt();
-        *p -= lr * u;
-        sum_sq += f64::from(u * u);
-    }
-    Some(sum_sq)
+    let done = for_each_block(g, p.len(), |r, g| {
+        sum_sq += step_block(&mut p[r.clone()], &mut ms[r], g, k)
+    });
+    done.then_some(sum_sq)
 }
 
-/// [`tensor_descend`] in one pass; false (nothing done) when a tensor is not [`fused`].
-fn fused_descend(p: &Tensor, ms: &Tensor, g: &Tensor, lr: f64, eps: f64) -> bool {
-    let n = p.numel();
-    if !(fused(p) && fused(ms) && fused(g)) || ms.numel() != n || g.numel() != n {
+/// The step's constants in f32.
+#[derive(Clone, Copy)]
+struct Constants {
+    lr: f32,
+    alpha: f32,
+    one_minus_alpha: f32,
+    eps: f32,
+}
+
+impl Constants {
+    fn new(lr: f64, alpha: f64, eps: f64) -> Self {
+        Self {
+            lr: lr as f32,
+            alpha: alpha as f32,
+            one_minus_alpha: (1.0 - alpha) as f32,
+            eps: eps as f32,
+        }
+    }
+}
+
+// The block functions are not inlined: as functions their slices cannot alias (so the
+// compiler may load and store them in vectors), which inlined into a closure it lost.
+
+/// The mean squares of one block; returns its `sum (g / sqrt(ms + eps))^2`.
+#[inline(never)]
+fn square_avg_block(ms: &mut [f32], g: &[f32], k: Constants) -> f64 {
+    let mut lanes = [0.0f32; LANES];
+    let (mut m8, mut g8) = (ms.chunks_exact_mut(LANES), g.chunks_exact(LANES));
+    for (m, g) in (&mut m8).zip(&mut g8) {
+        for ((l, m), &g) in lanes.iter_mut().zip(m).zip(g) {
+            *m = k.alpha * *m + k.one_minus_alpha * g * g;
+            *l += g * g / (*m + k.eps);
+        }
+    }
+    for (m, &g) in m8.into_remainder().iter_mut().zip(g8.remainder()) {
+        *m = k.alpha * *m + k.one_minus_alpha * g * g;
+        lanes[0] += g * g / (*m + k.eps);
+    }
+    lanes.iter().map(|&l| f64::from(l)).sum()
+}
+
+/// The mean squares and the parameters of one block; returns its `sum (g / sqrt(ms + eps))^2`.
+#[inline(never)]
+fn step_block(p: &mut [f32], ms: &mut [f32], g: &[f32], k: Constants) -> f64 {
+    let step = |p: &mut f32, m: &mut f32, g: f32| {
+        *m = k.alpha * *m + k.one_minus_alpha * g * g;
+        let u = g / (*m + k.eps).sqrt();
+        *p -= k.lr * u;
+        u * u
+    };
+    let mut lanes = [0.0f32; LANES];
+    let (mut p8, mut m8, mut g8) = (
+        p.chunks_exact_mut(LANES),
+        ms.chunks_exact_mut(LANES),
+        g.chunks_exact(LANES),
+    );
+    for ((p, m), g) in (&mut p8).zip(&mut m8).zip(&mut g8) {
+        for (((l, p), m), &g) in lanes.iter_mut().zip(p).zip(m).zip(g) {
+            *l += step(p, m, g);
+        }
+    }
+    let rest = p8.into_remainder().iter_mut().zip(m8.into_remainder());
+    for ((p, m), &g) in rest.zip(g8.remainder()) {
+        lanes[0] += step(p, m, g);
+    }
+    lanes.iter().map(|&l| f64::from(l)).sum()
+}
+
+/// [`tensor_descend`] in one pass; false (nothing done) when [`cpu_f32`] cannot read a tensor.
+fn fused_descend(p: &Tensor, ms: &Tensor, g: Grad, lr: f64, eps: f64) -> bool {
+    // SAFETY: see `arrays`; the mean squares are only read.
+    let Some((p, ms)) = (unsafe { arrays(p, ms) }) else {
         return false;
-    }
-    if n == 0 {
-        return true;
-    }
-    // SAFETY: the parameter (owned by the model, which the caller borrows mutably), the
-    // optimizer's state and the gradient (both only read) are distinct contiguous f32 CPU
-    // tensors of n elements; nothing else touches them meanwhile: a model belongs to one
-    // thread. No autograd graph is alive on the learner's model, so bypassing the version
-    // counter is harmless.
-    let (p, ms, g) = unsafe {
-        (
-            std::slice::from_raw_parts_mut(p.data_ptr() as *mut f32, n),
-            std::slice::from_raw_parts(ms.data_ptr() as *const f32, n),
-            std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
-        )
     };
     let (lr, eps) = (lr as f32, eps as f32);
-    for ((p, &m), &g) in p.iter_mut().zip(ms).zip(g) {
-        *p -= lr * g / (m + eps).sqrt();
-    }
-    true
+    for_each_block(g, p.len(), |r, g| {
+        for ((p, &m), &g) in p[r.clone()].iter_mut().zip(&ms[r]).zip(g) {
+            *p -= lr * g / (m + eps).sqrt();
+        }
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::{EncoderKind, HeadKind, ModelConfig};
+    use tch::Device;
 
     #[test]
     fn annealing() {
@@ -519,23 +650,27 @@ mod tests {
     fn fused_and_tensor_paths_agree() {
         tch::manual_seed(9);
         let opts = (Kind::Float, Device::Cpu);
-        let p = Tensor::randn([64, 33], opts);
-        let ms = Tensor::rand([64, 33], opts);
-        // A transposed (non-contiguous) gradient takes the tensor path.
-        let g = Tensor::randn([33, 64], opts).transpose(0, 1);
+        let p = Tensor::randn([67, 33], opts);
+        let ms = Tensor::rand([67, 33], opts);
+        // 2,211 values: four blocks and a part, and a part of a lane group at the end. A
+        // transposed (non-contiguous) gradient takes the tensor path.
+        let g = Tensor::randn([33, 67], opts).transpose(0, 1);
         let (p1, mut ms1) = (p.copy(), ms.copy());
         let (p2, mut ms2) = (p.copy(), ms.copy());
-        assert_eq!(fused_square_avg(&mut ms1, &g, 0.99, 0.1), None);
+        assert_eq!(
+            fused_square_avg(&mut ms1, Grad::Tensor(&g), 0.99, 0.1),
+            None
+        );
         let s1 = tensor_square_avg(&mut ms1, &g, 0.99, 0.1).double_value(&[]);
-        assert!(!fused_descend(&p1, &ms1, &g, 0.01, 0.1));
+        assert!(!fused_descend(&p1, &ms1, Grad::Tensor(&g), 0.01, 0.1));
         tensor_descend(&p1, &ms1, &g, 0.01, 0.1);
         let g = g.contiguous();
         let (p3, mut ms3) = (p2.copy(), ms2.copy());
-        let s2 = fused_square_avg(&mut ms2, &g, 0.99, 0.1).unwrap();
-        assert!(fused_descend(&p2, &ms2, &g, 0.01, 0.1));
+        let s2 = fused_square_avg(&mut ms2, Grad::Tensor(&g), 0.99, 0.1).unwrap();
+        assert!(fused_descend(&p2, &ms2, Grad::Tensor(&g), 0.01, 0.1));
         assert!((s1 - s2).abs() < 1e-6 * s1, "{s1} vs {s2}");
         // The one-pass step (no cap) does both at once.
-        let s3 = fused_step(&p3, &mut ms3, &g, 0.01, 0.99, 0.1).unwrap();
+        let s3 = fused_step(&p3, &mut ms3, Grad::Tensor(&g), 0.01, 0.99, 0.1).unwrap();
         assert!((s1 - s3).abs() < 1e-6 * s1, "{s1} vs {s3}");
         let diff = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
         assert!(diff(&ms1, &ms2) < 1e-6 && diff(&p1, &p2) < 1e-6);
@@ -595,6 +730,59 @@ mod tests {
             } else {
                 assert!(step.capped() && expected > cap);
                 assert!((moved - cap).abs() < 1e-3 * cap, "moved {moved}, cap {cap}");
+            }
+        }
+    }
+
+    /// The learner's path, straight from a message's bytes, moves the parameters and the mean
+    /// squares exactly as decoding into tensors first does, in both wire dtypes, with and
+    /// without a cap.
+    #[test]
+    fn a_checked_message_is_applied_like_its_decoded_tensors() {
+        use crate::codec::{check_gradients, decode_gradients, encode_gradients, GradientsMeta};
+        tch::manual_seed(11);
+        let cfg = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
+        let start = ActorCritic::new(&cfg, Device::Cpu);
+        let grads = Gradients::zeros_like(&start);
+        for (_, g) in grads.iter() {
+            g.shallow_clone().copy_(&(g.randn_like() * 0.1));
+        }
+        let meta = GradientsMeta {
+            model: start.id(),
+            ..Default::default()
+        };
+        for dtype in [crate::Dtype::Bf16, crate::Dtype::F32] {
+            let msg = encode_gradients(&grads, dtype, &meta);
+            for cap in [0.0, 1e-3] {
+                let config = RmsPropConfig {
+                    max_update_norm: cap,
+                    ..Default::default()
+                };
+                let (mut a, mut b) = (
+                    ActorCritic::new(&cfg, Device::Cpu),
+                    ActorCritic::new(&cfg, Device::Cpu),
+                );
+                a.copy_from(&start).unwrap();
+                b.copy_from(&start).unwrap();
+                let (mut oa, mut ob) = (RmsProp::new(&a, config.clone()), RmsProp::new(&b, config));
+                let (mut sa, mut sb) = (UpdateStep::default(), UpdateStep::default());
+                // Twice: the second step starts from non-zero mean squares.
+                for _ in 0..2 {
+                    let decoded = decode_gradients(&a, &msg).unwrap();
+                    sa = oa.apply(&mut a, &decoded, 0).unwrap();
+                    let checked = check_gradients(&b, &msg).unwrap();
+                    sb = ob.apply_checked(&mut b, &checked, 0).unwrap();
+                }
+                assert_eq!(sa, sb, "{dtype:?}, cap {cap}");
+                assert_eq!(sa.capped(), cap > 0.0, "{sa:?}");
+                for ((n, pa), (_, pb)) in a.parameters().iter().zip(b.parameters()) {
+                    assert!(pa.equal(pb), "{n} differs ({dtype:?}, cap {cap})");
+                }
+                for ((n, ma), (_, mb)) in oa.state().zip(ob.state()) {
+                    assert!(ma.equal(mb), "mean square of {n} differs");
+                }
+                let moved = a.parameter("value.bias").unwrap();
+                assert!(!moved.equal(start.parameter("value.bias").unwrap()));
             }
         }
     }

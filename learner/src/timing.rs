@@ -8,11 +8,12 @@ use std::time::Instant;
 /// A stage of the learner thread's work.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Span {
-    /// Protobuf decode of a gradients message, then its wire tensors to libtorch tensors.
+    /// Protobuf decode of a gradients message, then its tensors checked against the network
+    /// (names, shapes, sizes, finite values).
     Decode,
     /// The check of a message's loss terms and learning sums (its tensors are checked in Decode).
     Check,
-    /// RMSProp over the parameters.
+    /// RMSProp over the parameters, reading the gradient from the message's bytes.
     Optimizer,
     /// The weights to a protobuf message (at most once per `weights_interval_ms`).
     Encode,

@@ -122,18 +122,18 @@ impl Trainer {
         self.counters.train_ms = ms;
     }
 
-    /// Decodes and applies one gradient message, bumping the version. Validation of the
+    /// Checks and applies one gradient message, bumping the version. Validation of the
     /// message's model and values is the caller's; a shape mismatch is reported here. Returns
     /// how far the update moved the parameters.
     pub fn apply(&mut self, grads: &Gradients) -> Result<UpdateStep, ApplyError> {
-        let decoding = Instant::now();
-        let decoded = codec::decode_gradients(&self.model, grads).map_err(ApplyError::Mismatch)?;
-        timing::record(Span::Decode, decoding);
+        let checking = Instant::now();
+        let checked = codec::check_gradients(&self.model, grads).map_err(ApplyError::Mismatch)?;
+        timing::record(Span::Decode, checking);
         self.counters.env_steps += u64::from(grads.env_steps);
         let stepping = Instant::now();
         let step = self
             .optimizer
-            .apply(&mut self.model, &decoded, self.counters.env_steps)
+            .apply_checked(&mut self.model, &checked, self.counters.env_steps)
             .map_err(ApplyError::Optimizer)?;
         timing::record(Span::Optimizer, stepping);
         self.counters.version += 1;
