@@ -33,6 +33,7 @@ fn main() {
         in_flight: 2,
         weights_interval_ms: 100,
         weights_dtype: WeightsDtype::F32,
+        max_staleness: rally_learner::LearnerConfig::default().max_staleness,
     };
     let cases = Sweep {
         workers: list(args.get(1), &[2, 8, 32]),

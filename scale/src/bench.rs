@@ -29,6 +29,8 @@ pub struct Setup {
     pub in_flight: u64,
     pub weights_interval_ms: u64,
     pub weights_dtype: WeightsDtype,
+    /// The learner's max_staleness (versions).
+    pub max_staleness: u64,
 }
 
 /// One case.
@@ -179,6 +181,7 @@ fn start_learner(
     let config = LearnerConfig {
         weights_interval_ms: setup.weights_interval_ms,
         weights_dtype: setup.weights_dtype,
+        max_staleness: setup.max_staleness,
         status_interval_ms: 500,
         checkpoint_minutes: 0.0,
         keep_checkpoints: 1,

@@ -17,12 +17,15 @@ use rally_bus::{put_reliable, zenoh_error, Dtype, Gradients, GradientsAck, Keys,
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver};
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// How long a sender waits for a receipt before it sends anyway (the actors' patience).
 const PATIENCE: Duration = Duration::from_secs(10);
+
+/// How long without a weights push, while receipts name a newer version, before a host asks.
+const MISSED_PUSHES: Duration = Duration::from_secs(1);
 
 /// What every host of a case does.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +63,22 @@ struct Shared {
     counters: HostCounters,
     /// The last sequence each sender put.
     last_sent: Mutex<BTreeMap<u32, u64>>,
+    /// The newest learner version a receipt named, and when weights were last pushed here.
+    acked_version: AtomicU64,
+    last_push: Mutex<Instant>,
+}
+
+impl Shared {
+    /// Waits up to 50 ms for a receipt.
+    fn wait_for_receipt<'a>(
+        &self,
+        acked: MutexGuard<'a, BTreeMap<u32, u64>>,
+    ) -> MutexGuard<'a, BTreeMap<u32, u64>> {
+        self.acked_changed
+            .wait_timeout(acked, Duration::from_millis(50))
+            .map(|(guard, _)| guard)
+            .unwrap_or_else(|p| p.into_inner().0)
+    }
 }
 
 /// A running host.
@@ -88,6 +107,8 @@ impl Host {
             acked_changed: Condvar::new(),
             counters: HostCounters::default(),
             last_sent: Mutex::new(BTreeMap::new()),
+            acked_version: AtomicU64::new(0),
+            last_push: Mutex::new(Instant::now()),
         });
         let weights = subscribe_weights(&session, keys, shared.clone())?;
         let acks = subscribe_acks(&session, keys, name, shared.clone())?;
@@ -101,6 +122,11 @@ impl Host {
             sequence: 0,
         };
         let mut threads = Vec::new();
+        let (watch_session, watch_keys, watch_shared) =
+            (session.clone(), keys.clone(), shared.clone());
+        threads.push(std::thread::spawn(move || {
+            watch_weights(&watch_session, &watch_keys, &watch_shared)
+        }));
         let rate = config.rate_per_worker;
         if config.reduce {
             let (parts, summed) = sync_channel::<Gradients>(config.workers as usize);
@@ -144,29 +170,33 @@ impl Host {
     /// before this host subscribed never reaches it, and the next comes only with a new
     /// version).
     pub fn fetch_weights(&self, keys: &Keys) {
-        match rally_bus::query_latest_weights(&self.session, keys, Duration::from_secs(2)) {
-            Ok(Some(bytes)) => {
-                if let Ok(header) = WeightsHeader::decode(bytes.as_slice()) {
-                    take_header(&self.shared, &header);
-                }
-            }
-            Ok(None) => {}
-            Err(err) => tracing::debug!("weights query: {err}"),
-        }
+        fetch_weights(&self.session, keys, &self.shared);
     }
 
     pub fn counters(&self) -> &HostCounters {
         &self.shared.counters
     }
 
-    /// Stops the workers and returns the last sequence each sender put, by `<host>/<sender>`.
+    /// Stops the workers and returns the last sequence each sender put, by `<host>/<sender>`,
+    /// once the learner acknowledged each (or after PATIENCE): the host's session closes with
+    /// it, and a message still in its send queue then would be lost, as an actor's drain also
+    /// waits for its last receipts.
     pub fn stop(self) -> BTreeMap<String, u64> {
         self.shared.stop.store(true, Ordering::Relaxed);
         self.shared.acked_changed.notify_all();
         for thread in self.threads {
             let _ = thread.join();
         }
-        let last = lock(&self.shared.last_sent);
+        let last = lock(&self.shared.last_sent).clone();
+        let deadline = Instant::now() + PATIENCE;
+        let mut acked = lock(&self.shared.acked);
+        while Instant::now() < deadline
+            && last
+                .iter()
+                .any(|(index, &sequence)| acked.get(index).copied().unwrap_or(0) < sequence)
+        {
+            acked = self.shared.wait_for_receipt(acked);
+        }
         last.iter()
             .map(|(index, sequence)| (format!("{}/{index}", self.name), *sequence))
             .collect()
@@ -286,12 +316,37 @@ impl Sender {
             {
                 return true;
             }
-            acked = self
-                .shared
-                .acked_changed
-                .wait_timeout(acked, Duration::from_millis(50))
-                .map(|(guard, _)| guard)
-                .unwrap_or_else(|p| p.into_inner().0);
+            acked = self.shared.wait_for_receipt(acked);
+        }
+    }
+}
+
+fn fetch_weights(session: &Session, keys: &Keys, shared: &Shared) {
+    match rally_bus::query_latest_weights(session, keys, Duration::from_secs(2)) {
+        Ok(Some(bytes)) => {
+            if let Ok(header) = WeightsHeader::decode(bytes.as_slice()) {
+                take_header(shared, &header);
+            }
+        }
+        Ok(None) => {}
+        Err(err) => tracing::debug!("weights query: {err}"),
+    }
+}
+
+/// Asks for the weights when the receipts name a newer learner version than the host holds and
+/// no push came for a second, as an actor's receiver does: pushes are dropped for a reader that
+/// falls behind, and a learner whose every message is stale publishes no new version (without
+/// this, a case could stall on one missed push).
+fn watch_weights(session: &Session, keys: &Keys, shared: &Shared) {
+    let mut last_query = Instant::now();
+    while !shared.stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(100));
+        let held = lock(&shared.latest).map(|(_, version)| version);
+        let behind = held.is_some_and(|v| shared.acked_version.load(Ordering::Relaxed) > v);
+        let quiet = lock(&shared.last_push).elapsed() > MISSED_PUSHES;
+        if behind && quiet && last_query.elapsed() > MISSED_PUSHES {
+            last_query = Instant::now();
+            fetch_weights(session, keys, shared);
         }
     }
 }
@@ -314,6 +369,7 @@ fn subscribe_weights(
             let Ok(header) = WeightsHeader::decode(payload.to_bytes().as_ref()) else {
                 return;
             };
+            *lock(&shared.last_push) = Instant::now();
             take_header(&shared, &header);
         })
         .wait()
@@ -351,6 +407,9 @@ fn subscribe_acks(
             let Ok(ack) = GradientsAck::decode(sample.payload().to_bytes().as_ref()) else {
                 return;
             };
+            shared
+                .acked_version
+                .fetch_max(ack.version, Ordering::Relaxed);
             let mut acked = lock(&shared.acked);
             let slot = acked.entry(worker).or_default();
             *slot = (*slot).max(ack.sequence);

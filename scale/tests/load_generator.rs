@@ -21,6 +21,10 @@ fn setup() -> Setup {
         in_flight: 2,
         weights_interval_ms: 100,
         weights_dtype: WeightsDtype::F32,
+        // These tests check that every message is accounted for; on a loaded machine a host
+        // that missed a weights push sends messages past the default 32, which the learner
+        // rightly drops (docs/scaling.md measures staleness at the defaults).
+        max_staleness: 10_000,
     }
 }
 

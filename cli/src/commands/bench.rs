@@ -98,6 +98,9 @@ pub struct LearnerArgs {
     /// The learner's weights_dtype: f32 or bf16.
     #[arg(long, default_value = "f32", value_parser = crate::commands::values::serde_name::<rally_learner::WeightsDtype>)]
     pub weights_dtype: rally_learner::WeightsDtype,
+    /// The learner's max_staleness: versions a message's weights may be behind.
+    #[arg(long, default_value_t = rally_learner::LearnerConfig::default().max_staleness)]
+    pub max_staleness: u64,
     /// Each sender's messages on their way without a receipt (the actors' gradients_in_flight).
     #[arg(long, default_value_t = 2)]
     pub in_flight: u64,
@@ -138,6 +141,7 @@ fn learner(args: LearnerArgs) -> Result<()> {
         in_flight: args.in_flight,
         weights_interval_ms: args.weights_interval_ms,
         weights_dtype: args.weights_dtype,
+        max_staleness: args.max_staleness,
     };
     let cases = Sweep {
         workers: args.workers,
