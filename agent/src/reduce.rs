@@ -22,8 +22,8 @@ pub struct GradientSum {
     first: Option<bus::Gradients>,
     sums: Vec<Vec<f32>>,
     parts: u32,
-    /// Loss terms weighted by env steps.
-    weighted: [f64; 3],
+    /// The loss terms (each message's are sums over its steps), added in f64.
+    losses: [f64; 3],
 }
 
 impl GradientSum {
@@ -54,7 +54,7 @@ impl GradientSum {
             head.tensors.iter_mut().for_each(|t| t.data = Vec::new());
             self.first = Some(head);
             self.parts = 1;
-            self.weighted = losses(message);
+            self.losses = losses(message);
             return Ok(());
         };
         if message.model != first.model {
@@ -102,8 +102,8 @@ impl GradientSum {
         first.rollouts += message.rollouts;
         add_learning(&mut first.learning, message.learning.as_ref());
         let l = losses(message);
-        for (w, x) in self.weighted.iter_mut().zip(l) {
-            *w += x;
+        for (sum, x) in self.losses.iter_mut().zip(l) {
+            *sum += x;
         }
         self.parts += 1;
         Ok(())
@@ -118,27 +118,26 @@ impl GradientSum {
             t.dtype = dtype as i32;
             t.data = bytes(&sum, dtype);
         }
-        let steps = f64::from(message.env_steps.max(1));
-        message.policy_loss = (self.weighted[0] / steps) as f32;
-        message.value_loss = (self.weighted[1] / steps) as f32;
-        message.entropy = (self.weighted[2] / steps) as f32;
+        // Sums over the steps, like the learning sums: the learner divides by the steps.
+        message.policy_loss = self.losses[0] as f32;
+        message.value_loss = self.losses[1] as f32;
+        message.entropy = self.losses[2] as f32;
         if let Some(learning) = &mut message.learning {
             // A norm per part was summed: its mean per part.
             learning.grad_norm /= self.parts.max(1) as f32;
         }
         message.sequence = 0;
         self.parts = 0;
-        self.weighted = [0.0; 3];
+        self.losses = [0.0; 3];
         Some(message)
     }
 }
 
 fn losses(message: &bus::Gradients) -> [f64; 3] {
-    let steps = f64::from(message.env_steps);
     [
-        f64::from(message.policy_loss) * steps,
-        f64::from(message.value_loss) * steps,
-        f64::from(message.entropy) * steps,
+        f64::from(message.policy_loss),
+        f64::from(message.value_loss),
+        f64::from(message.entropy),
     ]
 }
 
@@ -256,7 +255,9 @@ mod tests {
         let out = sum.take(Dtype::F32).unwrap();
         assert_eq!(out.base_version, 10);
         assert_eq!((out.env_steps, out.rollouts, out.sequence), (20, 2, 0));
-        assert_eq!(out.policy_loss, 2.0);
+        // Loss terms are sums over a message's steps (rally_agent::a3c::LossStats): they add up,
+        // so the learner's per-step means (sum / steps) come out the same as for the parts.
+        assert_eq!(out.policy_loss, 4.0);
         let learning = out.learning.unwrap();
         assert_eq!((learning.steps, learning.grad_norm), (20, 2.0));
         assert_eq!(learning.return_sum, 3.0);
