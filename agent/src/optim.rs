@@ -242,17 +242,25 @@ impl RmsProp {
 
     /// [`RmsProp::apply`] reading the gradient straight from a checked message's bytes: on the
     /// learner's CPU f32 parameters that is one pass over the wire values, the mean squares and
-    /// the parameters, with no f32 copy of the gradient in between (the update is bound by
-    /// the bytes it touches); elsewhere each tensor is decoded first. The same arithmetic
-    /// either way, so the same parameters bit for bit.
+    /// the parameters, with no f32 copy of the gradient written and read back; elsewhere each
+    /// tensor is decoded first. The same arithmetic either way, so the same parameters bit for
+    /// bit.
     pub fn apply_checked(
         &mut self,
         model: &mut ActorCritic,
         grads: &CheckedGradients,
         env_steps_so_far: u64,
     ) -> Result<UpdateStep, AgentError> {
-        // The message was checked against the model's names and shapes.
-        if grads.len() != self.names.len() {
+        // The message was checked against a model's names and shapes: this one's, unless the
+        // caller mixed models up, which must not reach the tensor path's copy.
+        let params = model.parameters();
+        if grads.len() != self.names.len()
+            || (0..grads.len()).any(|i| {
+                params
+                    .get(i)
+                    .is_none_or(|(_, p)| grads.values(i).len() != p.numel())
+            })
+        {
             return Err(AgentError::Mismatch(
                 "gradients and optimizer have different parameters".into(),
             ));
@@ -785,5 +793,31 @@ mod tests {
                 assert!(!moved.equal(start.parameter("value.bias").unwrap()));
             }
         }
+    }
+
+    /// A message checked against another network (same names, other shapes) is refused, not
+    /// copied into tensors of the wrong size.
+    #[test]
+    fn a_message_checked_for_another_network_is_refused() {
+        use crate::codec::{check_gradients, encode_gradients, GradientsMeta};
+        let big = ActorCritic::new(
+            &ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
+            Device::Cpu,
+        );
+        let mut small_cfg = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
+        small_cfg.image_width = 32;
+        small_cfg.image_height = 32;
+        let mut small = ActorCritic::new(&small_cfg, Device::Cpu);
+        let meta = GradientsMeta {
+            model: big.id(),
+            ..Default::default()
+        };
+        let msg = encode_gradients(&Gradients::zeros_like(&big), crate::Dtype::Bf16, &meta);
+        let checked = check_gradients(&big, &msg).unwrap();
+        let mut o = RmsProp::new(&small, RmsPropConfig::default());
+        let before = small.parameter("value.bias").unwrap().copy();
+        let err = o.apply_checked(&mut small, &checked, 0).unwrap_err();
+        assert!(matches!(err, AgentError::Mismatch(_)), "{err}");
+        assert!(small.parameter("value.bias").unwrap().equal(&before));
     }
 }
