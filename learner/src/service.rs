@@ -242,9 +242,16 @@ impl<'a> Learner<'a> {
                 self.window.applied(worker, &applied);
             }
             Err(dropped) => {
-                if dropped.reason == DropReason::OtherIncarnation {
-                    // The sender has not seen our weights yet: send them again.
+                if matches!(
+                    dropped.reason,
+                    DropReason::OtherIncarnation | DropReason::Stale
+                ) {
+                    // The sender has not seen our weights, or not the newest: put them again.
+                    // Once an interval at most, and a put of its own only when no update
+                    // changed them since (else every sender stalls on one missed push).
                     self.weights.want();
+                }
+                if dropped.reason == DropReason::OtherIncarnation {
                     let first = self
                         .following_other
                         .insert(worker.to_string(), (dropped.incarnation, Instant::now()))

@@ -491,3 +491,89 @@ fn percentile(sorted_ns: &[u64], q: f64) -> Option<f64> {
 fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     mutex.lock().unwrap_or_else(|p| p.into_inner())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::WeightsHeader;
+    use prost::Message;
+    use rally_agent::{EncoderKind, HeadKind};
+    use std::sync::mpsc;
+
+    /// A learner whose every message comes stale applies nothing, so its version never
+    /// changes: unless a stale message makes it put its weights again, a sender that missed
+    /// the last push waits for one that never comes.
+    #[test]
+    fn a_stale_message_makes_the_learner_put_its_weights_again() {
+        let mut model = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
+        (model.image_width, model.image_height) = (32, 32);
+        let setup = Setup {
+            model,
+            optimizer: RmsPropConfig::default(),
+            warmup: Duration::ZERO,
+            window: Duration::ZERO,
+            decisions_per_message: 120,
+            in_flight: 1,
+            weights_interval_ms: 50,
+            weights_dtype: WeightsDtype::Bf16,
+            max_staleness: 0,
+        };
+        let bus = Bus::start(Topology::Direct).unwrap();
+        let keys = Keys::new("stale-reput").unwrap();
+        let (session, endpoint) = bus.learner_session().unwrap();
+        let learner = start_learner(session, &keys, &setup, 4).unwrap();
+        let sender = client(&endpoint).unwrap();
+        let (versions, pushed) = mpsc::channel();
+        let _subscriber = sender
+            .declare_subscriber(keys.weights())
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                if let Ok(header) = WeightsHeader::decode(bytes.as_ref()) {
+                    let _ = versions.send(header.version);
+                }
+            })
+            .wait()
+            .unwrap();
+        // As the hosts do: ask until the learner's queryable is up.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let first = loop {
+            let answer = rally_bus::query_latest_weights(&sender, &keys, Duration::from_secs(2));
+            if let Ok(Some(bytes)) = answer {
+                break WeightsHeader::decode(bytes.as_slice()).unwrap();
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no weights from the learner in 30 s"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let put = |sequence: u64| {
+            let mut message = host::template(&setup.model, 120).unwrap();
+            (message.incarnation, message.base_version) = (first.incarnation, first.version);
+            (message.sequence, message.actor) = (sequence, "host-0".into());
+            let key = keys.grads("host-0", 0);
+            rally_bus::put_reliable(&sender, &key, message.encode_to_vec()).unwrap();
+        };
+        // The start's push of the first version may come after the subscriber: skipped.
+        let push_of = |version: u64| loop {
+            match pushed.recv_timeout(Duration::from_secs(10)) {
+                Ok(v) if v == version => return true,
+                Ok(_) => continue,
+                Err(_) => return false,
+            }
+        };
+        let applied = first.version + 1;
+
+        // Applied: the next version, pushed once.
+        put(1);
+        assert!(push_of(applied), "no push of version {applied}");
+        assert!(pushed.recv_timeout(Duration::from_millis(500)).is_err());
+        // On the old weights again, past max_staleness 0: dropped, and the weights put again.
+        put(2);
+        assert!(push_of(applied), "the stale message brought no push");
+
+        learner.shutdown.cancel();
+        let report = learner.thread.join().unwrap().unwrap();
+        assert_eq!(report.updates_applied, 1);
+    }
+}
