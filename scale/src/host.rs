@@ -335,8 +335,7 @@ fn fetch_weights(session: &Session, keys: &Keys, shared: &Shared) {
 
 /// Asks for the weights when the receipts name a newer learner version than the host holds and
 /// no push came for a second, as an actor's receiver does: pushes are dropped for a reader that
-/// falls behind, and a learner whose every message is stale publishes no new version (without
-/// this, a case could stall on one missed push).
+/// falls behind, and the learner's own put again after a stale message goes with Drop too.
 fn watch_weights(session: &Session, keys: &Keys, shared: &Shared) {
     let mut last_query = Instant::now();
     while !shared.stop.load(Ordering::Relaxed) {
