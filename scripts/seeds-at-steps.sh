@@ -8,7 +8,8 @@
 # stage, seed 1), and one table: per run and per variant (mean and worst over the seeds) the
 # distance per run, speed and hits per km on the training stages (coast, mountain, snow), the
 # distance on the held-out ones (desert, forest), the updates the learner applied and the env
-# steps per update; the curves go on one picture per figure.
+# steps per update; the curves go on one picture per figure. A variant whose flags hold
+# --second-host trains on two actor hosts (below).
 #
 #   scripts/seeds-at-steps.sh STEPS [extra rally train flags for every run...]
 #
@@ -29,19 +30,46 @@ mkdir -p "$out"
 names=()
 pids=()
 source scripts/variants-lib.sh
+companions=()
+# A variant with the pseudo-flag --second-host trains on two actor hosts of one worker each:
+# rally train's own actor (--workers 1) and a `rally actor` process with its own games, which
+# drives the other half of the stage mix (game k of worker 0 is part k of its --track).
 start_training() {
-    local name="$1" seed="$2"
+    local name="$1" seed="$2" flag
     shift 2
+    local flags=() second=0
+    for flag in "$@"; do
+        if [[ "$flag" == --second-host ]]; then second=1; else flags+=("$flag"); fi
+    done
+    if [[ $second == 0 ]]; then
+        "$RALLY_BIN" train --steps "$steps" --seed "$seed" --name "$name" --no-progress \
+            "${flags[@]}" "${extra[@]}" > "$out/$name.log" 2>&1 &
+        pids+=($!)
+        names+=("$name")
+        return
+    fi
+    local endpoint="tcp/127.0.0.1:$((17400 + ${#names[@]}))"
     "$RALLY_BIN" train --steps "$steps" --seed "$seed" --name "$name" --no-progress \
-        "$@" "${extra[@]}" > "$out/$name.log" 2>&1 &
+        --workers 1 --listen "$endpoint" "${flags[@]}" "${extra[@]}" > "$out/$name.log" 2>&1 &
     pids+=($!)
     names+=("$name")
+    (
+        until grep -q "^bus: learner at" "$out/$name.log" 2> /dev/null; do sleep 1; done
+        exec "$RALLY_BIN" actor --run "$name" --connect "$endpoint" --name second-host \
+            --workers 1 --local-games --seed "$((seed + 1))" \
+            --track snow,generated,coast,mountain "${flags[@]}"
+    ) > "$out/$name.second-host.log" 2>&1 &
+    companions+=($!)
 }
 extra=("$@")
 for_each_run "$out" start_training
 failed=0
 for pid in "${pids[@]}"; do
     wait "$pid" || failed=1
+done
+for pid in "${companions[@]}"; do
+    kill "$pid" 2> /dev/null || true
+    wait "$pid" 2> /dev/null || true
 done
 [[ $failed == 0 ]] || { echo "a training run failed: see $out/*.log" >&2; exit 1; }
 echo "trained: $(date -u +%H:%M:%S); evaluating"

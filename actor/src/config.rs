@@ -95,6 +95,10 @@ pub struct ActorConfig {
     /// the learner applies one update per that many. 1: each worker's message goes out as it
     /// is.
     pub reduce_parts: u32,
+    /// Worker messages the host takes its own RMSProp steps with (`local_steps`; docs/scaling.md)
+    /// before it sends the learner what they changed, which the learner adds: one update per
+    /// that many, each message still a step. 1: off. Not with `reduce_parts` above 1.
+    pub local_steps: u32,
     /// Seeds the workers' policies and games (worker i uses seed + i).
     pub seed: u64,
     /// Timeout of every game request, ms.
@@ -144,6 +148,7 @@ impl Default for ActorConfig {
             augment: Augment::None,
             grad_dtype: GradDtype::default(),
             reduce_parts: 1,
+            local_steps: 1,
             seed: 0,
             game_timeout_ms: 10_000,
             action_repeat: 4,

@@ -106,6 +106,16 @@ impl Receipts {
             .max()
     }
 
+    /// The learner's version after it took `worker`'s message `sequence` (computed for
+    /// `incarnation`), once a receipt says it did.
+    pub fn taken_at(&self, worker: u32, incarnation: u64, sequence: u64) -> Option<u64> {
+        let newest = self.newest.lock().unwrap_or_else(|p| p.into_inner());
+        newest
+            .get(&worker)
+            .filter(|r| r.incarnation == incarnation && r.sequence >= sequence)
+            .map(|r| r.version)
+    }
+
     /// Waits until `worker` may send message `sequence` (of `window`): fewer than `limit` of
     /// its earlier messages lack a receipt. `limit` 0 never waits. Gives up after `patience`
     /// without a receipt for this worker, stops waiting as soon as `superseded` says the actor
@@ -228,6 +238,9 @@ mod tests {
         assert_eq!(receipts.learner_version(9), None);
         // Cumulative: a receipt for 3 settles 2 as well.
         receipts.record(0, &ack(7, 3));
+        assert_eq!(receipts.taken_at(0, 7, 2), Some(103));
+        assert_eq!(receipts.taken_at(0, 7, 4), None);
+        assert_eq!(receipts.taken_at(0, 8, 3), None);
         assert_eq!(wait(5), Credit::Granted);
         // No limit: never waits.
         assert_eq!(

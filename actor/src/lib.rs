@@ -14,10 +14,12 @@
 //! drives them into rollouts (publishing each finished run, `run_stats`), the worker computes
 //! one gradient over them (with the `probing` figures) and `sender` puts it on the bus within
 //! the learner's credit; with `reduce_parts` above 1 the worker hands it to the host's
-//! `reducer` instead, whose one sender puts a sum of that many messages. Modules depend one
-//! way: `service` -> `worker`, `reducer`, `drain`, `receiver`; `worker` -> `collector` ->
-//! `pool`, `run_stats`; `worker` -> `reducer` -> `sender` -> `credit` (-> `link`); and all of
-//! them -> `guard`, `weights`, `counters`, `config` (checked by `validate`).
+//! `reducer` instead, whose one sender puts a sum of that many messages, and with `local_steps`
+//! above 1 to `local_steps`, which steps the host's own copy of the network with it and puts
+//! what that many steps changed. Modules depend one way: `service` -> `worker`, `reducer`,
+//! `local_steps`, `drain`, `receiver`; `worker` -> `collector` -> `pool`, `run_stats`;
+//! `worker` -> `reducer`, `local_steps` -> `sender` -> `credit` (-> `link`); and all of them
+//! -> `guard`, `weights`, `counters`, `config` (checked by `validate`).
 
 mod collector;
 mod config;
@@ -26,6 +28,7 @@ mod credit;
 mod drain;
 pub mod guard;
 mod link;
+mod local_steps;
 mod pool;
 mod probing;
 mod receiver;

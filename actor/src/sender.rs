@@ -37,7 +37,8 @@ pub struct GradientSender {
 impl GradientSender {
     /// Sends `message` (gradients over `env_steps` steps, for the learner `incarnation` whose
     /// weights drove them) once the learner's credit allows; a failed put is only logged.
-    pub fn send(&mut self, mut message: Gradients, env_steps: u32) {
+    /// Returns the message's sequence number.
+    pub fn send(&mut self, mut message: Gradients, env_steps: u32) -> u64 {
         let incarnation = message.incarnation;
         let sequence = self.counters.next_sequence(self.worker);
         message.sequence = sequence;
@@ -82,5 +83,6 @@ impl GradientSender {
                 "cannot publish gradients {sequence}: {err}"
             ),
         }
+        sequence
     }
 }

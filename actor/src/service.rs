@@ -5,11 +5,12 @@ use crate::config::ActorConfig;
 use crate::counters::{ActorCounters, ActorReport};
 use crate::credit::{self, Receipts};
 use crate::drain::{self, Drained};
+use crate::local_steps::HostSteps;
 use crate::reducer::HostReducer;
 use crate::sender::GradientSender;
 use crate::validate::check_to_run;
 use crate::weights::LatestWeights;
-use crate::worker::Worker;
+use crate::worker::{HostOutlet, Worker};
 use crate::{receiver, ActorError};
 use rally_agent::{A3cConfig, ModelConfig};
 use rally_bus::zenoh::Wait;
@@ -64,41 +65,27 @@ pub fn run(
     let track = config
         .track()
         .map_err(|err| ActorError::Config(err.to_string()))?;
-    // With a reducer the workers' sums go out on worker 0's key, from one sender thread.
-    let reducer = (config.reduce_parts > 1).then(|| {
-        let reducer = Arc::new(HostReducer::new(
-            config.reduce_parts,
-            config.grad_dtype.to_proto(),
-            latest.clone(),
-        ));
-        let sender = GradientSender {
-            actor: config.name.clone(),
-            worker: 0,
-            session: session.clone(),
-            keys: keys.clone(),
-            gradients_in_flight: config.gradients_in_flight,
-            counters: counters.clone(),
-            receipts: receipts.clone(),
-            latest: latest.clone(),
-            window: None,
-            shutdown: shutdown.clone(),
-        };
-        let thread = {
-            let reducer = reducer.clone();
-            std::thread::Builder::new()
-                .name("reducer".into())
-                .spawn(move || reducer.send_sums(sender))
-        };
-        thread.map(|thread| (reducer, thread))
-    });
-    let reducer = match reducer.transpose() {
-        Ok(reducer) => reducer,
-        Err(err) => {
-            return Err(ActorError::Worker {
-                worker: 0,
-                reason: format!("cannot start the reducer's thread: {err}"),
-            })
-        }
+    // With a reducer or the host's own steps, one sender thread puts on worker 0's key.
+    let sender = GradientSender {
+        actor: config.name.clone(),
+        worker: 0,
+        session: session.clone(),
+        keys: keys.clone(),
+        gradients_in_flight: config.gradients_in_flight,
+        counters: counters.clone(),
+        receipts: receipts.clone(),
+        latest: latest.clone(),
+        window: None,
+        shutdown: shutdown.clone(),
+    };
+    let host = start_host(config, model_cfg, sender, &latest, &receipts)?;
+    // The workers act with the host's weights when it takes its own steps.
+    let acting = match &host {
+        Some(Host {
+            acting: Some(acting),
+            ..
+        }) => acting.clone(),
+        _ => latest.clone(),
     };
     let mut handles = Vec::with_capacity(config.workers);
     for index in 0..config.workers {
@@ -122,10 +109,10 @@ pub fn run(
             model_cfg: model_cfg.clone(),
             a3c: a3c.clone(),
             config: config.clone(),
-            latest: latest.clone(),
+            latest: acting.clone(),
             counters: counters.clone(),
             receipts: receipts.clone(),
-            reducer: reducer.as_ref().map(|(reducer, _)| reducer.clone()),
+            host: host.as_ref().map(|host| host.outlet.clone()),
             shutdown: shutdown.clone(),
         };
         let handle = std::thread::Builder::new()
@@ -142,6 +129,7 @@ pub fn run(
         workers = config.workers,
         envs_per_worker = config.envs_per_worker,
         reduce_parts = config.reduce_parts,
+        local_steps = config.local_steps,
         device = ?device,
         model = model_cfg.id(),
         "actor started"
@@ -179,24 +167,11 @@ pub fn run(
             reason: outcome,
         });
     }
-    if let Some((reducer, thread)) = reducer {
-        // The workers are gone: the last partial sum goes out before the drain counts it.
-        reducer.close();
-        if thread.join().is_err() {
-            first_error.get_or_insert(ActorError::Worker {
-                worker: 0,
-                reason: "the reducer's sender panicked".into(),
-            });
+    if let Some(host) = host {
+        // The workers are gone: the last sum or change goes out before the drain counts it.
+        if let Err(err) = host.finish(&config.name) {
+            first_error.get_or_insert(err);
         }
-        let report = reducer.report();
-        tracing::info!(
-            actor = config.name,
-            "reducer: {} worker messages summed into {} messages; {} for a learner no longer \
-             followed thrown away",
-            report.parts,
-            report.sums,
-            report.discarded
-        );
     }
     if let Some(stuck) = stuck {
         // Nothing drains through a stuck session; the caller opens a fresh one.
@@ -244,4 +219,110 @@ fn join_receiver(receiver: JoinHandle<Result<(), ActorError>>) -> Result<(), Act
     receiver
         .join()
         .unwrap_or_else(|_| Err(ActorError::Weights("the receiver panicked".into())))
+}
+
+/// The host's part between the workers and the bus: a reducer or the host's own steps, with
+/// its sender thread.
+struct Host {
+    outlet: HostOutlet,
+    /// The host's weights, which the workers act with (own steps only).
+    acting: Option<Arc<LatestWeights>>,
+    thread: JoinHandle<()>,
+}
+
+/// Starts the reducer (`reduce_parts` > 1) or the host's steps (`local_steps` > 1), if any.
+fn start_host(
+    config: &ActorConfig,
+    model_cfg: &ModelConfig,
+    sender: GradientSender,
+    latest: &Arc<LatestWeights>,
+    receipts: &Arc<Receipts>,
+) -> Result<Option<Host>, ActorError> {
+    let dtype = config.grad_dtype.to_proto();
+    let spawn = |body: Box<dyn FnOnce() + Send>| {
+        std::thread::Builder::new()
+            .name("host-sender".into())
+            .spawn(body)
+            .map_err(|err| ActorError::Worker {
+                worker: 0,
+                reason: format!("cannot start the host's sender thread: {err}"),
+            })
+    };
+    if config.local_steps > 1 {
+        let acting = Arc::new(LatestWeights::default());
+        let steps = HostSteps::new(
+            config.local_steps,
+            dtype,
+            model_cfg,
+            latest.clone(),
+            acting.clone(),
+        )
+        .map_err(|err| ActorError::Config(format!("the host's network: {err}")))?;
+        let steps = Arc::new(steps);
+        let thread = {
+            let (steps, receipts) = (steps.clone(), receipts.clone());
+            spawn(Box::new(move || steps.send_changes(sender, receipts)))?
+        };
+        return Ok(Some(Host {
+            outlet: HostOutlet::Steps(steps),
+            acting: Some(acting),
+            thread,
+        }));
+    }
+    if config.reduce_parts > 1 {
+        let reducer = Arc::new(HostReducer::new(config.reduce_parts, dtype, latest.clone()));
+        let thread = {
+            let reducer = reducer.clone();
+            spawn(Box::new(move || reducer.send_sums(sender)))?
+        };
+        return Ok(Some(Host {
+            outlet: HostOutlet::Reducer(reducer),
+            acting: None,
+            thread,
+        }));
+    }
+    Ok(None)
+}
+
+impl Host {
+    /// Closes the host's part once the workers have ended, waits for its last message and
+    /// logs what it did.
+    fn finish(self, actor: &str) -> Result<(), ActorError> {
+        match &self.outlet {
+            HostOutlet::Reducer(reducer) => reducer.close(),
+            HostOutlet::Steps(steps) => steps.close(),
+        }
+        let joined = self.thread.join();
+        match &self.outlet {
+            HostOutlet::Reducer(reducer) => {
+                let report = reducer.report();
+                tracing::info!(
+                    actor,
+                    "reducer: {} worker messages summed into {} messages; {} for a learner no \
+                     longer followed thrown away",
+                    report.parts,
+                    report.sums,
+                    report.discarded
+                );
+            }
+            HostOutlet::Steps(steps) => {
+                let report = steps.report();
+                tracing::info!(
+                    actor,
+                    "host steps: {} worker messages stepped with, sent as {} weights changes; \
+                     {} rebases on the learner's weights; {} steps lost to a learner restart; \
+                     {} messages refused",
+                    report.steps,
+                    report.changes,
+                    report.rebases,
+                    report.dropped_steps,
+                    report.refused
+                );
+            }
+        }
+        joined.map_err(|_| ActorError::Worker {
+            worker: 0,
+            reason: "the host's sender panicked".into(),
+        })
+    }
 }

@@ -17,6 +17,13 @@ pub enum ActorConfigError {
     EnvsPerWorker(usize),
     #[error("actor.reduce_parts (--reduce-parts) must be 1 to {MAX_REDUCE_PARTS}, got {0}")]
     ReduceParts(u32),
+    #[error("actor.local_steps (--local-steps) must be 1 to {MAX_REDUCE_PARTS}, got {0}")]
+    LocalSteps(u32),
+    #[error(
+        "actor.local_steps and actor.reduce_parts are two ways to send fewer updates; set one \
+         of them above 1, not both"
+    )]
+    LocalStepsAndReduce,
     #[error("actor.probe_every_s must be 0 (off) or more seconds, got {0}")]
     ProbeEvery(f64),
     #[error("actor.crash_penalty must be 0 or more (a negative one rewards crashing), got {0}")]
@@ -39,6 +46,12 @@ impl ActorConfig {
         }
         if !(1..=MAX_REDUCE_PARTS).contains(&self.reduce_parts) {
             return Err(ActorConfigError::ReduceParts(self.reduce_parts));
+        }
+        if !(1..=MAX_REDUCE_PARTS).contains(&self.local_steps) {
+            return Err(ActorConfigError::LocalSteps(self.local_steps));
+        }
+        if self.local_steps > 1 && self.reduce_parts > 1 {
+            return Err(ActorConfigError::LocalStepsAndReduce);
         }
         let every = self.probe_every_s;
         if !(every.is_finite() && every >= 0.0) {

@@ -6,6 +6,7 @@ use crate::collector::Collector;
 use crate::config::ActorConfig;
 use crate::counters::ActorCounters;
 use crate::credit::Receipts;
+use crate::local_steps::HostSteps;
 use crate::pool::{pause, GamePool};
 use crate::probing::Probing;
 use crate::reducer::HostReducer;
@@ -42,22 +43,33 @@ pub struct Worker {
     pub counters: Arc<ActorCounters>,
     /// The learner's receipts for this actor's gradients (the workers' credit to send).
     pub receipts: Arc<Receipts>,
-    /// The host's reducer, when the actor sums its workers' gradients (`reduce_parts` > 1).
-    pub reducer: Option<Arc<HostReducer>>,
+    /// Where the worker's gradients go instead of the bus: the host's reducer
+    /// (`reduce_parts` > 1) or its own steps (`local_steps` > 1, and then `latest` holds the
+    /// host's weights).
+    pub host: Option<HostOutlet>,
     pub shutdown: CancellationToken,
 }
 
-/// Where a worker's gradients go: the bus, or the host's reducer.
-enum Outlet {
-    Bus(GradientSender),
+/// What takes a worker's gradients on its host, when the bus does not.
+#[derive(Clone)]
+pub enum HostOutlet {
     Reducer(Arc<HostReducer>),
+    Steps(Arc<HostSteps>),
 }
 
-/// The weights a worker's network holds: which learner incarnation, which version.
+/// Where a worker's gradients go: the bus, or the host.
+enum Outlet {
+    Bus(GradientSender),
+    Host(HostOutlet),
+}
+
+/// The weights a worker's network holds: which learner incarnation, which version, and when
+/// they were published (a host taking its own steps publishes each version many times).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Loaded {
     incarnation: u64,
     version: u64,
+    published_unix_ns: u64,
 }
 
 /// Why a worker stopped before its shutdown.
@@ -86,8 +98,8 @@ impl Worker {
             self.shutdown.clone(),
         );
         let mut collector = self.collector();
-        let mut outlet = match &self.reducer {
-            Some(reducer) => Outlet::Reducer(reducer.clone()),
+        let mut outlet = match &self.host {
+            Some(host) => Outlet::Host(host.clone()),
             None => Outlet::Bus(self.sender()),
         };
         let mut probing = Probing::new(self.config.probe_every_s);
@@ -109,6 +121,7 @@ impl Worker {
             let base = loaded.unwrap_or(Loaded {
                 incarnation: 0,
                 version: 0,
+                published_unix_ns: 0,
             });
             let collected = collector
                 .collect(&model, &mut pool, loaded.map(|l| l.version))
@@ -120,8 +133,13 @@ impl Worker {
                 self.compute(&mut model, &rollouts, base, &mut probing)
             {
                 match &mut outlet {
-                    Outlet::Bus(sender) => sender.send(message, env_steps),
-                    Outlet::Reducer(reducer) => reducer.add(&message, &self.shutdown),
+                    Outlet::Bus(sender) => {
+                        sender.send(message, env_steps);
+                    }
+                    Outlet::Host(HostOutlet::Reducer(reducer)) => {
+                        reducer.add(&message, &self.shutdown)
+                    }
+                    Outlet::Host(HostOutlet::Steps(steps)) => steps.add(&message, &self.shutdown),
                 }
             }
         }
@@ -172,6 +190,7 @@ impl Worker {
         let newest = Loaded {
             incarnation: weights.incarnation,
             version: weights.version,
+            published_unix_ns: weights.published_unix_ns,
         };
         if *loaded == Some(newest) {
             return true;

@@ -142,6 +142,13 @@ fn codecs<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
                 opt.apply_checked(&mut model, &checked, 0).unwrap()
             })
         });
+        // The learner taking a host's weights change (`local_steps`): checked, then added.
+        g.bench_function(BenchmarkId::new("check_and_add_change", &tag), |b| {
+            b.iter(|| {
+                let checked = check_gradients(&model, &msg).unwrap();
+                rally_agent::optim::add_checked(&mut model, &checked).unwrap()
+            })
+        });
     }
     g.finish();
 }

@@ -61,7 +61,7 @@ pub fn encode_values(values: &[f32], dtype: Dtype) -> Vec<u8> {
     }
 }
 
-fn encode_tensor(name: &str, t: &Tensor, dtype: Dtype) -> bus::Tensor {
+pub(crate) fn encode_tensor(name: &str, t: &Tensor, dtype: Dtype) -> bus::Tensor {
     let dtype = if dtype == Dtype::Unspecified {
         Dtype::F32
     } else {
@@ -232,6 +232,8 @@ pub fn encode_weights(
         published_unix_ns: 0,
         incarnation: 0,
         incarnation_started_unix_ns: 0,
+        // Set by the learner (Trainer::weights).
+        optimizer: None,
     }
 }
 
@@ -296,6 +298,7 @@ pub fn encode_gradients(grads: &Gradients, dtype: Dtype, meta: &GradientsMeta) -
         // worker's count of messages.
         incarnation: 0,
         sequence: 0,
+        kind: bus::GradientsKind::Loss as i32,
     }
 }
 

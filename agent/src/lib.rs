@@ -10,6 +10,7 @@
 //! - [`optim`]: RMSProp with shared statistics and a learning rate that follows a schedule.
 //! - [`codec`]: weights and gradients to and from the bus messages (f32 or bf16).
 //! - [`checkpoint`]: safetensors checkpoints that PyTorch loads.
+//! - [`local`]: an actor host's own RMSProp steps, sent to the learner as weights changes.
 //! - [`device`]: [`DeviceChoice`], CPU or CUDA.
 //! - [`saliency`]: guided backpropagation of a policy output to the input image.
 //! - [`probe`]: a fixed batch of recorded states run through each new version of the weights.
@@ -27,6 +28,7 @@ pub mod codec;
 pub mod device;
 pub mod error;
 pub mod input;
+pub mod local;
 pub mod model;
 pub mod optim;
 pub mod probe;

@@ -332,6 +332,42 @@ impl RmsProp {
     }
 }
 
+/// Adds a checked message's values to the model's parameters: the learner taking an actor
+/// host's weights change (`GradientsKind::WeightsChange`), which the host's own RMSProp made.
+/// One pass over the wire values and the parameters. Returns the change's L2 norm.
+pub fn add_checked(model: &mut ActorCritic, change: &CheckedGradients) -> Result<f64, AgentError> {
+    let params = model.parameters();
+    if change.len() != params.len()
+        || params
+            .iter()
+            .enumerate()
+            .any(|(i, (_, p))| change.values(i).len() != p.numel())
+    {
+        return Err(AgentError::Mismatch(
+            "the weights change and the model have different parameters".into(),
+        ));
+    }
+    let mut sum_sq = 0.0;
+    tch::no_grad(|| {
+        for (i, (_, p)) in params.iter().enumerate() {
+            let values = change.values(i);
+            // SAFETY: the model is borrowed mutably and no graph depends on its parameters.
+            let fused = unsafe { codec::cpu_f32_mut(p) }.is_some_and(|dst| {
+                let n = dst.len();
+                for_each_block(Grad::Wire(values), n, |r, v| {
+                    sum_sq += add_block(&mut dst[r], v)
+                })
+            });
+            if !fused {
+                let t = values.to_tensor(&p.size(), p.device());
+                sum_sq += t.square().sum(Kind::Double).double_value(&[]);
+                let _ = p.shallow_clone().f_add_(&t);
+            }
+        }
+    });
+    Ok(sum_sq.sqrt())
+}
+
 /// One parameter's gradient, as the optimizer reads it.
 #[derive(Clone, Copy)]
 enum Grad<'a> {
@@ -483,6 +519,25 @@ impl Constants {
 
 // The block functions are not inlined: as functions their slices cannot alias (so the
 // compiler may load and store them in vectors), which inlined into a closure it lost.
+
+/// `p += v` over one block; returns `sum v^2`.
+#[inline(never)]
+fn add_block(p: &mut [f32], v: &[f32]) -> f64 {
+    let mut lanes = [0.0f32; LANES];
+    let (mut p8, mut v8) = (p.chunks_exact_mut(LANES), v.chunks_exact(LANES));
+    for (p, v) in (&mut p8).zip(&mut v8) {
+        for ((l, p), &v) in lanes.iter_mut().zip(p).zip(v) {
+            *p += v;
+            *l += v * v;
+        }
+    }
+    let mut sum: f64 = lanes.iter().map(|&l| f64::from(l)).sum();
+    for (p, &v) in p8.into_remainder().iter_mut().zip(v8.remainder()) {
+        *p += v;
+        sum += f64::from(v * v);
+    }
+    sum
+}
 
 /// The mean squares of one block; returns its `sum (g / sqrt(ms + eps))^2`.
 #[inline(never)]

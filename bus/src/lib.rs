@@ -27,7 +27,8 @@ pub use rally_records::{DrivingFigures, LearningFigures, LearningSums};
 pub use status::{Status, WorkerLearning, WorkerSequence};
 
 pub use rally_proto::bus::{
-    Dtype, Gradients, GradientsAck, LearningStats, RunStats, Tensor, Weights,
+    Dtype, Gradients, GradientsAck, GradientsKind, LearningStats, OptimizerSettings, RunStats,
+    Tensor, Weights,
 };
 pub use zenoh;
 pub use zenoh::Session;

@@ -112,6 +112,7 @@ fn check_decoded(
         }
         ApplyError::Mismatch(err) => Dropped::new(DropReason::Mismatch, err.to_string()),
         ApplyError::Optimizer(err) => Dropped::new(DropReason::ApplyFailed, err.to_string()),
+        err @ ApplyError::Kind(_) => Dropped::new(DropReason::Malformed, err.to_string()),
     })?;
     grads.tensors.clear();
     Ok(Applied {
@@ -184,6 +185,45 @@ mod tests {
         assert_eq!(dropped.reason, DropReason::FutureVersion);
         let dropped = check_and_apply(&mut trainer, me, b"\xff\xff not protobuf", 32).unwrap_err();
         assert_eq!(dropped.reason, DropReason::Malformed);
+        assert_eq!(trainer.version(), 1);
+    }
+
+    /// A host's weights change is added to the weights as it is, whatever the optimizer's
+    /// statistics; a kind this learner does not know is dropped as malformed.
+    #[test]
+    fn a_weights_change_is_added_as_it_is() {
+        let model = small();
+        let optimizer = RmsPropConfig {
+            lr: 3e-4,
+            ..RmsPropConfig::default()
+        };
+        let mut trainer = Trainer::new(&model, &optimizer, tch::Device::Cpu).unwrap();
+        let me = Incarnation::draw();
+        let before = trainer.weights(rally_bus::Dtype::F32);
+        let settings = before.optimizer.clone().unwrap();
+        assert_eq!((settings.lr, settings.alpha), (3e-4, optimizer.alpha));
+        let mut change = Gradients::decode(zero_grads(&model, me.id, 0).as_slice()).unwrap();
+        change.kind = rally_bus::GradientsKind::WeightsChange as i32;
+        for t in &mut change.tensors {
+            t.data = codec::encode_values(&vec![0.25; t.data.len() / 4], rally_bus::Dtype::F32);
+        }
+        let applied = check_and_apply(&mut trainer, me, &change.encode_to_vec(), 32).unwrap();
+        assert_eq!(trainer.version(), 1);
+        assert_eq!(trainer.env_steps(), 5);
+        let after = trainer.weights(rally_bus::Dtype::F32);
+        let mut count = 0.0;
+        for (b, a) in before.tensors.iter().zip(&after.tensors) {
+            for (x, y) in codec::f32_values(&b.data).zip(codec::f32_values(&a.data)) {
+                assert_eq!(y, x + 0.25);
+                count += 1.0;
+            }
+        }
+        assert!((applied.step.norm - 0.25 * f64::sqrt(count)).abs() < 1e-6 * count);
+
+        change.kind = 7;
+        let dropped = check_and_apply(&mut trainer, me, &change.encode_to_vec(), 32).unwrap_err();
+        assert_eq!(dropped.reason, DropReason::Malformed);
+        assert!(dropped.detail.contains("kind 7"), "{}", dropped.detail);
         assert_eq!(trainer.version(), 1);
     }
 

@@ -3,12 +3,12 @@
 
 use crate::timing::{self, Span};
 use rally_agent::checkpoint::{self, Counters};
-use rally_agent::codec;
+use rally_agent::{codec, optim};
 use rally_agent::{
     ActorCritic, AgentError, Dtype, HeadKind, ModelConfig, RmsProp, RmsPropConfig, UpdateStep,
     NUM_CLASSES,
 };
-use rally_bus::{Gradients, Weights};
+use rally_bus::{Gradients, GradientsKind, OptimizerSettings, Weights};
 use std::path::Path;
 use std::time::Instant;
 
@@ -125,30 +125,49 @@ impl Trainer {
     /// Checks and applies one gradient message, bumping the version. Validation of the
     /// message's model and values is the caller's; a shape mismatch is reported here. Returns
     /// how far the update moved the parameters.
+    /// A host's weights change (`local_steps`) is added as it is: its own RMSProp took the
+    /// steps, with the settings these weights carried to it.
     pub fn apply(&mut self, grads: &Gradients) -> Result<UpdateStep, ApplyError> {
+        let kind = GradientsKind::try_from(grads.kind).map_err(|_| ApplyError::Kind(grads.kind))?;
         let checking = Instant::now();
         let checked = codec::check_gradients(&self.model, grads).map_err(ApplyError::Mismatch)?;
         timing::record(Span::Decode, checking);
         self.counters.env_steps += u64::from(grads.env_steps);
         let stepping = Instant::now();
-        let step = self
-            .optimizer
-            .apply_checked(&mut self.model, &checked, self.counters.env_steps)
-            .map_err(ApplyError::Optimizer)?;
+        let step = match kind {
+            GradientsKind::Loss => self
+                .optimizer
+                .apply_checked(&mut self.model, &checked, self.counters.env_steps)
+                .map_err(ApplyError::Optimizer)?,
+            GradientsKind::WeightsChange => UpdateStep {
+                norm: optim::add_checked(&mut self.model, &checked)
+                    .map_err(ApplyError::Optimizer)?,
+                scale: 1.0,
+            },
+        };
         timing::record(Span::Optimizer, stepping);
         self.counters.version += 1;
         self.counters.updates += 1;
         Ok(step)
     }
 
-    /// The current parameters as a bus message, in `dtype`.
+    /// The current parameters as a bus message, in `dtype`, with the optimizer's settings for
+    /// the next update (hosts that take their own steps use them).
     pub fn weights(&self, dtype: Dtype) -> Weights {
-        codec::encode_weights(
+        let mut weights = codec::encode_weights(
             &self.model,
             self.counters.version,
             self.counters.env_steps,
             dtype,
-        )
+        );
+        let config = self.optimizer.config();
+        weights.optimizer = Some(OptimizerSettings {
+            lr: self.learning_rate(),
+            alpha: config.alpha,
+            eps: config.eps,
+            max_update_norm: config.max_update_norm,
+        });
+        weights
     }
 
     /// Saves parameters, optimizer state and counters.
@@ -164,4 +183,8 @@ pub enum ApplyError {
     Mismatch(codec::CodecError),
     #[error("{0}")]
     Optimizer(AgentError),
+    #[error(
+        "gradients kind {0} is not one this learner knows (0 loss gradients, 1 a weights change)"
+    )]
+    Kind(i32),
 }

@@ -85,6 +85,7 @@ mod tests {
             entropy: 3.4,
             incarnation: 0x0123_4567_89ab_cdef,
             sequence: 7,
+            kind: bus::GradientsKind::WeightsChange as i32,
             learning: Some(bus::LearningStats {
                 steps: 5,
                 grad_norm: 12.5,

@@ -25,6 +25,7 @@ fn main() {
     };
     let seconds: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(8.0);
     let setup = Setup {
+        message_kind: rally_bus::GradientsKind::Loss,
         model: ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete),
         optimizer: RmsPropConfig::default(),
         warmup: Duration::from_secs(3),

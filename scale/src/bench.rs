@@ -31,6 +31,9 @@ pub struct Setup {
     pub weights_dtype: WeightsDtype,
     /// The learner's max_staleness (versions).
     pub max_staleness: u64,
+    /// What the messages are: loss gradients (the learner's RMSProp steps with each) or hosts'
+    /// weights changes (`local_steps`: the learner adds each).
+    pub message_kind: rally_bus::GradientsKind,
 }
 
 /// One case.
@@ -215,7 +218,9 @@ fn start_learner(
 /// Runs one case on `bus` under the run name `run`.
 pub fn run_case(bus: &Bus, setup: &Setup, case: &Case, run: &str) -> Result<Figures, ScaleError> {
     let keys = Keys::new(run)?;
-    let template = Arc::new(host::template(&setup.model, setup.decisions_per_message)?);
+    let mut template = host::template(&setup.model, setup.decisions_per_message)?;
+    template.kind = setup.message_kind as i32;
+    let template = Arc::new(template);
     let gradient_bytes = prost::Message::encoded_len(&*template) as u64;
     let senders = if case.reduce {
         case.hosts
@@ -508,6 +513,7 @@ mod tests {
         let mut model = ModelConfig::new(EncoderKind::Mnih, HeadKind::Discrete);
         (model.image_width, model.image_height) = (32, 32);
         let setup = Setup {
+            message_kind: rally_bus::GradientsKind::Loss,
             model,
             optimizer: RmsPropConfig::default(),
             warmup: Duration::ZERO,

@@ -13,6 +13,7 @@ fn setup() -> Setup {
     model.image_width = 32;
     model.image_height = 32;
     Setup {
+        message_kind: rally_bus::GradientsKind::Loss,
         model,
         optimizer: RmsPropConfig::default(),
         warmup: Duration::from_millis(300),
@@ -75,4 +76,28 @@ fn a_reducing_host_sends_one_message_per_round() {
     // Each applied update is three workers' rounds.
     assert_eq!(f.decisions_per_s, f.updates_per_s * 360.0);
     assert!(f.reduce_ms_per_part.is_some_and(|ms| ms > 0.0), "{f:?}");
+}
+
+/// Hosts' weights changes (`local_steps`) take the learner's other path, an addition instead of
+/// an RMSProp step: every one sent is applied, and timed.
+#[test]
+fn every_weights_change_sent_is_applied_and_timed() {
+    let bus = Bus::start(Topology::Direct).unwrap();
+    let case = Case {
+        hosts: 1,
+        workers_per_host: 2,
+        subscribers: 0,
+        rate_per_worker: 20.0,
+        reduce: false,
+    };
+    let setup = Setup {
+        message_kind: rally_bus::GradientsKind::WeightsChange,
+        ..setup()
+    };
+    let f = run_case(&bus, &setup, &case, "scale-change").unwrap();
+    assert!(f.sent > 0, "{f:?}");
+    assert_eq!(f.applied, f.sent, "{f:?}");
+    assert!(f.dropped.is_empty(), "{f:?}");
+    assert!(f.senders_unaccounted.is_empty(), "{f:?}");
+    assert!(f.split.optimizer_ms > 0.0, "{f:?}");
 }

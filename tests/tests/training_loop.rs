@@ -417,6 +417,61 @@ fn an_actor_that_reduces_sends_one_sum_per_three_worker_messages() {
     assert!(said.contains("reducer: "), "{said}");
 }
 
+/// The host's own steps (docs/scaling.md): with `--local-steps 3` the actor's workers act with
+/// the host's copy of the network, which steps with each of their messages; worker 0's key
+/// carries what three steps changed, the learner adds each change (the weights move), and on
+/// shutdown the last change is counted like any message.
+#[test]
+fn an_actor_that_steps_itself_sends_one_weights_change_per_three_worker_messages() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path();
+    let cluster = start_games(logs, 2);
+    let _learner = start_learner(
+        &cluster,
+        logs,
+        "learner",
+        "local",
+        &dir.path().join("run"),
+        &[],
+    );
+    let session = zenoh_session(cluster.endpoint());
+    let first = wait_for("the learner's weights", PATIENCE, || {
+        query_weights(&session, "local")
+    });
+    let settings = first
+        .optimizer
+        .clone()
+        .expect("the weights carry the optimizer's settings");
+    assert!(settings.lr > 0.0 && settings.alpha > 0.0, "{settings:?}");
+    let mut actor = start_actor(&cluster, logs, "local", 2, &["--local-steps", "3"]);
+    let status = subscribe(&session, "rally/local/status");
+    let trained = wait_for("changes applied", PATIENCE, || {
+        next_status(&status).filter(|s| count(s, "applied_by_worker", "e2e/0") >= 4)
+    });
+    assert_eq!(
+        count(&trained, "applied_by_worker", "e2e/1"),
+        0,
+        "{trained}"
+    );
+    let steps = trained["env_steps"].as_u64().unwrap();
+    let applied = trained["updates_applied"].as_u64().unwrap();
+    assert!(
+        steps > 2 * 120 * applied,
+        "{steps} env steps in {applied} updates: {trained}"
+    );
+    let moved = wait_for("the learner's newer weights", PATIENCE, || {
+        query_weights(&session, "local").filter(|w| w.version >= 4)
+    });
+    assert_ne!(
+        moved.tensors, first.tensors,
+        "the changes did not move the weights"
+    );
+
+    let said = stop_and_count_every_message(&mut actor, &status, 1);
+    assert!(said.contains("host steps: "), "{said}");
+    assert!(said.contains(" 0 messages refused"), "{said}");
+}
+
 #[test]
 fn malformed_and_non_finite_gradients_are_dropped_while_training_goes_on() {
     let dir = tempfile::tempdir().unwrap();

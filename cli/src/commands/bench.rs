@@ -87,6 +87,10 @@ pub struct LearnerArgs {
     /// Sum each host's workers' messages into one per round (no, yes, or both: each K twice).
     #[arg(long, default_value = "no")]
     pub reduce: String,
+    /// What the messages are: loss (gradients the learner's RMSProp steps with) or change
+    /// (hosts' weights changes, `local_steps`, which the learner adds).
+    #[arg(long, default_value = "loss")]
+    pub messages: String,
     /// Decisions (env steps) behind one worker's message: E games x t_max (6 x 20 by default).
     #[arg(long, default_value_t = 120)]
     pub decisions: u32,
@@ -129,10 +133,16 @@ fn learner(args: LearnerArgs) -> Result<()> {
         "both" => vec![false, true],
         other => anyhow::bail!("--reduce {other:?}: no, yes or both"),
     };
+    let message_kind = match args.messages.as_str() {
+        "loss" => rally_bus::GradientsKind::Loss,
+        "change" => rally_bus::GradientsKind::WeightsChange,
+        other => anyhow::bail!("--messages {other:?}: loss or change"),
+    };
     if args.threads > 0 {
         tch::set_num_threads(args.threads);
     }
     let setup = rally_scale::Setup {
+        message_kind,
         model: rally_agent::ModelConfig::new(args.encoder, rally_agent::HeadKind::Discrete),
         optimizer: rally_agent::RmsPropConfig::default(),
         warmup: std::time::Duration::from_secs_f64(args.warmup.max(0.0)),

@@ -73,6 +73,10 @@ pub struct TrainingArgs {
     /// the learner applies one update per sum.
     #[arg(long, value_name = "MESSAGES", value_parser = at_least_one_u32, allow_negative_numbers = true)]
     pub reduce_parts: Option<u32>,
+    /// Worker messages each actor takes its own RMSProp steps with before it sends the learner
+    /// what they changed (1: off); the learner adds one change per that many.
+    #[arg(long, value_name = "MESSAGES", value_parser = at_least_one_u32, allow_negative_numbers = true)]
+    pub local_steps: Option<u32>,
     /// Where the networks run: auto (CUDA when libtorch sees it), cpu or cuda.
     #[arg(long)]
     pub device: Option<DeviceChoice>,
@@ -95,6 +99,7 @@ impl TrainingArgs {
             .set_all(&["actor.seed", "learner.seed"], self.seed)
             .set("actor.envs_per_worker", self.envs_per_worker)
             .set("actor.reduce_parts", self.reduce_parts)
+            .set("actor.local_steps", self.local_steps)
             .set_all(&["actor.device", "learner.device"], self.device)
             .set("actor.repeat_on", self.repeat_on);
     }
