@@ -229,7 +229,7 @@ fn without_tensors(m: &bus::Gradients) -> bus::Gradients {
         value_loss: m.value_loss,
         entropy: m.entropy,
         incarnation: m.incarnation,
-        learning: m.learning.clone(),
+        learning: m.learning,
         sequence: 0,
         kind: m.kind,
     }

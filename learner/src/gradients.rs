@@ -200,7 +200,7 @@ mod tests {
         let mut trainer = Trainer::new(&model, &optimizer, tch::Device::Cpu).unwrap();
         let me = Incarnation::draw();
         let before = trainer.weights(rally_bus::Dtype::F32);
-        let settings = before.optimizer.clone().unwrap();
+        let settings = before.optimizer.unwrap();
         assert_eq!((settings.lr, settings.alpha), (3e-4, optimizer.alpha));
         let mut change = Gradients::decode(zero_grads(&model, me.id, 0).as_slice()).unwrap();
         change.kind = rally_bus::GradientsKind::WeightsChange as i32;

@@ -440,7 +440,6 @@ fn an_actor_that_steps_itself_sends_one_weights_change_per_three_worker_messages
     });
     let settings = first
         .optimizer
-        .clone()
         .expect("the weights carry the optimizer's settings");
     assert!(settings.lr > 0.0 && settings.alpha > 0.0, "{settings:?}");
     let mut actor = start_actor(&cluster, logs, "local", 2, &["--local-steps", "3"]);
