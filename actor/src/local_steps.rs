@@ -201,8 +201,8 @@ impl HostSteps {
                         if restarted {
                             in_flight = None;
                         }
-                    } else if taken.is_none() {
-                        // Weights that cannot be stepped with (no settings): ask again later.
+                    } else {
+                        // Weights that cannot be stepped with (logged): look again later.
                         std::thread::sleep(Duration::from_secs(1));
                     }
                 }
