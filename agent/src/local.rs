@@ -301,8 +301,17 @@ mod tests {
             .fold(0.0, f64::max)
     }
 
-    fn params(model: &ActorCritic) -> Vec<Tensor> {
-        copies(model)
+    /// A network holding `weights`.
+    fn model_of(weights: &bus::Weights) -> ActorCritic {
+        let mut model = ActorCritic::new(&config(), tch::Device::Cpu);
+        codec::load_weights(&mut model, weights).unwrap();
+        model
+    }
+
+    /// The learner adding `change` (any message of the model's tensors) to its weights.
+    fn add(learner: &mut ActorCritic, change: &bus::Gradients) -> f64 {
+        let checked = codec::check_gradients(learner, change).unwrap();
+        crate::optim::add_checked(learner, &checked).unwrap()
     }
 
     #[test]
@@ -313,8 +322,7 @@ mod tests {
         let messages: Vec<_> = (0..5).map(|i| gradients(&start, 10 + i)).collect();
 
         // The learner stepping each message itself.
-        let mut stepped = ActorCritic::new(&config(), tch::Device::Cpu);
-        codec::load_weights(&mut stepped, &weights).unwrap();
+        let mut stepped = model_of(&weights);
         let mut rmsprop = RmsProp::new(&stepped, settings());
         for m in &messages {
             let checked = codec::check_gradients(&stepped, m).unwrap();
@@ -336,10 +344,8 @@ mod tests {
         assert_eq!(change.kind, GradientsKind::WeightsChange as i32);
         assert_eq!((change.base_version, change.incarnation), (7, INCARNATION));
         assert_eq!((change.env_steps, change.rollouts), (600, 30));
-        let mut learner = ActorCritic::new(&config(), tch::Device::Cpu);
-        codec::load_weights(&mut learner, &weights).unwrap();
-        let checked = codec::check_gradients(&learner, &change).unwrap();
-        let norm = crate::optim::add_checked(&mut learner, &checked).unwrap();
+        let mut learner = model_of(&weights);
+        let norm = add(&mut learner, &change);
         assert!(norm > 0.0);
         assert!(
             max_diff(&learner, &stepped) < 1e-6,
@@ -363,27 +369,19 @@ mod tests {
         host.step(&gradients(&start, 20)).unwrap();
         let sent = host.take_change(Dtype::F32).unwrap();
         host.step(&gradients(&start, 21)).unwrap();
-        let before = host.weights(0).unwrap();
-        let mut theta = ActorCritic::new(&config(), tch::Device::Cpu);
-        codec::load_weights(&mut theta, &before).unwrap();
-        let theta = params(&theta);
+        let theta = copies(&model_of(&host.weights(0).unwrap()));
 
         // The learner took the host's change and another host's: W = start + sent + other.
-        let mut learner = ActorCritic::new(&config(), tch::Device::Cpu);
-        codec::load_weights(&mut learner, &weights_of(&start, 1, INCARNATION)).unwrap();
-        let checked = codec::check_gradients(&learner, &sent).unwrap();
-        crate::optim::add_checked(&mut learner, &checked).unwrap();
-        let r = params(&learner);
-        let other = gradients(&start, 22);
-        let checked = codec::check_gradients(&learner, &other).unwrap();
-        crate::optim::add_checked(&mut learner, &checked).unwrap();
-        let w = params(&learner);
+        let mut learner = model_of(&weights_of(&start, 1, INCARNATION));
+        add(&mut learner, &sent);
+        let r = copies(&learner);
+        add(&mut learner, &gradients(&start, 22));
+        let w = copies(&learner);
 
         let rebase = host.rebase(&weights_of(&learner, 3, INCARNATION)).unwrap();
         assert_eq!(rebase, Rebase::Kept { unsent_steps: 1 });
         assert_eq!(host.base().unwrap().version, 3);
-        let mut after = ActorCritic::new(&config(), tch::Device::Cpu);
-        codec::load_weights(&mut after, &host.weights(0).unwrap()).unwrap();
+        let after = model_of(&host.weights(0).unwrap());
         // θ' = W + (θ − R), R the learner's weights with the sent change in them.
         for (((_, a), w), (t, r)) in after.parameters().iter().zip(&w).zip(theta.iter().zip(&r)) {
             let want = w + (t - r);
@@ -406,8 +404,7 @@ mod tests {
             .rebase(&weights_of(&restarted, 0, INCARNATION + 1))
             .unwrap();
         assert_eq!(rebase, Rebase::Fresh { dropped_steps: 1 });
-        let mut now = ActorCritic::new(&config(), tch::Device::Cpu);
-        codec::load_weights(&mut now, &host.weights(0).unwrap()).unwrap();
+        let now = model_of(&host.weights(0).unwrap());
         assert_eq!(max_diff(&now, &restarted), 0.0);
         // Gradients computed for the old learner are refused, and nothing is left to send.
         assert!(matches!(

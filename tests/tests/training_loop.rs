@@ -362,6 +362,26 @@ fn both_workers_train_stats_arrive_and_a_restarted_learner_resumes() {
     );
 }
 
+/// Waits until the learner applied 4 updates from worker 0 of actor e2e (and none from worker 1),
+/// each of three worker messages: a worker's message covers 6 games x 20 decisions, an update
+/// three times that.
+fn wait_for_updates_of_three_messages(status: &Subscriber<FifoChannelHandler<Sample>>, what: &str) {
+    let trained = wait_for(what, PATIENCE, || {
+        next_status(status).filter(|s| count(s, "applied_by_worker", "e2e/0") >= 4)
+    });
+    assert_eq!(
+        count(&trained, "applied_by_worker", "e2e/1"),
+        0,
+        "{trained}"
+    );
+    let steps = trained["env_steps"].as_u64().unwrap();
+    let applied = trained["updates_applied"].as_u64().unwrap();
+    assert!(
+        steps > 2 * 120 * applied,
+        "{steps} env steps in {applied} updates: {trained}"
+    );
+}
+
 /// The scaling set-up (docs/scaling.md): with `--reduce-parts 3` the actor's two workers send
 /// nothing themselves: the host's reducer puts sums of three of their messages on worker 0's
 /// key, the learner applies one update per sum, and on shutdown the last partial sum is
@@ -396,21 +416,7 @@ fn an_actor_that_reduces_sends_one_sum_per_three_worker_messages() {
             .all(|t| t.dtype == Dtype::Bf16 as i32),
         "weights not in bf16"
     );
-    let trained = wait_for("sums applied", PATIENCE, || {
-        next_status(&status).filter(|s| count(s, "applied_by_worker", "e2e/0") >= 4)
-    });
-    assert_eq!(
-        count(&trained, "applied_by_worker", "e2e/1"),
-        0,
-        "{trained}"
-    );
-    // A worker's message covers 6 games x 20 decisions; a sum of three, three times that.
-    let steps = trained["env_steps"].as_u64().unwrap();
-    let applied = trained["updates_applied"].as_u64().unwrap();
-    assert!(
-        steps > 2 * 120 * applied,
-        "{steps} env steps in {applied} updates: {trained}"
-    );
+    wait_for_updates_of_three_messages(&status, "sums applied");
 
     // One key (worker 0's) carries every sum.
     let said = stop_and_count_every_message(&mut actor, &status, 1);
@@ -444,20 +450,7 @@ fn an_actor_that_steps_itself_sends_one_weights_change_per_three_worker_messages
     assert!(settings.lr > 0.0 && settings.alpha > 0.0, "{settings:?}");
     let mut actor = start_actor(&cluster, logs, "local", 2, &["--local-steps", "3"]);
     let status = subscribe(&session, "rally/local/status");
-    let trained = wait_for("changes applied", PATIENCE, || {
-        next_status(&status).filter(|s| count(s, "applied_by_worker", "e2e/0") >= 4)
-    });
-    assert_eq!(
-        count(&trained, "applied_by_worker", "e2e/1"),
-        0,
-        "{trained}"
-    );
-    let steps = trained["env_steps"].as_u64().unwrap();
-    let applied = trained["updates_applied"].as_u64().unwrap();
-    assert!(
-        steps > 2 * 120 * applied,
-        "{steps} env steps in {applied} updates: {trained}"
-    );
+    wait_for_updates_of_three_messages(&status, "changes applied");
     let moved = wait_for("the learner's newer weights", PATIENCE, || {
         query_weights(&session, "local").filter(|w| w.version >= 4)
     });
