@@ -6,7 +6,7 @@ use crate::trainer::Trainer;
 use rally_bus::{DrivingFigures, LearningFigures, LearningSums, RunStats, WorkerLearning};
 use rally_records::stage_group;
 use std::collections::{BTreeMap, VecDeque};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// The last finished runs reported on the bus, all together and by stage.
 pub struct RecentRuns {
@@ -78,7 +78,6 @@ pub struct Totals {
 pub struct Window {
     started: Instant,
     version: u64,
-    env_steps: u64,
     pub applied: u64,
     pub bytes: u64,
     /// The staleness of each applied gradient (for the mean, the max and TensorBoard's
@@ -99,10 +98,53 @@ struct WorkerWindow {
     staleness_sum: u64,
 }
 
+/// How far back the status's env steps a second look.
+pub const STEP_RATE_SPAN: Duration = Duration::from_secs(30);
+
+/// Env steps a second over the last [`STEP_RATE_SPAN`] of status samples. The learner counts a
+/// message's env steps when it applies it, and with one update per several seconds (hosts'
+/// own steps, sums of many messages) a rate over one status interval reads 0 in most of them.
+pub struct StepRate {
+    /// (when, env steps then), oldest first; the first is the newest at least a span old.
+    samples: VecDeque<(Instant, u64)>,
+    rate: f64,
+}
+
+impl StepRate {
+    pub fn new(now: Instant, env_steps: u64) -> StepRate {
+        StepRate {
+            samples: VecDeque::from([(now, env_steps)]),
+            rate: 0.0,
+        }
+    }
+
+    /// Records the env steps at `now` and returns the rate since the oldest sample kept.
+    pub fn sample(&mut self, now: Instant, env_steps: u64) -> f64 {
+        self.samples.push_back((now, env_steps));
+        while self.samples.len() > 2
+            && now.saturating_duration_since(self.samples[1].0) >= STEP_RATE_SPAN
+        {
+            self.samples.pop_front();
+        }
+        let (then, steps_then) = self.samples[0];
+        let seconds = now.saturating_duration_since(then).as_secs_f64();
+        self.rate = if seconds > 0.0 {
+            env_steps.saturating_sub(steps_then) as f64 / seconds
+        } else {
+            0.0
+        };
+        self.rate
+    }
+
+    /// The rate at the last sample.
+    pub fn per_second(&self) -> f64 {
+        self.rate
+    }
+}
+
 /// The interval's rates.
 pub struct Rates {
     pub updates_per_s: f64,
-    pub env_steps_per_s: f64,
     pub bytes_per_update: f64,
     pub mean_staleness: f64,
     pub max_staleness: u64,
@@ -116,7 +158,6 @@ impl Window {
         Window {
             started: Instant::now(),
             version: trainer.version(),
-            env_steps: trainer.env_steps(),
             applied: 0,
             bytes: 0,
             stalenesses: Vec::new(),
@@ -153,7 +194,6 @@ impl Window {
         };
         Rates {
             updates_per_s: trainer.version().saturating_sub(self.version) as f64 / seconds,
-            env_steps_per_s: trainer.env_steps().saturating_sub(self.env_steps) as f64 / seconds,
             bytes_per_update: per_update(self.bytes),
             mean_staleness: per_update(self.stalenesses.iter().sum()),
             max_staleness: self.stalenesses.iter().copied().max().unwrap_or(0),
@@ -214,5 +254,43 @@ mod tests {
         assert_eq!(by_stage["coast"].runs, 2);
         assert!((by_stage["coast"].mean_distance_m - 30.0).abs() < 1e-9);
         assert!((by_stage["snow"].mean_distance_m - 30.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_step_rate_spans_the_seconds_between_sparse_updates() {
+        // One update of 1,920 env steps every 10 s, a status every second: the rate over one
+        // interval would be 0 nine times in ten.
+        let start = Instant::now();
+        let mut rate = StepRate::new(start, 0);
+        let mut env_steps = 0;
+        let mut readings = Vec::new();
+        for second in 1..=120u64 {
+            if second % 10 == 0 {
+                env_steps += 1920;
+            }
+            readings.push(rate.sample(start + Duration::from_secs(second), env_steps));
+        }
+        // From the first full span on, every reading is the true 192 a second.
+        let span = STEP_RATE_SPAN.as_secs() as usize;
+        for (index, reading) in readings.iter().enumerate().skip(span - 1) {
+            assert!((reading - 192.0).abs() < 1e-9, "{} s: {reading}", index + 1);
+        }
+        assert_eq!(rate.per_second(), readings[119]);
+    }
+
+    #[test]
+    fn a_steady_step_rate_is_read_as_it_is() {
+        let start = Instant::now();
+        let mut rate = StepRate::new(start, 5_000);
+        let mut last = 0.0;
+        for second in 1..=90u64 {
+            last = rate.sample(start + Duration::from_secs(second), 5_000 + 150 * second);
+        }
+        assert!((last - 150.0).abs() < 1e-9, "{last}");
+        // No env steps for a span: the rate falls to 0.
+        for second in 91..=125u64 {
+            last = rate.sample(start + Duration::from_secs(second), 5_000 + 150 * 90);
+        }
+        assert_eq!(last, 0.0);
     }
 }

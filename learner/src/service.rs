@@ -9,7 +9,7 @@ use crate::gradients;
 use crate::kl_control::KlControl;
 use crate::listeners::Listeners;
 use crate::metrics::MetricsWriter;
-use crate::progress::{Totals, Window};
+use crate::progress::{StepRate, Totals, Window};
 use crate::publisher::WeightsPublisher;
 use crate::runs::TrainingRuns;
 use crate::sequences::Sequences;
@@ -96,6 +96,7 @@ struct Learner<'a> {
     sequences: Sequences,
     totals: Totals,
     window: Window,
+    step_rate: StepRate,
     /// Workers whose latest gradients were of another incarnation: which, and when the last
     /// came (the status's `following_other_incarnation`).
     following_other: BTreeMap<String, (u64, Instant)>,
@@ -142,6 +143,7 @@ impl<'a> Learner<'a> {
             run_dir,
             incarnation,
             window: Window::new(&trainer),
+            step_rate: StepRate::new(Instant::now(), trainer.env_steps()),
             last_checkpoint: (Instant::now(), trainer.version()),
             earlier_train_ms: trainer.train_ms(),
             trainer,
@@ -301,7 +303,7 @@ impl<'a> Learner<'a> {
             gradients_received: self.totals.gradients_received,
             env_steps: self.trainer.env_steps(),
             updates_per_s: rates.updates_per_s,
-            env_steps_per_s: rates.env_steps_per_s,
+            env_steps_per_s: self.step_rate.per_second(),
             bytes_per_update: rates.bytes_per_update,
             mean_staleness: rates.mean_staleness,
             actors_alive: self
@@ -355,6 +357,8 @@ impl<'a> Learner<'a> {
         // A worker that went quiet (its actor stopped) follows nobody any more.
         self.following_other
             .retain(|_, (_, last)| last.elapsed() < FOLLOWING_OTHER_FOR);
+        self.step_rate
+            .sample(Instant::now(), self.trainer.env_steps());
         let status = self.status();
         self.kl_control
             .observe(status.learning.as_ref().and_then(|l| l.probe_kl_mean));
